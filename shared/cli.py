@@ -1,0 +1,134 @@
+"""The `bobmimic` command line: one entry point, one subcommand per job."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+
+from shared.assets import AssetError
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _assets_flag(parser: argparse.ArgumentParser) -> None:
+    """Add the shared --assets flag."""
+    parser.add_argument(
+        "--assets",
+        metavar="DIR",
+        help="assets directory with deepmimic/ and bob/ (default: $BOBMIMIC_ASSETS, "
+        "else ../shared/assets next to the repository)",
+    )
+
+
+def cmd_retarget(args: argparse.Namespace) -> int:
+    """Retarget a clip onto Bob; render it beside the humanoid, save it, print its figures."""
+    import numpy as np
+
+    from shared.motion.clip import load_clip
+    from shared.motion.retarget import build_reference
+
+    clip = load_clip(args.motion, args.assets)
+    reference = build_reference(clip)
+    if args.save:
+        np.savez(
+            args.save,
+            qpos=reference.qpos,
+            qvel=reference.qvel,
+            body_pos=reference.body_pos,
+            dt=reference.dt,
+            loop=reference.loop,
+            joint_names=np.array(reference.joint_names),
+        )
+    if args.out:
+        from shared.motion.render import write_media
+        from shared.motion.replay import midpoint_target, render_replay, replay_poses
+
+        model, poses = replay_poses(clip, reference, args.assets, cycles=args.cycles)
+        images = render_replay(
+            model,
+            poses[:: args.stride],
+            midpoint_target(model),
+            args.width,
+            args.height,
+            quiet=args.json,
+        )
+        write_media(images, args.out, fps=1.0 / (reference.dt * args.stride))
+    if args.json:
+        print(json.dumps(reference.stats, indent=2))
+    else:
+        stats = reference.stats
+        print(
+            f"{stats['motion']}: {stats['frames']} frames, {stats['duration_s']:.2f} s, "
+            f"loop={stats['loop']}; 3-hinge error {stats['max_rotation_error_rad']:.1e} rad, "
+            f"ankle projection {stats['ankle_projection_error_rad']:.3f} rad, "
+            f"{100 * stats['limit_violation_fraction']:.1f} % of angles clamped, "
+            f"feet: penetration {1000 * stats['foot_penetration_m']:.1f} mm, "
+            f"float {1000 * stats['foot_float_m']:.1f} mm; FK vs MuJoCo "
+            f"{stats['fk_agreement_m']:.1e} m" + (f"; wrote {args.out}" if args.out else "")
+        )
+    return 0
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    """Regenerate Bob's committed MJCF from the `.rbs`."""
+    from shared.robot.mjcf import main
+
+    main((["--assets", args.assets] if args.assets else []) + ["--out", args.out])
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the argument parser with every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="bobmimic",
+        description="Teach the Bob biped to imitate DeepMimic motion clips with PPO, as a "
+        "distributed system over Eclipse Zenoh.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    retarget = sub.add_parser(
+        "retarget",
+        help="replay a clip on Bob beside the DeepMimic humanoid",
+        description="Retarget a DeepMimic clip onto Bob (Table 1 mapping, hinge decomposition, "
+        "leg-length scaling) and render, save or report it.",
+    )
+    retarget.add_argument("--motion", default="walk", help="clip name, e.g. walk, run, jump")
+    retarget.add_argument(
+        "--out", metavar="FILE", help="render to .mp4/.gif (video) or .png (sheet)"
+    )
+    retarget.add_argument("--save", metavar="FILE.npz", help="write the reference trajectory")
+    retarget.add_argument("--json", action="store_true", help="print the retarget figures as JSON")
+    retarget.add_argument("--cycles", type=int, default=1, help="loops of a wrap clip to render")
+    retarget.add_argument("--stride", type=int, default=2, help="render every Nth control step")
+    retarget.add_argument("--width", type=int, default=480, help="frame width in pixels")
+    retarget.add_argument("--height", type=int, default=320, help="frame height in pixels")
+    _assets_flag(retarget)
+    retarget.set_defaults(handler=cmd_retarget)
+
+    model = sub.add_parser("model", help="regenerate Bob's MJCF from bob.rbs")
+    model.add_argument("--out", default=None, help="output file (default: the committed model)")
+    _assets_flag(model)
+    model.set_defaults(handler=cmd_model)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the `bobmimic` command line."""
+    args = build_parser().parse_args(argv)
+    if getattr(args, "out", "") is None and args.command == "model":
+        from shared.robot.mjcf import MODEL_PATH
+
+        args.out = str(MODEL_PATH)
+    try:
+        return args.handler(args)
+    except AssetError as error:
+        print(f"bobmimic: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""DeepMimic clips, retargeting onto Bob, and reference trajectories."""

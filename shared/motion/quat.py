@@ -1,0 +1,113 @@
+"""Batched quaternion and rotation helpers on numpy arrays; quaternions are (w, x, y, z)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def normalize(q: np.ndarray) -> np.ndarray:
+    """Scale quaternions to unit norm."""
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def conj(q: np.ndarray) -> np.ndarray:
+    """Return the conjugate (the inverse of a unit quaternion)."""
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return the Hamilton product a * b."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def rotate_frame(q: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Express quaternions given in one frame in another: the vector part is rotated."""
+    return np.concatenate([q[..., :1], q[..., 1:] @ rotation.T], axis=-1)
+
+
+def to_matrix(q: np.ndarray) -> np.ndarray:
+    """Convert unit quaternions [..., 4] to rotation matrices [..., 3, 3]."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    ).reshape(q.shape[:-1] + (3, 3))
+
+
+def from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Build quaternions rotating by ``angle`` about unit ``axis`` (broadcast together)."""
+    half = 0.5 * np.asarray(angle)[..., None]
+    return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+def angle(q: np.ndarray) -> np.ndarray:
+    """Return the rotation angle in [0, pi] of unit quaternions (the axis-angle magnitude)."""
+    vector = np.linalg.norm(q[..., 1:], axis=-1)
+    return 2.0 * np.arctan2(vector, np.abs(q[..., 0]))
+
+
+def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Interpolate unit quaternions along the shorter arc; ``t`` in [0, 1] broadcasts."""
+    t = np.asarray(t)[..., None]
+    dot = np.sum(a * b, axis=-1, keepdims=True)
+    b = np.where(dot < 0.0, -b, b)  # q and -q are the same rotation: take the short way
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin_theta = np.sin(theta)
+    near = sin_theta < 1e-8
+    safe = np.where(near, 1.0, sin_theta)
+    wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    wb = np.where(near, t, np.sin(t * theta) / safe)
+    return normalize(wa * a + wb * b)
+
+
+def yaw(q: np.ndarray) -> np.ndarray:
+    """Return the heading angle about +Z of the body's +X axis."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def decompose(rotations: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Decompose rotations [N, 3, 3] into angles about three orthogonal axes, in chain order.
+
+    Solves R = R_a1(t1) R_a2(t2) R_a3(t3) for signed coordinate axes a1, a2, a3: in the basis
+    B = [a1 a2 a3] (a3 negated if B is improper) the problem is the XYZ Tait-Bryan case.
+    """
+    basis = np.stack(axes, axis=1).astype(float)
+    sign3 = 1.0
+    if np.linalg.det(basis) < 0:  # keep B a proper rotation; flip the third angle instead
+        basis[:, 2] *= -1.0
+        sign3 = -1.0
+    local = basis.T @ rotations @ basis  # R' = Rx(a) Ry(b) Rz(c)
+    a = np.arctan2(-local[:, 1, 2], local[:, 2, 2])
+    b = np.arctan2(local[:, 0, 2], np.hypot(local[:, 0, 0], local[:, 0, 1]))
+    c = np.arctan2(-local[:, 0, 1], local[:, 0, 0])
+    return np.stack([a, b, sign3 * c], axis=-1)
+
+
+def compose(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Compose hinge rotations about ``axes`` [K, 3] with ``angles`` [N, K] into quaternions."""
+    q = from_axis_angle(axes[0], angles[:, 0])
+    for k in range(1, len(axes)):
+        q = mul(q, from_axis_angle(axes[k], angles[:, k]))
+    return q

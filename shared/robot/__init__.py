@@ -1,0 +1,1 @@
+"""Bob: the .rbs converter, the committed MJCF, joint tables and mass scaling."""
