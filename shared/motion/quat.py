@@ -17,8 +17,8 @@ def conj(q: np.ndarray) -> np.ndarray:
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Return the Hamilton product a * b."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return np.stack(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -37,7 +37,7 @@ def rotate_frame(q: np.ndarray, rotation: np.ndarray) -> np.ndarray:
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
     """Convert unit quaternions [..., 4] to rotation matrices [..., 3, 3]."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
         [
             1 - 2 * (y * y + z * z),
@@ -111,3 +111,25 @@ def compose(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
     for k in range(1, len(axes)):
         q = mul(q, from_axis_angle(axes[k], angles[:, k]))
     return q
+
+
+def to_rotvec(q: np.ndarray) -> np.ndarray:
+    """Convert unit quaternions to rotation vectors (axis times angle, angle in [0, pi])."""
+    q = np.where(q[..., :1] < 0.0, -q, q)  # the same rotation with w >= 0: the short angle
+    vector = q[..., 1:]
+    sin_half = np.linalg.norm(vector, axis=-1, keepdims=True)
+    half = np.arctan2(sin_half, q[..., :1])
+    scale = np.where(sin_half > 1e-9, 2.0 * half / np.maximum(sin_half, 1e-12), 2.0)
+    return vector * scale
+
+
+def from_yaw(yaw_angle: np.ndarray) -> np.ndarray:
+    """Build quaternions rotating by ``yaw_angle`` about +Z."""
+    half = 0.5 * np.asarray(yaw_angle)
+    zeros = np.zeros_like(half)
+    return np.stack([np.cos(half), zeros, zeros, np.sin(half)], axis=-1)
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors [..., 3] by unit quaternions [..., 4]."""
+    return np.einsum("...ij,...j->...i", to_matrix(q), v)

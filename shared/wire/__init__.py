@@ -1,1 +1,1 @@
-"""wire package."""
+"""The bus layer: message schema (messages), key expressions (keys), buses (bus), metrics."""

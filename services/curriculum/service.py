@@ -1,0 +1,214 @@
+"""The curriculum service: episode summaries in, mass-scale updates out.
+
+It subscribes to every actor's ``episodes`` key, validates each summary, feeds the lengths to the
+rules of `services.curriculum.rules`, and announces the state as a ``curriculum`` message with a
+rising version: published with BLOCK congestion control and kept as the answer of the
+``curriculum`` queryable for actors that join later. The state is written atomically to
+``<run_dir>/curriculum.json`` before it is announced, and resumed on start, so a restarted service
+never lowers the scale it had announced. Metrics: bobmimic_mass_scale,
+bobmimic_curriculum_stage, bobmimic_curriculum_episodes_total{outcome}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import socket
+import tempfile
+import threading
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from prometheus_client import Counter, Gauge
+
+from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
+from shared.wire import keys
+from shared.wire.bus import Bus, Delivery, ZenohBus, default_endpoint
+from shared.wire.messages import encode, validate
+from shared.wire.metrics import REGISTRY, serve
+
+STATE_FILE = "curriculum.json"
+CONFIG_FILE = "curriculum_config.json"
+SERVICE = "curriculum"
+
+MASS_SCALE = Gauge("bobmimic_mass_scale", "Announced body mass scale.", registry=REGISTRY)
+STAGE = Gauge("bobmimic_curriculum_stage", "Announced curriculum stage.", registry=REGISTRY)
+EPISODES = Counter(
+    "bobmimic_curriculum_episodes",
+    "Valid episode summaries received: used, or ignored for another mass scale.",
+    ["outcome"],
+    registry=REGISTRY,
+)
+
+_log = logging.getLogger(__name__)
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """Write obj as JSON to path through a temporary file and a rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=2, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)  # make the rename itself durable
+        finally:
+            os.close(dir_fd)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_state(path: Path) -> CurriculumState | None:
+    """Return the persisted state, None if there is none; raise ValueError if it is corrupt."""
+    if not path.exists():
+        return None
+    try:
+        return CurriculumState.from_dict(json.loads(path.read_text()))
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON; refusing to restart the curriculum") from err
+
+
+def default_instance_id() -> str:
+    """Return an id for this process: host name and pid."""
+    return f"{socket.gethostname()}-{os.getpid()}"
+
+
+class CurriculumService:
+    """The I/O shell around Curriculum: bus, persistence, metrics."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        run_dir: Path,
+        run: str,
+        config: CurriculumConfig | None = None,
+        instance_id: str | None = None,
+        queue_size: int = 4096,
+    ) -> None:
+        self.bus = bus
+        self.run_dir = Path(run_dir)
+        self.run_name = run
+        self.config = config or CurriculumConfig()
+        self.instance_id = keys.chunk(instance_id or default_instance_id())
+        self.queue_size = queue_size
+        self.curriculum = Curriculum(self.config, load_state(self.run_dir / STATE_FILE))
+        self._saved: CurriculumState | None = None
+        self._episodes: queue.Queue[Delivery] | None = None
+
+    def start(self) -> None:
+        """Subscribe, serve the queryable, announce the current state, declare liveliness."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.run_dir / CONFIG_FILE, asdict(self.config))
+        self._episodes = self.bus.subscribe(
+            keys.episodes_all(self.run_name), maxsize=self.queue_size
+        )
+        self.bus.declare_queryable(keys.curriculum(self.run_name))
+        self._announce()
+        self.bus.declare_token(keys.alive(self.run_name, SERVICE, self.instance_id))
+
+    def handle(self, delivery: Delivery) -> CurriculumState | None:
+        """Process one episode message; return the new state if the stage rose."""
+        msg = validate("episode", delivery.data)
+        if msg is None:
+            return None
+        length, scale = msg.payload["length"], msg.payload["mass_scale"]
+        if not self.curriculum.is_current(scale):
+            EPISODES.labels(outcome="other_scale").inc()
+            return None
+        EPISODES.labels(outcome="used").inc()
+        update = self.curriculum.observe(length, scale)
+        if update is not None:
+            self._announce()
+        else:
+            self._persist()
+        return update
+
+    def poll(self, timeout: float) -> int:
+        """Handle the episodes waiting or arriving within timeout s (one queue's worth at most)."""
+        assert self._episodes is not None, "start() first"
+        handled = 0
+        while handled < self.queue_size:
+            try:
+                delivery = self._episodes.get(timeout=timeout if handled == 0 else 0.0)
+            except queue.Empty:
+                return handled
+            self.handle(delivery)
+            handled += 1
+        return handled
+
+    def run(self, stop: threading.Event, poll_s: float = 0.2) -> None:
+        """Start and handle episodes until stop is set."""
+        self.start()
+        while not stop.is_set():
+            self.poll(poll_s)
+
+    def _persist(self) -> None:
+        state = self.curriculum.state
+        if state != self._saved:
+            write_json_atomic(self.run_dir / STATE_FILE, state.to_dict())
+            self._saved = state
+
+    def _announce(self) -> None:
+        """Persist, then publish the state and keep it as the queryable's answer."""
+        self._persist()
+        state = self.curriculum.state
+        data = encode(
+            "curriculum",
+            {"version": state.version, "stage": state.stage, "mass_scale": state.mass_scale},
+        )
+        key = keys.curriculum(self.run_name)
+        self.bus.set_latest(key, data)
+        self.bus.publish(key, data, block=True)
+        MASS_SCALE.set(state.mass_scale)
+        STAGE.set(state.stage)
+        _log.info(
+            "curriculum v%d: stage %d, mass scale %.2f (next at %s steps)",
+            state.version,
+            state.stage,
+            state.mass_scale,
+            self.curriculum.threshold,
+        )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the curriculum service's options to parser."""
+    parser.add_argument(
+        "--connect", action="append", help=f"router endpoint ({default_endpoint()})"
+    )
+    parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")
+    parser.add_argument("--run-dir", type=Path, help="state directory (default runs/<run>)")
+    parser.add_argument(
+        "--rule",
+        choices=("longest", "percentile"),
+        default=CurriculumConfig.rule,
+        help="longest: the paper's rule; percentile: p90 of recent episodes must reach it",
+    )
+    parser.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on this port")
+    parser.add_argument("--id", help="instance id for the liveliness token (host-pid)")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the curriculum service until SIGINT or SIGTERM."""
+    connect = [args.connect] if isinstance(args.connect, str) else args.connect
+    run_dir = args.run_dir or Path("runs") / args.run
+    if args.metrics_port:
+        serve(args.metrics_port)
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    with ZenohBus(connect=connect or [default_endpoint()]) as bus:
+        service = CurriculumService(
+            bus, Path(run_dir), args.run, CurriculumConfig(rule=args.rule), args.id
+        )
+        service.run(stop)
+    return 0

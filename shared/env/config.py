@@ -1,0 +1,143 @@
+"""Configuration of the imitation environment: one frozen dataclass per concern."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from shared.robot.constants import CONTROL_DT, SIM_DT
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights and scales of the imitation reward (paper eq. 2-5) and its optional terms."""
+
+    pose_weight: float = 0.72
+    """Weight of the pose term r_p."""
+    velocity_weight: float = 0.17
+    """Weight of the velocity term r_v."""
+    com_weight: float = 0.11
+    """Weight of the centre-of-mass term r_c (replaced by the goal term under commands)."""
+    end_effector_weight: float = 0.0
+    """Weight of DeepMimic's end-effector term on Bob's own FK reference (off: the paper's)."""
+    pose_scale: float = 2.0
+    """r_p = exp(-pose_scale * sum of squared joint rotation errors)."""
+    velocity_scale: float = 0.1
+    """r_v = exp(-velocity_scale * sum of squared velocity errors)."""
+    com_scale: float = 10.0
+    """r_c = exp(-com_scale * squared centre-of-mass distance)."""
+    end_effector_scale: float = 40.0
+    """r_e = exp(-end_effector_scale * sum of squared hand and foot position errors)."""
+    goal_scale: float = 2.5
+    """r_goal = exp(-goal_scale * max(v_goal - v_proj, 0)^2) (paper eq. 12)."""
+    true_com: bool = False
+    """Compare Bob's true centre of mass instead of the pelvis (the paper's stand-in)."""
+    include_root_rotation: bool = True
+    """Count the root orientation as a joint of the pose term, as DeepMimic does."""
+
+
+@dataclass(frozen=True)
+class TerminationConfig:
+    """When an episode ends early (a fall) or by time."""
+
+    episode_seconds: float = 10.0
+    """Time limit of an episode (truncation)."""
+    fall_contact: bool = True
+    """End the episode when any body but the feet and toes touches the ground."""
+    min_root_height: float = 0.4
+    """End the episode when the pelvis drops below this height (m)."""
+    max_tilt_rad: float = 1.0
+    """End the episode when the pelvis' up axis strays this far from the reference's (rad)."""
+    max_body_error_m: float = 0.5
+    """End the episode when the mean distance of Bob's bodies to the reference exceeds this."""
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    """Velocity and heading commands (paper 3.5)."""
+
+    enabled: bool = False
+    """Draw a speed and heading per episode and reward following them."""
+    speed_range: tuple[float, float] = (0.5, 2.0)
+    """Commanded speed range (m/s)."""
+    heading_range: tuple[float, float] = (0.0, 2.0 * math.pi)
+    """Commanded heading range (rad, about +Z from +X)."""
+
+
+@dataclass(frozen=True)
+class PerturbationConfig:
+    """Random pushes and observation noise, off by default (the paper's future work)."""
+
+    push_force: float = 0.0
+    """Largest horizontal push on the pelvis (N); 0 disables pushes."""
+    push_seconds: float = 0.2
+    """Duration of one push (s)."""
+    push_interval_seconds: float = 2.0
+    """Mean time between pushes (s)."""
+    observation_noise: float = 0.0
+    """Standard deviation of Gaussian noise added to observations."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything an environment needs; actors fetch it from the learner as a plain dict."""
+
+    motions: tuple[str, ...] = ("walk",)
+    """Clips to imitate; more than one turns the skill selector on (one-hot in the state)."""
+    control_dt: float = CONTROL_DT
+    """Policy step (s): 60 Hz, the paper's."""
+    sim_dt: float = SIM_DT
+    """Physics step (s): 120 Hz, the paper's; control_dt must be a multiple of it."""
+    mass_scale: float = 1.0
+    """Initial mass scale in (0, 1]; the curriculum service changes it at run time."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Reward weights and scales."""
+    termination: TerminationConfig = field(default_factory=TerminationConfig)
+    """Early termination and time limit."""
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    """Velocity and heading commands."""
+    perturbations: PerturbationConfig = field(default_factory=PerturbationConfig)
+    """Pushes and observation noise."""
+    assets: str | None = None
+    """Assets directory (None: $BOBMIMIC_ASSETS or ../shared/assets)."""
+
+    @property
+    def substeps(self) -> int:
+        """Return the number of physics steps per control step."""
+        ratio = self.control_dt / self.sim_dt
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ValueError(
+                f"control_dt {self.control_dt} is not a multiple of sim_dt {self.sim_dt}"
+            )
+        return round(ratio)
+
+    @property
+    def skill_selector(self) -> bool:
+        """Return whether the one-hot skill is part of the state."""
+        return len(self.motions) > 1
+
+    def to_dict(self) -> dict:
+        """Return the config as JSON-able nested dicts (tuples become lists)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> EnvConfig:
+        """Build a config from ``to_dict`` output, refusing unknown keys."""
+        parts = {
+            "reward": RewardConfig,
+            "termination": TerminationConfig,
+            "commands": CommandConfig,
+            "perturbations": PerturbationConfig,
+        }
+        kwargs = {}
+        for key, value in data.items():
+            if key in parts:
+                sub = parts[key]
+                kwargs[key] = sub(
+                    **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
+                )
+            elif key == "motions":
+                kwargs[key] = tuple(value)
+            else:
+                kwargs[key] = value
+        return cls(**kwargs)

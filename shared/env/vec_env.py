@@ -1,0 +1,370 @@
+"""A batch of Bob imitation environments in one process, with auto-reset.
+
+All environments share one MuJoCo model (so a mass-scale change reaches every one of them at
+once) and own one MjData each. Observations and rewards are computed on arrays over the batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from shared.env import rewards as R
+from shared.env.config import EnvConfig
+from shared.env.observation import build_observation, observation_dim
+from shared.motion import quat
+from shared.motion.clip import load_clip
+from shared.motion.retarget import Reference, build_reference
+from shared.robot.model import foot_body_ids, joint_table, load_model, set_mass_scale
+
+EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
+_REFERENCES: dict[tuple[str, float, str | None], Reference] = {}
+
+
+def reference_for(motion: str, dt: float, assets: str | None) -> Reference:
+    """Return the (cached, per process) reference trajectory of a motion."""
+    key = (motion, dt, assets)
+    if key not in _REFERENCES:
+        _REFERENCES[key] = build_reference(load_clip(motion, assets), dt)
+    return _REFERENCES[key]
+
+
+@dataclass
+class EpisodeState:
+    """Per-environment episode variables, one row per environment."""
+
+    motion: np.ndarray  # [N] index into config.motions
+    start_time: np.ndarray  # [N] reference time at reset (s)
+    steps: np.ndarray  # [N] control steps taken
+    heading: np.ndarray  # [N] commanded heading (rad); 0 without commands
+    speed: np.ndarray  # [N] commanded speed (m/s); the clip's own without commands
+    speed_ratio: np.ndarray  # [N] commanded speed / clip speed
+    returns: np.ndarray  # [N] undiscounted return so far
+    push_left: np.ndarray  # [N] control steps of the current push still to apply
+    push_force: np.ndarray  # [N, 2] current push (N)
+
+
+class BobVecEnv:
+    """N environments stepping together: ``reset()``, ``step(actions)``, auto-reset on done."""
+
+    def __init__(self, config: EnvConfig, num_envs: int = 1, seed: int = 0):
+        self.config = config
+        self.num_envs = num_envs
+        self.model = load_model()
+        self.model.opt.timestep = config.sim_dt
+        self.substeps = config.substeps
+        self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        self.references = [
+            reference_for(m, config.control_dt, config.assets) for m in config.motions
+        ]
+        self.table = joint_table()
+        self.groups = R.joint_groups(self.model)
+        self.rng = np.random.default_rng(seed)
+        self.obs_dim = observation_dim(config.commands.enabled, len(config.motions))
+        self.act_dim = len(self.table.driven)
+        feet = np.zeros(self.model.nbody, dtype=bool)
+        feet[foot_body_ids(self.model)] = True
+        spheres = np.flatnonzero(self.model.geom_group == 3)  # the .rbs collision spheres
+        self._fall_spheres = spheres[~feet[self.model.geom_bodyid[spheres]]]
+        self._fall_radius = self.model.geom_size[self._fall_spheres, 0]
+        self._effectors = np.array([self.model.body(n).id - 1 for n in EFFECTORS])
+        self._body_mass = self.model.body_mass[1:].copy()
+        self._driven_qvel = 6 + self.table.driven
+        self._lower, self._upper = (
+            self.table.lower[self.table.driven],
+            self.table.upper[self.table.driven],
+        )
+        self._durations = np.array([r.duration for r in self.references])
+        self._looping = np.array([r.loop == "wrap" for r in self.references])
+        self._mass_scale = 1.0
+        self.set_mass_scale(config.mass_scale)
+        zeros = np.zeros(num_envs)
+        self.state = EpisodeState(
+            motion=np.zeros(num_envs, dtype=int),
+            start_time=zeros.copy(),
+            steps=np.zeros(num_envs, dtype=int),
+            heading=zeros.copy(),
+            speed=zeros.copy(),
+            speed_ratio=np.ones(num_envs),
+            returns=zeros.copy(),
+            push_left=np.zeros(num_envs, dtype=int),
+            push_force=np.zeros((num_envs, 2)),
+        )
+        self._max_steps = int(round(config.termination.episode_seconds / config.control_dt))
+
+    # ---- public API -------------------------------------------------------------------------
+
+    @property
+    def mass_scale(self) -> float:
+        """Return the current mass scale shared by every environment."""
+        return self._mass_scale
+
+    def set_mass_scale(self, scale: float) -> None:
+        """Scale every body's mass and inertia at once, for all environments (curriculum)."""
+        set_mass_scale(self.model, scale)
+        self._mass_scale = float(scale)
+
+    def reset(self) -> np.ndarray:
+        """Reset every environment (random state initialisation) and return observations."""
+        for i in range(self.num_envs):
+            self._reset_one(i)
+        return self._observe(*self._gather()[:2])
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
+        targets = self._targets(actions)
+        self._apply_pushes()
+        for i, data in enumerate(self.datas):
+            data.ctrl[:] = targets[i]
+            for _ in range(self.substeps):
+                mujoco.mj_step(self.model, data)
+            mujoco.mj_kinematics(self.model, data)
+        self.state.steps += 1
+        qpos, qvel, xpos = self._gather()
+        ref_qpos, ref_qvel, ref_body = self._reference(self._times())
+        terms, errors = self._rewards(qpos, qvel, xpos, ref_qpos, ref_qvel, ref_body)
+        reward = self._total(terms)
+        self.state.returns += reward
+        fell = self._fell(qpos, ref_qpos, errors["body_error_m"])
+        clip_end = self._clip_ended()
+        terminated = fell | clip_end
+        truncated = ~terminated & (self.state.steps >= self._max_steps)
+        obs = self._observe(qpos, qvel, ref_qpos)
+        info = {
+            **terms,
+            **errors,
+            "fell": fell,
+            "phase": self.phase(),
+            "motion": self.state.motion.copy(),
+            "mass_scale": self._mass_scale,
+        }
+        done = terminated | truncated
+        if done.any():
+            info["final_obs"] = obs.copy()
+            info["episode_return"] = self.state.returns.copy()
+            info["episode_length"] = self.state.steps.copy()
+            rows = np.flatnonzero(done)
+            for i in rows:
+                self._reset_one(i)
+            obs[rows] = self._observe(*self._gather(rows)[:2], rows=rows)
+        return obs, reward, terminated, truncated, info
+
+    def phase(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Return each environment's phase in [0, 1] (eq. 1; `wrap` clips keep the fraction)."""
+        times = self._times()[rows]
+        durations = self._durations[self.state.motion[rows]]
+        looping = self._looping[self.state.motion[rows]]
+        return np.where(
+            looping, np.mod(times, durations) / durations, np.minimum(times / durations, 1.0)
+        )
+
+    def reference_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the reference (qpos, qvel, body positions) at each environment's time."""
+        return self._reference(self._times())
+
+    # ---- episodes ---------------------------------------------------------------------------
+
+    def _reset_one(self, i: int) -> None:
+        """Start episode ``i``: draw motion, phase and command; place Bob on the reference."""
+        st, cfg = self.state, self.config
+        st.motion[i] = self.rng.integers(len(self.references))
+        ref = self.references[st.motion[i]]
+        top = 1.0 if ref.loop == "wrap" else 0.5
+        st.start_time[i] = self.rng.uniform(0.0, top) * ref.duration
+        st.steps[i] = 0
+        st.returns[i] = 0.0
+        st.push_left[i] = 0
+        clip_speed = np.linalg.norm(ref.cycle_offset[:2]) / ref.duration
+        if cfg.commands.enabled:
+            st.heading[i] = self.rng.uniform(*cfg.commands.heading_range)
+            st.speed[i] = self.rng.uniform(*cfg.commands.speed_range)
+            st.speed_ratio[i] = st.speed[i] / clip_speed if clip_speed > 1e-6 else 1.0
+        else:
+            st.heading[i], st.speed[i], st.speed_ratio[i] = 0.0, clip_speed, 1.0
+        qpos, qvel, _ = self._reference(st.start_time[i : i + 1], rows=np.array([i]))
+        data = self.datas[i]
+        mujoco.mj_resetData(self.model, data)
+        data.qpos[:] = qpos[0]
+        data.qvel[:] = qvel[0]
+        data.ctrl[:] = qpos[0, 7:][self.table.driven]
+        mujoco.mj_forward(self.model, data)
+
+    def _times(self) -> np.ndarray:
+        """Return each environment's reference time."""
+        return self.state.start_time + self.state.steps * self.config.control_dt
+
+    def _clip_ended(self) -> np.ndarray:
+        """Return where a `none` clip has played to its end (phase > 1)."""
+        motion = self.state.motion
+        return ~self._looping[motion] & (self._times() >= self._durations[motion])
+
+    # ---- reference --------------------------------------------------------------------------
+
+    def _reference(self, times: np.ndarray, rows: np.ndarray | None = None):
+        """Sample each row's motion at ``times``, turned and scaled by its command."""
+        rows = np.arange(self.num_envs) if rows is None else rows
+        motions = self.state.motion[rows]
+        qpos = np.empty((len(rows), self.model.nq))
+        qvel = np.empty((len(rows), self.model.nv))
+        body = np.empty((len(rows), self.model.nbody - 1, 3))
+        if len(self.references) == 1:
+            qpos[:], qvel[:], body[:] = self.references[0].at(times)
+        else:
+            for m in np.unique(motions):
+                sel = motions == m
+                qpos[sel], qvel[sel], body[sel] = self.references[m].at(times[sel])
+        if self.config.commands.enabled:
+            self._command_frame(rows, qpos, qvel, body)
+        return qpos, qvel, body
+
+    def _command_frame(self, rows, qpos, qvel, body) -> None:
+        """Turn the reference to the commanded heading and scale its travel to the speed."""
+        heading, ratio = self.state.heading[rows], self.state.speed_ratio[rows]
+        c, s = np.cos(heading), np.sin(heading)
+        root = qpos[:, :3].copy()
+        relative = body - root[:, None, :]
+
+        def turn(v):  # rotate [N, ..., 3] vectors about +Z by heading
+            x, y = v[..., 0].copy(), v[..., 1].copy()
+            cc, ss = c.reshape((-1,) + (1,) * (v.ndim - 2)), s.reshape((-1,) + (1,) * (v.ndim - 2))
+            v[..., 0], v[..., 1] = cc * x - ss * y, ss * x + cc * y
+            return v
+
+        root[:, :2] *= ratio[:, None]
+        qpos[:, :3] = turn(root)
+        qpos[:, 3:7] = quat.mul(quat.from_yaw(heading), qpos[:, 3:7])
+        qvel[:, :2] *= ratio[:, None]
+        qvel[:, :3] = turn(qvel[:, :3])
+        body[:] = qpos[:, None, :3] + turn(relative)
+
+    # ---- physics helpers --------------------------------------------------------------------
+
+    def _targets(self, actions: np.ndarray) -> np.ndarray:
+        """Map actions in [-1, 1] to PD targets over each driven joint's range."""
+        a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
+        return self._lower + 0.5 * (a + 1.0) * (self._upper - self._lower)
+
+    def _apply_pushes(self) -> None:
+        """Start, continue or end random pushes on the pelvis (off when push_force is 0)."""
+        cfg = self.config.perturbations
+        if cfg.push_force <= 0:
+            return
+        st, dt = self.state, self.config.control_dt
+        start = (st.push_left == 0) & (
+            self.rng.random(self.num_envs) < dt / cfg.push_interval_seconds
+        )
+        for i in np.flatnonzero(start):
+            angle = self.rng.uniform(0, 2 * np.pi)
+            st.push_force[i] = self.rng.uniform(0, cfg.push_force) * np.array(
+                [np.cos(angle), np.sin(angle)]
+            )
+            st.push_left[i] = max(1, int(round(cfg.push_seconds / dt)))
+        for i, data in enumerate(self.datas):
+            data.xfrc_applied[1, :2] = st.push_force[i] if st.push_left[i] > 0 else 0.0
+        st.push_left = np.maximum(st.push_left - 1, 0)
+
+    def _gather(self, rows=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stack qpos, qvel and body positions over the batch (or the given rows)."""
+        datas = self.datas if rows is None else [self.datas[i] for i in rows]
+        qpos = np.stack([d.qpos for d in datas])
+        qvel = np.stack([d.qvel for d in datas])
+        xpos = np.stack([d.xpos[1:] for d in datas])
+        return qpos, qvel, xpos
+
+    def _fell(self, qpos: np.ndarray, ref_qpos: np.ndarray, body_error: np.ndarray) -> np.ndarray:
+        """Return where the episode ends early: ground contact, too low, tilted or too far."""
+        cfg = self.config.termination
+        fell = (qpos[:, 2] < cfg.min_root_height) | (body_error > cfg.max_body_error_m)
+        up = quat.to_matrix(qpos[:, 3:7])[:, :, 2]
+        ref_up = quat.to_matrix(ref_qpos[:, 3:7])[:, :, 2]
+        fell |= np.arccos(np.clip(np.sum(up * ref_up, axis=1), -1, 1)) > cfg.max_tilt_rad
+        if cfg.fall_contact:  # a sphere touches the plane z = 0 exactly when it reaches it
+            heights = np.stack([d.geom_xpos[self._fall_spheres, 2] for d in self.datas])
+            fell |= np.any(heights <= self._fall_radius, axis=1)
+        return fell
+
+    # ---- rewards and observations -----------------------------------------------------------
+
+    def _rewards(self, qpos, qvel, xpos, ref_qpos, ref_qvel, ref_body) -> tuple[dict, dict]:
+        """Compute every reward term and the tracking errors, one value per environment."""
+        cfg = self.config.reward
+        rot_err = R.joint_rotation_errors(
+            self.groups,
+            qpos[:, 7:],
+            ref_qpos[:, 7:],
+            qpos[:, 3:7],
+            ref_qpos[:, 3:7],
+            cfg.include_root_rotation,
+        )
+        commands = self.config.commands.enabled
+        vel_cols = self._driven_qvel if commands else np.r_[0:6, self._driven_qvel]
+        terms = {
+            "reward_pose": R.pose_reward(rot_err, cfg.pose_scale),
+            "reward_velocity": R.velocity_reward(
+                qvel[:, vel_cols], ref_qvel[:, vel_cols], cfg.velocity_scale
+            ),
+        }
+        if commands:
+            terms["reward_goal"] = R.goal_reward(
+                qvel[:, :2], self.state.heading, self.state.speed, cfg.goal_scale
+            )
+        else:
+            com, ref_com = self._com(qpos, xpos, ref_qpos, ref_body)
+            terms["reward_com"] = R.com_reward(com, ref_com, cfg.com_scale)
+        if cfg.end_effector_weight > 0:
+            ee = xpos[:, self._effectors] - qpos[:, None, :3]
+            ref_ee = ref_body[:, self._effectors] - ref_qpos[:, None, :3]
+            terms["reward_end_effector"] = R.end_effector_reward(ee, ref_ee, cfg.end_effector_scale)
+        distance = np.linalg.norm(xpos - ref_body, axis=2)
+        relative = np.linalg.norm(
+            (xpos - qpos[:, None, :3]) - (ref_body - ref_qpos[:, None, :3]), axis=2
+        )
+        driven = self.table.driven
+        errors = {
+            "body_error_m": distance.mean(axis=1),
+            "body_error_relative_m": relative.mean(axis=1),
+            "joint_error_rad": np.abs(qpos[:, 7:][:, driven] - ref_qpos[:, 7:][:, driven]).mean(
+                axis=1
+            ),
+            "speed": np.linalg.norm(qvel[:, :2], axis=1),
+        }
+        return terms, errors
+
+    def _com(self, qpos, xpos, ref_qpos, ref_body) -> tuple[np.ndarray, np.ndarray]:
+        """Return (Bob's, reference's) centre of mass: the pelvis unless true_com is set."""
+        if not self.config.reward.true_com:
+            return qpos[:, :3], ref_qpos[:, :3]
+        weights = self._body_mass / self._body_mass.sum()  # mass scaling keeps the ratios
+        return np.einsum("b,nbi->ni", weights, xpos), np.einsum("b,nbi->ni", weights, ref_body)
+
+    def _total(self, terms: dict) -> np.ndarray:
+        """Weight the terms into the imitation reward (eq. 5; goal replaces com)."""
+        cfg = self.config.reward
+        weights = {
+            "reward_pose": cfg.pose_weight,
+            "reward_velocity": cfg.velocity_weight,
+            "reward_com": cfg.com_weight,
+            "reward_goal": cfg.com_weight,
+            "reward_end_effector": cfg.end_effector_weight,
+        }
+        return sum(weights[name] * value for name, value in terms.items())
+
+    def _observe(self, qpos, qvel, ref_qpos=None, rows=None) -> np.ndarray:
+        """Build observations for the batch or ``rows`` (reference sampled when not given)."""
+        rows = np.arange(self.num_envs) if rows is None else rows
+        if ref_qpos is None:
+            ref_qpos = self._reference(self._times()[rows], rows=rows)[0]
+        command = skill = None
+        if self.config.commands.enabled:
+            command = np.stack([self.state.speed[rows], self.state.heading[rows]], axis=1)
+        if self.config.skill_selector:
+            skill = np.eye(len(self.references))[self.state.motion[rows]]
+        obs = build_observation(qpos, qvel, ref_qpos, self.phase(rows), command, skill)
+        noise = self.config.perturbations.observation_noise
+        if noise > 0:
+            obs += self.rng.normal(0.0, noise, obs.shape).astype(np.float32)
+        return obs

@@ -1,0 +1,80 @@
+"""PPO hyperparameters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+KLMode = Literal["early_stop", "adaptive_lr"]
+Surrogate = Literal["behaviour", "decoupled"]
+ACTIVATIONS = ("relu", "tanh", "elu")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Network shape and PPO hyperparameters shared by the learner, actors and evaluator."""
+
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths, used by both the policy and the value MLP."""
+    activation: str = "relu"
+    """Hidden-layer nonlinearity: one of "relu", "tanh", "elu"."""
+    init_log_std: float = -1.0
+    """Initial log standard deviation of the Gaussian policy (state independent)."""
+    obs_clip: float = 10.0
+    """Normalised observations are clipped to [-obs_clip, obs_clip]."""
+    learning_rate: float = 3e-4
+    """Adam learning rate (the initial one when kl_mode is "adaptive_lr")."""
+    adam_eps: float = 1e-5
+    """Adam epsilon."""
+    gamma: float = 0.95
+    """Discount factor (DeepMimic uses 0.95)."""
+    gae_lambda: float = 0.95
+    """GAE lambda: bias-variance trade-off of the advantage estimate."""
+    clip_ratio: float = 0.2
+    """PPO clip range epsilon of the importance ratio against the behaviour policy."""
+    surrogate: Surrogate = "behaviour"
+    """Ratio pi/mu to the behaviour policy, or "decoupled": pi/pi_start weighted by pi_start/mu."""
+    max_behaviour_weight: float = 2.0
+    """Cap c of the decoupled surrogate's lag correction min(pi_start / mu, c)."""
+    value_clip: float | None = None
+    """Clip range of the value update around the batch's values; None disables clipping."""
+    value_coef: float = 0.5
+    """Weight of the value loss in the total loss."""
+    entropy_coef: float = 0.0
+    """Weight of the entropy bonus in the total loss."""
+    epochs: int = 5
+    """Passes over each batch."""
+    minibatch_size: int = 1024
+    """Transitions per gradient step (the last minibatch of an epoch may be smaller)."""
+    max_grad_norm: float = 1.0
+    """Global gradient norm clip."""
+    normalize_advantages: bool = True
+    """Standardise advantages over the whole batch before the epochs."""
+    target_kl: float | None = 0.02
+    """Approximate KL to the pre-update policy that triggers kl_mode; None disables it."""
+    kl_mode: KLMode = "early_stop"
+    """On high KL: "early_stop" ends the update after the epoch, "adaptive_lr" rescales the lr."""
+    min_learning_rate: float = 1e-5
+    """Lower bound of the adaptive learning rate."""
+    max_learning_rate: float = 1e-2
+    """Upper bound of the adaptive learning rate."""
+    device: str = "auto"
+    """Torch device for learning: "auto" (cuda when available), "cpu" or "cuda[:N]"."""
+
+    def __post_init__(self) -> None:
+        """Reject inconsistent values early, with the field name in the message."""
+        if not self.hidden_sizes or any(h <= 0 for h in self.hidden_sizes):
+            raise ValueError(f"hidden_sizes must be positive widths, got {self.hidden_sizes}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        if self.surrogate not in ("behaviour", "decoupled"):
+            raise ValueError(f"surrogate must be behaviour or decoupled, got {self.surrogate!r}")
+        if self.kl_mode not in ("early_stop", "adaptive_lr"):
+            raise ValueError(f"kl_mode must be early_stop or adaptive_lr, got {self.kl_mode!r}")
+        if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError("gamma and gae_lambda must lie in [0, 1]")
+        if self.epochs < 1 or self.minibatch_size < 1:
+            raise ValueError("epochs and minibatch_size must be at least 1")
+        if self.clip_ratio <= 0.0 or self.max_grad_norm <= 0.0 or self.obs_clip <= 0.0:
+            raise ValueError("clip_ratio, max_grad_norm and obs_clip must be positive")
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))

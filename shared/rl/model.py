@@ -1,0 +1,143 @@
+"""Gaussian actor-critic with a running observation normaliser."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from shared.rl.config import PPOConfig
+
+_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+class RunningNormalizer(nn.Module):
+    """Per-feature running mean and variance; its statistics are buffers saved with the weights."""
+
+    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8) -> None:
+        super().__init__()
+        self.clip = clip
+        self.eps = eps
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: Tensor) -> None:
+        """Merge the statistics of a batch x [N, dim] (Chan et al. parallel variance)."""
+        x = x.reshape(-1, self.mean.numel()).to(self.mean)
+        n = x.shape[0]
+        if n == 0:
+            return
+        batch_mean = x.mean(dim=0)
+        batch_var = x.var(dim=0, unbiased=False)
+        total = self.count + n
+        delta = batch_mean - self.mean
+        # M2 = M2_a + M2_b + delta^2 * n_a * n_b / (n_a + n_b), var = M2 / n
+        m2 = self.var * self.count + batch_var * n + delta.square() * self.count * n / total
+        self.mean += delta * n / total
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Return clip((x - mean) / sqrt(var + eps)) in x's dtype."""
+        mean = self.mean.to(x.dtype)
+        std = (self.var + self.eps).sqrt().to(x.dtype)
+        return ((x - mean) / std).clamp(-self.clip, self.clip)
+
+
+def mlp(
+    in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str, out_gain: float
+) -> nn.Sequential:
+    """Build an MLP with orthogonal weights (gain sqrt 2 inside, out_gain on the last layer)."""
+    sizes = (in_dim, *hidden)
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        layers += [_orthogonal(nn.Linear(a, b), math.sqrt(2.0)), _ACTIVATIONS[activation]()]
+    layers.append(_orthogonal(nn.Linear(sizes[-1], out_dim), out_gain))
+    return nn.Sequential(*layers)
+
+
+def _orthogonal(layer: nn.Linear, gain: float) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class ActorCritic(nn.Module):
+    """Gaussian MLP policy with a state-independent log std and a separate MLP critic.
+
+    Every method takes raw observations and normalises them with `normalizer`; the normaliser is
+    only changed by an explicit `normalizer.update(raw_obs)`. Actions are unbounded Gaussian
+    samples (the environment clips them to [-1, 1]); log-probabilities are of the unclipped sample.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden_sizes: tuple[int, ...] = (256, 256),
+        activation: str = "relu",
+        init_log_std: float = -1.0,
+        obs_clip: float = 10.0,
+    ) -> None:
+        super().__init__()
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"activation must be one of {list(_ACTIVATIONS)}, got {activation!r}")
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.hidden_sizes = tuple(hidden_sizes)
+        self.activation = activation
+        self.normalizer = RunningNormalizer(obs_dim, clip=obs_clip)
+        self.actor = mlp(obs_dim, self.hidden_sizes, act_dim, activation, out_gain=0.01)
+        self.critic = mlp(obs_dim, self.hidden_sizes, 1, activation, out_gain=1.0)
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
+
+    @classmethod
+    def from_config(cls, obs_dim: int, act_dim: int, config: PPOConfig) -> ActorCritic:
+        """Build the network that `config` describes."""
+        return cls(
+            obs_dim,
+            act_dim,
+            config.hidden_sizes,
+            config.activation,
+            config.init_log_std,
+            config.obs_clip,
+        )
+
+    @property
+    def obs_clip(self) -> float:
+        """Return the normalised-observation clip."""
+        return self.normalizer.clip
+
+    def value(self, obs: Tensor) -> Tensor:
+        """Return V(obs) with shape obs.shape[:-1]."""
+        return self.critic(self.normalizer(obs)).squeeze(-1)
+
+    def mean_action(self, obs: Tensor) -> Tensor:
+        """Return the Gaussian mean mu(obs) [..., act_dim]."""
+        return self.actor(self.normalizer(obs))
+
+    def log_prob(self, mean: Tensor, actions: Tensor) -> Tensor:
+        """Return sum_i log N(a_i; mu_i, sigma_i) over the action dimension."""
+        z = (actions - mean) * torch.exp(-self.log_std)
+        return (-0.5 * z.square() - self.log_std - _LOG_SQRT_2PI).sum(-1)
+
+    def entropy(self) -> Tensor:
+        """Return the Gaussian entropy sum_i (1/2 + log sqrt(2 pi) + log sigma_i)."""
+        return (0.5 + _LOG_SQRT_2PI + self.log_std).sum()
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, deterministic: bool = False) -> tuple[Tensor, Tensor, Tensor]:
+        """Sample an action and return (action, log-prob of that action, value)."""
+        mean = self.mean_action(obs)
+        noise = 0.0 if deterministic else torch.exp(self.log_std) * torch.randn_like(mean)
+        action = mean + noise  # a = mu + sigma * N(0, I)
+        return action, self.log_prob(mean, action), self.value(obs)
+
+    def evaluate(self, obs: Tensor, actions: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Return (log-prob of actions, entropy per sample, value), differentiably."""
+        logp = self.log_prob(self.mean_action(obs), actions)
+        return logp, self.entropy().expand_as(logp), self.value(obs)

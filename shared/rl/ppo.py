@@ -1,0 +1,162 @@
+"""PPO update against behaviour-policy log-probabilities, for lagging asynchronous actors."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import torch
+from torch import Tensor, nn
+
+from shared.rl.config import PPOConfig
+from shared.rl.device import resolve_device
+from shared.rl.model import ActorCritic
+from shared.rl.storage import Batch, RolloutStorage, iterate_minibatches
+
+
+class PPO:
+    """Clipped-surrogate PPO on an ActorCritic, with an Adam optimiser and a KL guard.
+
+    Off-policy data from lagging actors is corrected with the behaviour log-probabilities mu
+    carried in the batch. surrogate="behaviour" clips the ratio pi_theta / mu (standard PPO, the
+    trust region is centred on the acting policy); surrogate="decoupled" clips pi_theta / pi_start
+    around the policy at the start of the update and weights each sample by min(pi_start / mu, c)
+    (Hilton et al. 2021, "Batch size-invariance for policy optimization"). The KL guard measures
+    the drift from pi_start in both cases.
+    """
+
+    def __init__(self, model: ActorCritic, config: PPOConfig, seed: int = 0) -> None:
+        self.config = config
+        self.device = resolve_device(config.device)
+        self.model = model.to(self.device)
+        self.optimizer = torch.optim.Adam(
+            model.parameters(), lr=config.learning_rate, eps=config.adam_eps
+        )
+        self.generator = torch.Generator().manual_seed(seed)
+
+    @property
+    def learning_rate(self) -> float:
+        """Return the optimiser's current learning rate."""
+        return float(self.optimizer.param_groups[0]["lr"])
+
+    def learn(self, storage: RolloutStorage) -> dict[str, float]:
+        """Update the normaliser on the stored observations, build the batch, update, clear."""
+        self.model.normalizer.update(storage.observations())
+        cfg = self.config
+        batch = storage.compute_batch(self.model.value, cfg.gamma, cfg.gae_lambda, self.device)
+        stats = self.update(batch)
+        storage.clear()
+        return stats
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """Run epochs x minibatches of PPO on a batch (keys in storage.Batch); return statistics."""
+        cfg = self.config
+        batch = {key: value.to(self.device) for key, value in batch.items()}
+        batch["advantages"] = self._normalized(batch["advantages"])
+        batch.update(self._ratio_anchor(batch))
+        sums: dict[str, float] = defaultdict(float)
+        steps = epochs_run = 0
+        for _ in range(cfg.epochs):
+            epoch_kl = []
+            for minibatch in iterate_minibatches(batch, cfg.minibatch_size, self.generator):
+                stats = self._step(minibatch)
+                self._adapt_learning_rate(stats["approx_kl"])
+                for key, value in stats.items():
+                    sums[key] += value
+                epoch_kl.append(stats["approx_kl"])
+            steps += len(epoch_kl)
+            epochs_run += 1
+            if self._should_stop(sum(epoch_kl) / len(epoch_kl)):
+                break
+        return {
+            **{key: value / steps for key, value in sums.items()},
+            "explained_variance": explained_variance(batch["values"], batch["returns"]),
+            "behaviour_kl": _approx_kl(batch["logp_start"] - batch["logp"]).item(),
+            "learning_rate": self.learning_rate,
+            "epochs_run": float(epochs_run),
+            "samples": float(batch["obs"].shape[0]),
+        }
+
+    def _step(self, mb: Batch) -> dict[str, float]:
+        cfg = self.config
+        logp, entropy, value = self.model.evaluate(mb["obs"], mb["actions"])
+        ratio = torch.exp(logp - mb["logp_anchor"])  # r = pi_theta(a|s) / anchor(a|s)
+        adv = mb["advantages"]
+        clipped = ratio.clamp(1.0 - cfg.clip_ratio, 1.0 + cfg.clip_ratio)
+        # L = -E_mu[w min(r A, clip(r, 1 - eps, 1 + eps) A)]
+        policy_loss = -(mb["weight"] * torch.min(ratio * adv, clipped * adv)).mean()
+        value_loss = self._value_loss(value, mb["values"], mb["returns"])
+        entropy_mean = entropy.mean()
+        loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy_mean
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+        self.optimizer.step()
+        with torch.no_grad():
+            approx_kl = _approx_kl(logp - mb["logp_start"])
+            clip_fraction = ((ratio - 1.0).abs() > cfg.clip_ratio).float().mean()
+        return {
+            "loss": loss.item(),
+            "policy_loss": policy_loss.item(),
+            "value_loss": value_loss.item(),
+            "entropy": entropy_mean.item(),
+            "approx_kl": approx_kl.item(),
+            "clip_fraction": clip_fraction.item(),
+            "grad_norm": grad_norm.item(),
+        }
+
+    @torch.no_grad()
+    def _ratio_anchor(self, batch: Batch) -> Batch:
+        """Return logp_start, and the ratio's anchor logp and sample weight for the surrogate."""
+        logp_start = self.model.evaluate(batch["obs"], batch["actions"])[0]
+        if self.config.surrogate == "behaviour":  # anchor mu, w = 1
+            return {
+                "logp_start": logp_start,
+                "logp_anchor": batch["logp"],
+                "weight": torch.ones_like(logp_start),
+            }
+        # decoupled (Hilton et al. 2021): anchor pi_start, w = min(pi_start / mu, c)
+        weight = torch.exp(logp_start - batch["logp"]).clamp(max=self.config.max_behaviour_weight)
+        return {"logp_start": logp_start, "logp_anchor": logp_start, "weight": weight}
+
+    def _value_loss(self, value: Tensor, old_value: Tensor, returns: Tensor) -> Tensor:
+        if self.config.value_clip is None:
+            return 0.5 * (value - returns).square().mean()  # 1/2 E[(V - R)^2]
+        c = self.config.value_clip
+        clipped = old_value + (value - old_value).clamp(-c, c)
+        # 1/2 E[max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2)]
+        return 0.5 * torch.max((value - returns).square(), (clipped - returns).square()).mean()
+
+    def _normalized(self, advantages: Tensor) -> Tensor:
+        if not self.config.normalize_advantages or advantages.numel() < 2:
+            return advantages
+        return (advantages - advantages.mean()) / (advantages.std() + 1e-8)  # (A - mean) / std
+
+    def _adapt_learning_rate(self, kl: float) -> None:
+        cfg = self.config
+        if cfg.kl_mode != "adaptive_lr" or cfg.target_kl is None:
+            return
+        lr = self.learning_rate
+        if kl > 2.0 * cfg.target_kl:
+            lr = max(cfg.min_learning_rate, lr / 1.5)
+        elif kl < 0.5 * cfg.target_kl:
+            lr = min(cfg.max_learning_rate, lr * 1.5)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+    def _should_stop(self, epoch_kl: float) -> bool:
+        cfg = self.config
+        early_stop = cfg.kl_mode == "early_stop" and cfg.target_kl is not None
+        return early_stop and epoch_kl > cfg.target_kl
+
+
+def _approx_kl(log_ratio: Tensor) -> Tensor:
+    """Return the k3 estimate E[(r - 1) - log r] of KL, r = exp(log_ratio) under the sampler."""
+    return (torch.expm1(log_ratio) - log_ratio).mean()
+
+
+def explained_variance(values: Tensor, returns: Tensor) -> float:
+    """Return 1 - Var[R - V] / Var[R] (nan when the returns are constant)."""
+    var_returns = returns.var()
+    if var_returns.item() == 0.0:
+        return float("nan")
+    return (1.0 - (returns - values).var() / var_returns).item()

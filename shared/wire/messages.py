@@ -1,0 +1,489 @@
+"""Bus message schema: msgpack maps with a schema version, a kind and a payload.
+
+On the wire every message is the msgpack map ``{"schema": SCHEMA, "kind": KIND, "payload": {..}}``.
+numpy arrays travel as ``{"dtype": NAME, "shape": [..], "data": BYTES}`` (little-endian, C order;
+NAME one of float32, float64, int32, int64, uint8, bool). Never Python lists, never pickle.
+Senders call `encode(kind, payload)`, which checks the payload and raises `WireError` on a sender
+bug. Receivers call `validate(kind, data, **dims)`, which returns a `Message` or None: a rejected
+message is counted in ``bobmimic_messages_rejected_total{kind, cause}`` (``kind`` is the kind the
+receiver expected) and logged once per cause per minute; it never raises for bad data.
+Decoded arrays are read-only views on the received bytes; copy before writing into them.
+Unknown extra payload fields are kept (forward compatibility) but never checked.
+
+Payload fields per kind (T steps, B parallel envs; "[..]" are array shapes):
+
+run_config (learner queryable ``config``)
+    env          dict   opaque JSON-able environment config (finite numbers, str keys)
+    obs_dim      int    >= 1
+    act_dim      int    >= 1
+    run          str    run name
+
+traj_chunk (actor -> learner, ``traj/<actor>``)
+    actor_id            str
+    chunk_id            int    per-actor counter, rises by one per chunk
+    policy_version      int    version of the weights that produced the actions
+    env_steps           int    the actor's cumulative env steps after this chunk
+    mass_scale          float  in (0, 1], the mass scale the chunk was simulated at
+    curriculum_version  int
+    obs           float32 [T+1, B, obs_dim]  raw (unnormalised) observations, last row = bootstrap
+    actions       float32 [T, B, act_dim]
+    logp          float32 [T, B]   behaviour log-probabilities of actions
+    rewards       float32 [T, B]
+    terminated    bool    [T, B]   true terminal (no bootstrap)
+    truncated     bool    [T, B]   time limit / cut (bootstrap from terminal_obs)
+    terminal_obs  float32 [K, obs_dim]  the final observation of each truncated step, K =
+                                        truncated.sum(), in the order of np.nonzero(truncated)
+                                        (as shared.rl.chunk.TrajectoryChunk keeps it)
+    motion_ids    int32|int64 [T, B]  optional: index into run_config env motions, per step (a
+                                      reset can switch motion inside a chunk)
+
+episode (actor -> curriculum, evaluator, ``episodes/<actor>``)
+    actor_id str; length int (steps); return float; motion str; mass_scale float in (0, 1];
+    terminated bool (fell, versus time limit); policy_version int
+
+weights (learner -> actors, evaluator, ``weights``)
+    version int; blob bytes (opaque safetensors from shared.rl); published_at float (unix time)
+
+curriculum (curriculum -> actors, ``curriculum``)
+    version int; mass_scale float in (0, 1]; stage int; max_episode_steps int >= 1 or nil (optional)
+
+metrics (evaluator queryable ``metrics/**``)
+    generated_at float (unix time); body dict (JSON-able)
+
+All ints are >= 0 unless stated; all floats must be finite.
+Rejection causes: decode, schema, kind, field, range, dtype, shape, nonfinite, too_large, stale,
+unknown_actor.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Container, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from shared.wire.metrics import MESSAGES_REJECTED, RateLimitedLog
+
+SCHEMA = 1
+KINDS = ("run_config", "traj_chunk", "episode", "weights", "curriculum", "metrics")
+MiB = 1 << 20
+MAX_BYTES: Mapping[str, int] = {
+    "run_config": 1 * MiB,
+    "traj_chunk": 64 * MiB,
+    "episode": 64 * 1024,
+    "weights": 256 * MiB,
+    "curriculum": 64 * 1024,
+    "metrics": 4 * MiB,
+}
+DTYPES: Mapping[str, np.dtype] = {
+    "float32": np.dtype("<f4"),
+    "float64": np.dtype("<f8"),
+    "int32": np.dtype("<i4"),
+    "int64": np.dtype("<i8"),
+    "uint8": np.dtype("u1"),
+    "bool": np.dtype("?"),
+}
+ARRAY_FIELDS: Mapping[str, tuple[str, ...]] = {
+    "traj_chunk": (
+        "obs",
+        "actions",
+        "logp",
+        "rewards",
+        "terminated",
+        "truncated",
+        "terminal_obs",
+        "motion_ids",
+    ),
+}
+VERSION_FIELD: Mapping[str, str] = {
+    "traj_chunk": "policy_version",
+    "episode": "policy_version",
+    "weights": "version",
+    "curriculum": "version",
+}
+ACTOR_KINDS = ("traj_chunk", "episode")
+MAX_NDIM = 8
+MAX_STR = 256
+MAX_JSON_DEPTH = 32
+INT_MAX = 2**63 - 1
+FLOAT32 = frozenset({"float32"})
+INTS = frozenset({"int32", "int64"})
+BOOL = frozenset({"bool"})
+
+_log = logging.getLogger(__name__)
+_rate_log = RateLimitedLog(_log)
+
+
+class WireError(ValueError):
+    """A message that breaks the schema; cause is one of the rejection causes."""
+
+    def __init__(self, cause: str, detail: str) -> None:
+        super().__init__(f"{cause}: {detail}")
+        self.cause = cause
+        self.detail = detail
+
+
+@dataclass(frozen=True)
+class Message:
+    """A decoded, validated message."""
+
+    kind: str
+    payload: dict[str, Any]
+
+
+# --- field checks -------------------------------------------------------------------------------
+
+
+def _get(p: Mapping[str, Any], name: str) -> Any:
+    if name not in p:
+        raise WireError("field", f"missing {name!r}")
+    return p[name]
+
+
+def _int(p: Mapping[str, Any], name: str, lo: int = 0) -> int:
+    v = _get(p, name)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise WireError("field", f"{name!r} is {type(v).__name__}, not int")
+    if not lo <= v <= INT_MAX:
+        raise WireError("range", f"{name!r}={v} outside [{lo}, {INT_MAX}]")
+    return v
+
+
+def _float(p: Mapping[str, Any], name: str) -> float:
+    v = _get(p, name)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise WireError("field", f"{name!r} is {type(v).__name__}, not float")
+    if not math.isfinite(v):
+        raise WireError("nonfinite", f"{name!r}={v}")
+    return float(v)
+
+
+def _scale(p: Mapping[str, Any], name: str) -> float:
+    v = _float(p, name)
+    if not 0.0 < v <= 1.0:
+        raise WireError("range", f"{name!r}={v} outside (0, 1]")
+    return v
+
+
+def _str(p: Mapping[str, Any], name: str) -> str:
+    v = _get(p, name)
+    if not isinstance(v, str) or not v:
+        raise WireError("field", f"{name!r} is not a non-empty str")
+    if len(v) > MAX_STR:
+        raise WireError("range", f"{name!r} longer than {MAX_STR}")
+    return v
+
+
+def _bool(p: Mapping[str, Any], name: str) -> bool:
+    v = _get(p, name)
+    if not isinstance(v, bool):
+        raise WireError("field", f"{name!r} is {type(v).__name__}, not bool")
+    return v
+
+
+def _bytes(p: Mapping[str, Any], name: str) -> bytes:
+    v = _get(p, name)
+    if not isinstance(v, bytes):
+        raise WireError("field", f"{name!r} is {type(v).__name__}, not bytes")
+    return v
+
+
+def _check_json(v: Any, where: str, depth: int = 0) -> None:
+    if depth > MAX_JSON_DEPTH:
+        raise WireError("field", f"{where} nested deeper than {MAX_JSON_DEPTH}")
+    if v is None or isinstance(v, (bool, int, str)):
+        return
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise WireError("nonfinite", f"{where}={v}")
+    elif isinstance(v, list):
+        for i, item in enumerate(v):
+            _check_json(item, f"{where}[{i}]", depth + 1)
+    elif isinstance(v, dict):
+        for key, item in v.items():
+            if not isinstance(key, str):
+                raise WireError("field", f"{where} has a non-str key")
+            _check_json(item, f"{where}.{key}", depth + 1)
+    else:
+        raise WireError("field", f"{where} is {type(v).__name__}, not JSON-able")
+
+
+def _json_dict(p: Mapping[str, Any], name: str) -> dict[str, Any]:
+    v = _get(p, name)
+    if not isinstance(v, dict):
+        raise WireError("field", f"{name!r} is not a dict")
+    _check_json(v, name)
+    return v
+
+
+def _array(p: Mapping[str, Any], name: str, dtypes: frozenset[str], ndim: int) -> np.ndarray:
+    v = _get(p, name)
+    if not isinstance(v, np.ndarray):
+        raise WireError("field", f"{name!r} is not an array")
+    if v.dtype.name not in dtypes:
+        raise WireError("dtype", f"{name!r} is {v.dtype.name}, expected one of {sorted(dtypes)}")
+    if v.ndim != ndim:
+        raise WireError("shape", f"{name!r} has shape {v.shape}, expected {ndim} dims")
+    if v.dtype.kind == "f" and not np.isfinite(v).all():
+        raise WireError("nonfinite", f"{name!r} has NaN or inf")
+    return v
+
+
+def _expect_shape(name: str, shape: tuple[int, ...], expected: tuple[int, ...]) -> None:
+    if shape != expected:
+        raise WireError("shape", f"{name!r} has shape {shape}, expected {expected}")
+
+
+def _expect_dim(name: str, got: int, expected: int | None) -> None:
+    if expected is not None and got != expected:
+        raise WireError("shape", f"{name}={got}, receiver expects {expected}")
+
+
+# --- one check per kind -------------------------------------------------------------------------
+
+
+def check_run_config(
+    p: Mapping[str, Any], obs_dim: int | None = None, act_dim: int | None = None
+) -> None:
+    """Check a run_config payload; raise WireError if it breaks the schema."""
+    _json_dict(p, "env")
+    _str(p, "run")
+    _expect_dim("obs_dim", _int(p, "obs_dim", lo=1), obs_dim)
+    _expect_dim("act_dim", _int(p, "act_dim", lo=1), act_dim)
+
+
+def check_traj_chunk(
+    p: Mapping[str, Any], obs_dim: int | None = None, act_dim: int | None = None
+) -> None:
+    """Check a traj_chunk payload (fields, dtypes, consistent shapes, finiteness)."""
+    _str(p, "actor_id")
+    for name in ("chunk_id", "policy_version", "env_steps", "curriculum_version"):
+        _int(p, name)
+    _scale(p, "mass_scale")
+    obs = _array(p, "obs", FLOAT32, 3)
+    t1, b, od = obs.shape
+    if t1 < 2 or b < 1 or od < 1:
+        raise WireError("shape", f"'obs' has shape {obs.shape}, needs T >= 1, B >= 1, dim >= 1")
+    t = t1 - 1
+    _expect_dim("obs_dim", od, obs_dim)
+    actions = _array(p, "actions", FLOAT32, 3)
+    _expect_shape("actions", actions.shape[:2], (t, b))
+    _expect_dim("act_dim", actions.shape[2], act_dim)
+    for name, dtypes in (
+        ("logp", FLOAT32),
+        ("rewards", FLOAT32),
+        ("terminated", BOOL),
+        ("truncated", BOOL),
+    ):
+        _expect_shape(name, _array(p, name, dtypes, 2).shape, (t, b))
+    k = int(np.count_nonzero(p["truncated"]))
+    _expect_shape("terminal_obs", _array(p, "terminal_obs", FLOAT32, 2).shape, (k, od))
+    if "motion_ids" in p:
+        _expect_shape("motion_ids", _array(p, "motion_ids", INTS, 2).shape, (t, b))
+
+
+def check_episode(p: Mapping[str, Any]) -> None:
+    """Check an episode summary payload."""
+    _str(p, "actor_id")
+    _str(p, "motion")
+    _int(p, "length")
+    _int(p, "policy_version")
+    _float(p, "return")
+    _scale(p, "mass_scale")
+    _bool(p, "terminated")
+
+
+def check_weights(p: Mapping[str, Any]) -> None:
+    """Check a weights payload (the blob itself is opaque here)."""
+    _int(p, "version")
+    _bytes(p, "blob")
+    _float(p, "published_at")
+
+
+def check_curriculum(p: Mapping[str, Any]) -> None:
+    """Check a curriculum update payload."""
+    _int(p, "version")
+    _int(p, "stage")
+    _scale(p, "mass_scale")
+    if p.get("max_episode_steps") is not None:
+        _int(p, "max_episode_steps", lo=1)
+
+
+def check_metrics(p: Mapping[str, Any]) -> None:
+    """Check a metrics payload."""
+    _float(p, "generated_at")
+    _json_dict(p, "body")
+
+
+CHECKS: Mapping[str, Callable[..., None]] = {
+    "run_config": check_run_config,
+    "traj_chunk": check_traj_chunk,
+    "episode": check_episode,
+    "weights": check_weights,
+    "curriculum": check_curriculum,
+    "metrics": check_metrics,
+}
+DIMS: Mapping[str, frozenset[str]] = {
+    kind: frozenset({"obs_dim", "act_dim"}) if kind in ("run_config", "traj_chunk") else frozenset()
+    for kind in KINDS
+}
+
+
+# --- arrays -------------------------------------------------------------------------------------
+
+
+def _pack_array(a: np.ndarray) -> dict[str, Any]:
+    name = a.dtype.name
+    if name not in DTYPES:
+        raise WireError("dtype", f"dtype {name} cannot travel")
+    a = np.ascontiguousarray(a, dtype=DTYPES[name])
+    return {"dtype": name, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def _unpack_array(name: str, v: Any) -> np.ndarray:
+    if not isinstance(v, dict) or set(v) != {"dtype", "shape", "data"}:
+        raise WireError("field", f"{name!r} is not an array map")
+    dtype = DTYPES.get(v["dtype"]) if isinstance(v["dtype"], str) else None
+    if dtype is None:
+        raise WireError("dtype", f"{name!r} has unknown dtype {v['dtype']!r}")
+    shape = v["shape"]
+    valid = isinstance(shape, list) and len(shape) <= MAX_NDIM
+    if not valid or not all(
+        isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+    ):
+        raise WireError("shape", f"{name!r} has an invalid shape")
+    data = v["data"]
+    if not isinstance(data, bytes) or len(data) != math.prod(shape) * dtype.itemsize:
+        raise WireError("shape", f"{name!r} data does not match shape {shape} of {v['dtype']}")
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
+# --- encode / decode / validate -----------------------------------------------------------------
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, (bytearray, memoryview)):
+        return bytes(v)
+    return v
+
+
+def encode(kind: str, payload: Mapping[str, Any]) -> bytes:
+    """Check payload against kind's schema and pack it; raise WireError on a bad payload."""
+    if kind not in KINDS:
+        raise WireError("kind", f"unknown kind {kind!r}")
+    body = {k: _plain(v) for k, v in payload.items()}
+    CHECKS[kind](body)
+    body = {k: _pack_array(v) if isinstance(v, np.ndarray) else v for k, v in body.items()}
+    data = msgpack.packb({"schema": SCHEMA, "kind": kind, "payload": body}, use_bin_type=True)
+    if len(data) > MAX_BYTES[kind]:
+        raise WireError("too_large", f"{kind} of {len(data)} bytes > {MAX_BYTES[kind]}")
+    return data
+
+
+def _unpack(data: Any, limit: int) -> dict[str, Any]:
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError("decode", f"payload is {type(data).__name__}, not bytes")
+    if len(data) > limit:
+        raise WireError("too_large", f"{len(data)} bytes > {limit}")
+    try:
+        obj = msgpack.unpackb(data, raw=False)
+    except Exception as err:  # msgpack raises several unrelated types on garbage
+        raise WireError("decode", f"not msgpack ({type(err).__name__})") from None
+    if not isinstance(obj, dict):
+        raise WireError("decode", "not a msgpack map")
+    return obj
+
+
+def _open_envelope(obj: Mapping[str, Any], kind: str | None) -> tuple[str, dict[str, Any]]:
+    if obj.get("schema") != SCHEMA or isinstance(obj.get("schema"), bool):
+        raise WireError("schema", f"schema {obj.get('schema')!r}, expected {SCHEMA}")
+    got = obj.get("kind")
+    if got not in KINDS or (kind is not None and got != kind):
+        raise WireError("kind", f"kind {got!r}, expected {kind or 'a known kind'}")
+    payload = obj.get("payload")
+    if not isinstance(payload, dict):
+        raise WireError("field", "payload is not a map")
+    return got, payload
+
+
+def _check_context(
+    kind: str, p: Mapping[str, Any], min_version: int | None, actors: Container[str] | None
+) -> None:
+    if min_version is not None and p[VERSION_FIELD[kind]] < min_version:
+        raise WireError("stale", f"{VERSION_FIELD[kind]}={p[VERSION_FIELD[kind]]} < {min_version}")
+    if actors is not None and p["actor_id"] not in actors:
+        raise WireError("unknown_actor", f"actor {p['actor_id']!r} is not known")
+
+
+def _check_call(
+    kind: str, min_version: int | None, actors: Container[str] | None, dims: Mapping[str, Any]
+) -> None:
+    if kind not in KINDS:
+        raise ValueError(f"unknown kind {kind!r}")
+    if not set(dims) <= DIMS[kind]:
+        raise ValueError(f"{kind} takes dims {sorted(DIMS[kind])}, got {sorted(dims)}")
+    if min_version is not None and kind not in VERSION_FIELD:
+        raise ValueError(f"{kind} has no version to compare with min_version")
+    if actors is not None and kind not in ACTOR_KINDS:
+        raise ValueError(f"{kind} has no actor_id to check")
+
+
+def decode(
+    data: bytes,
+    kind: str | None = None,
+    *,
+    min_version: int | None = None,
+    actors: Container[str] | None = None,
+    max_bytes: int | None = None,
+    **dims: int,
+) -> Message:
+    """Unpack and check a message (expected kind, receiver dims); raise WireError if it is bad."""
+    if kind is not None:
+        _check_call(kind, min_version, actors, dims)
+    limit = max_bytes or (MAX_BYTES[kind] if kind else max(MAX_BYTES.values()))
+    got, payload = _open_envelope(_unpack(data, limit), kind)
+    for name in ARRAY_FIELDS.get(got, ()):
+        if name in payload:
+            payload[name] = _unpack_array(name, payload[name])
+    CHECKS[got](payload, **dims)
+    _check_context(got, payload, min_version, actors)
+    return Message(got, payload)
+
+
+def reject(kind: str, cause: str, detail: str) -> None:
+    """Count a rejected message of the expected kind and log it once per cause per minute."""
+    MESSAGES_REJECTED.labels(kind=kind, cause=cause).inc()
+    _rate_log.warning((kind, cause), "rejected %s message (%s): %s", kind, cause, detail)
+
+
+def validate(
+    kind: str,
+    data: bytes,
+    *,
+    min_version: int | None = None,
+    actors: Container[str] | None = None,
+    max_bytes: int | None = None,
+    **dims: int,
+) -> Message | None:
+    """Return the decoded message if it is a valid `kind`, else count the rejection and return None.
+
+    dims: obs_dim, act_dim (run_config, traj_chunk). min_version rejects older versions as
+    "stale"; actors rejects actor ids not in it as "unknown_actor". Bad data never raises; a
+    wrong call (unknown kind or dim) raises ValueError.
+    """
+    _check_call(kind, min_version, actors, dims)
+    try:
+        return decode(
+            data, kind, min_version=min_version, actors=actors, max_bytes=max_bytes, **dims
+        )
+    except WireError as err:
+        reject(kind, err.cause, err.detail)
+    except Exception as err:  # a check tripped on data it did not foresee: still bad data
+        reject(kind, "decode", f"{type(err).__name__}: {err}")
+    return None

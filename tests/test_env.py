@@ -1,0 +1,197 @@
+"""Environment contract tests (dm_control style) and the paper's episode mechanics."""
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import shared.env  # noqa: F401  (registers BobMimic-v0)
+from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
+from shared.env.observation import STATE_DIM
+from shared.env.vec_env import BobVecEnv
+from shared.motion import quat
+
+DEFAULT_MOTIONS = ("walk", "run", "jump")
+
+
+def reference_actions(env: BobVecEnv) -> np.ndarray:
+    """Return the normalised actions whose PD targets are the reference's joint angles."""
+    ref_qpos = env.reference_state()[0][:, 7:][:, env.table.driven]
+    return 2 * (ref_qpos - env._lower) / (env._upper - env._lower) - 1
+
+
+@pytest.mark.parametrize("motion", DEFAULT_MOTIONS)
+def test_observations_match_the_declared_space(motion):
+    env = gym.make("BobMimic-v0", motion=motion)
+    obs, _ = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    assert env.action_space.shape == (26,)
+    for _ in range(20):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs) and np.isfinite(reward)
+        if terminated or truncated:
+            env.reset()
+
+
+def test_same_seed_same_trajectory():
+    def rollout(seed):
+        env = BobVecEnv(EnvConfig(), 4, seed=seed)
+        rng = np.random.default_rng(0)
+        observations = [env.reset()]
+        for _ in range(30):
+            observations.append(env.step(rng.uniform(-1, 1, (4, 26)))[0])
+        return np.stack(observations)
+
+    assert np.array_equal(rollout(7), rollout(7))
+    assert not np.array_equal(rollout(7), rollout(8))
+
+
+def test_initial_states_differ_between_resets():
+    env = BobVecEnv(EnvConfig(), 1, seed=0)
+    starts = {round(float(env.reset()[0, 101]), 6) for _ in range(10)}  # the phase's cosine
+    assert len(starts) == 10
+
+
+def test_reset_places_bob_on_the_reference():
+    env = BobVecEnv(EnvConfig(), 3, seed=1)
+    env.reset()
+    ref_qpos, ref_qvel, ref_body = env.reference_state()
+    for i, data in enumerate(env.datas):
+        assert np.allclose(data.qpos, ref_qpos[i])
+        assert np.allclose(data.qvel, ref_qvel[i])
+        # Body positions are interpolated between table rows: FK of the lerped pose is close.
+        assert np.abs(data.xpos[1:] - ref_body[i]).max() < 1e-3
+
+
+def test_rewards_are_one_on_the_reference():
+    env = BobVecEnv(EnvConfig(), 2, seed=0)
+    env.reset()
+    qpos, qvel, xpos = env._gather()
+    terms, errors = env._rewards(qpos, qvel, xpos, *env.reference_state())
+    for name, value in terms.items():
+        assert np.allclose(value, 1.0, atol=1e-6), name
+    assert np.all(errors["body_error_m"] < 1e-3)
+
+
+def test_phase_advances_and_loops():
+    env = BobVecEnv(EnvConfig(), 1, seed=0)
+    env.reset()
+    duration = env.references[0].duration
+    env.state.start_time[:] = duration - 2.5 * env.config.control_dt
+    before = env.phase()[0]
+    env.state.steps[:] = 3
+    after = env.phase()[0]
+    assert before > 0.9 and after < 0.1  # wrapped past 1 and kept the fraction
+
+
+def test_non_loop_clip_ends_at_phase_one():
+    config = EnvConfig(motions=("punch",))
+    env = BobVecEnv(config, 1, seed=0)
+    env.reset()
+    assert env.phase()[0] <= 0.5  # none clips start in [0, 0.5]
+    env.state.start_time[:] = env.references[0].duration - 0.5 * config.control_dt
+    ref_qpos, ref_qvel, _ = env.reference_state()
+    env.datas[0].qpos[:], env.datas[0].qvel[:] = ref_qpos[0], ref_qvel[0]
+    _, _, terminated, _, info = env.step(reference_actions(env))
+    assert terminated[0] and not info["fell"][0]
+
+
+def test_fall_terminates():
+    config = EnvConfig(termination=TerminationConfig(max_body_error_m=10.0, max_tilt_rad=3.2))
+    env = BobVecEnv(config, 1, seed=0)
+    env.reset()
+    env.datas[0].qpos[2] = 0.25  # drop the pelvis to the floor: low and in contact
+    env.datas[0].qvel[:] = 0
+    _, _, terminated, _, info = env.step(np.zeros((1, 26)))
+    assert terminated[0] and info["fell"][0]
+    assert "final_obs" in info and info["episode_length"][0] == 1
+
+
+def test_time_limit_truncates():
+    config = EnvConfig(termination=TerminationConfig(episode_seconds=0.05, max_body_error_m=5.0))
+    env = BobVecEnv(config, 2, seed=0)
+    env.reset()
+    truncated = np.zeros(2, dtype=bool)
+    for _ in range(3):
+        _, _, terminated, truncated, _ = env.step(reference_actions(env))
+    assert truncated.all() and not terminated.any()
+
+
+def test_commands_turn_the_initial_heading_and_speed():
+    config = EnvConfig(commands=CommandConfig(enabled=True))
+    env = BobVecEnv(config, 8, seed=2)
+    obs = env.reset()
+    assert obs.shape[1] == STATE_DIM + 2 + 3
+    yaw = quat.yaw(np.stack([d.qpos[3:7] for d in env.datas]))
+    plain_yaw = quat.yaw(env.references[0].at(env.state.start_time)[0][:, 3:7])
+    # The reference walk heads along +x; the command turns Bob by the commanded heading.
+    turned = np.angle(np.exp(1j * (yaw - plain_yaw - env.state.heading)))
+    assert np.abs(turned).max() < 1e-6
+    velocity = np.stack([d.qvel[:2] for d in env.datas])
+    heading_of_velocity = np.arctan2(velocity[:, 1], velocity[:, 0])
+    assert np.abs(np.angle(np.exp(1j * (heading_of_velocity - env.state.heading)))).max() < 0.5
+    _, _, _, _, info = env.step(reference_actions(env))
+    assert "reward_goal" in info and "reward_com" not in info
+
+
+def test_skill_selector_one_hot_matches_the_motion():
+    config = EnvConfig(motions=DEFAULT_MOTIONS)
+    env = BobVecEnv(config, 12, seed=0)
+    obs = env.reset()
+    one_hot = obs[:, -3:]
+    assert np.array_equal(one_hot.argmax(axis=1), env.state.motion)
+    assert np.allclose(one_hot.sum(axis=1), 1.0)
+    assert len(set(env.state.motion.tolist())) > 1
+
+
+def test_mass_scale_round_trip_changes_the_simulation_at_once():
+    env = gym.make("BobMimic-v0", motion="walk").unwrapped
+    env.reset(seed=0)
+    masses = env._vec.model.body_mass.copy()
+    env.set_mass_scale(0.01)
+    assert env.mass_scale == 0.01
+    assert np.allclose(env._vec.model.body_mass, 0.01 * masses)
+    _, _, _, _, info = env.step(np.zeros(26))
+    assert info["mass_scale"] == 0.01
+    env.set_mass_scale(1.0)
+    assert np.array_equal(env._vec.model.body_mass, masses)
+
+
+def test_holding_the_reference_beats_doing_nothing():
+    """The reward tells good from bad: reference PD targets earn more than a limp Bob."""
+
+    def mean_reward(policy):
+        env = BobVecEnv(EnvConfig(), 8, seed=5)
+        env.reset()
+        total = 0.0
+        for _ in range(20):
+            total += env.step(policy(env))[1].mean()
+        return total / 20
+
+    assert mean_reward(reference_actions) > mean_reward(lambda e: np.zeros((8, 26))) + 0.1
+
+
+def test_pushes_and_noise_are_off_by_default_and_work_when_on():
+    config = EnvConfig()
+    assert config.perturbations.push_force == 0 and config.perturbations.observation_noise == 0
+    noisy = dataclasses.replace(
+        config,
+        perturbations=dataclasses.replace(
+            config.perturbations,
+            push_force=200.0,
+            push_interval_seconds=0.01,
+            observation_noise=0.1,
+        ),
+    )
+    env = BobVecEnv(noisy, 2, seed=0)
+    env.reset()
+    env.step(np.zeros((2, 26)))
+    assert np.abs(env.datas[0].xfrc_applied[1, :2]).sum() > 0
+
+
+def test_config_round_trips_through_a_dict():
+    config = EnvConfig(motions=("walk", "run"), commands=CommandConfig(enabled=True))
+    assert EnvConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(TypeError):
+        EnvConfig.from_dict({**config.to_dict(), "bogus": 1})
