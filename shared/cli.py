@@ -79,6 +79,41 @@ def cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    """Run a Zenoh router (the eclipse-zenoh wheel itself) until interrupted."""
+    import signal
+    import threading
+    from pathlib import Path
+
+    from shared.wire.bus import start_router
+
+    extra = json.loads(Path(args.config).read_text()) if args.config else None
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with start_router(args.listen, extra=extra) as router:
+        print(f"bobmimic router listening on {', '.join(router.endpoints)}", flush=True)
+        stop.wait()
+    return 0
+
+
+def cmd_curriculum(args: argparse.Namespace) -> int:
+    """Run the curriculum service."""
+    from services.curriculum.service import main
+
+    return main(args)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Run the benchmarks and print their figures (ratios measured in this run)."""
+    from shared.bench.run import run_benchmarks
+
+    results = run_benchmarks(args.parts or None, quick=args.quick)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
@@ -111,12 +146,53 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument("--out", default=None, help="output file (default: the committed model)")
     _assets_flag(model)
     model.set_defaults(handler=cmd_model)
+
+    router = sub.add_parser("router", help="run a Zenoh router (for compose and multi-machine)")
+    router.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447)",
+    )
+    router.add_argument(
+        "--config",
+        metavar="FILE.json",
+        help="extra Zenoh config as a JSON map of path -> value (auth, ACL)",
+    )
+    router.set_defaults(handler=cmd_router)
+
+    from services.curriculum.service import add_arguments as curriculum_arguments
+
+    curriculum = sub.add_parser(
+        "curriculum",
+        help="run the mass-curriculum service",
+        description="Track episode lengths and announce mass-scale stages (paper 3.6).",
+    )
+    curriculum_arguments(curriculum)
+    curriculum.set_defaults(handler=cmd_curriculum)
+
+    bench = sub.add_parser(
+        "bench",
+        help="measure speed as ratios to raw physics",
+        description="Benchmarks of DESIGN section 7, measured in one run on this machine.",
+    )
+    bench.add_argument(
+        "parts",
+        nargs="*",
+        metavar="PART",
+        help="parts to run: physics env learner actor system (default: all)",
+    )
+    bench.add_argument("--quick", action="store_true", help="shorter timings, for smoke tests")
+    bench.add_argument("--json", action="store_true", help="print one JSON document")
+    bench.set_defaults(handler=cmd_bench)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the `bobmimic` command line."""
     args = build_parser().parse_args(argv)
+    if args.command == "router" and not args.listen:
+        args.listen = ["tcp/0.0.0.0:7447"]
     if getattr(args, "out", "") is None and args.command == "model":
         from shared.robot.mjcf import MODEL_PATH
 

@@ -1,6 +1,6 @@
 """Atomic learner checkpoints in safetensors + JSON, with fallback past corrupt ones.
 
-A checkpoint of policy version V is two files in one directory:
+A checkpoint of policy version V is two files in one directory (V zero-padded to 12 digits):
 
 - ckpt-<V>.safetensors: model state (prefix "model.") and the optimiser's per-parameter tensors
   ("optimizer.<param index>.<name>", e.g. Adam's exp_avg, exp_avg_sq, step);
@@ -157,9 +157,8 @@ def _check_doc(doc: Any, model: ActorCritic, blob: bytes) -> None:
         raise CheckpointError(f"not a {FORMAT} JSON document")
     if doc.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"format_version {doc.get('format_version')!r} unsupported")
-    if len(blob) != doc.get("tensors_size") or hashlib.sha256(blob).hexdigest() != doc.get(
-        "tensors_sha256"
-    ):
+    found = (len(blob), hashlib.sha256(blob).hexdigest())
+    if found != (doc.get("tensors_size"), doc.get("tensors_sha256")):
         raise CheckpointError("safetensors file: size or SHA-256 differs from the JSON")
     if doc.get("model") != model_metadata(model):
         raise CheckpointError(f"model {doc.get('model')} differs from {model_metadata(model)}")

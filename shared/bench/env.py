@@ -1,0 +1,65 @@
+"""Physics and environment rates: raw ``mj_step`` against the batched environment's step."""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+
+from shared.env.config import EnvConfig
+from shared.env.vec_env import BobVecEnv
+
+
+def tracking_actions(env: BobVecEnv, rng: np.random.Generator, noise: float) -> np.ndarray:
+    """Return actions aiming at the reference pose plus noise: a mid-training policy's load."""
+    ref = env.reference_state()[0][:, 7:][:, env.table.driven]
+    base = 2 * (ref - env._lower) / (env._upper - env._lower) - 1
+    return base + rng.normal(0.0, noise, base.shape)
+
+
+def _time_env(env: BobVecEnv, steps: int, rng: np.random.Generator) -> float:
+    """Return seconds for ``steps`` batched control steps (actions drawn outside the timer)."""
+    actions = [tracking_actions(env, rng, 0.2) for _ in range(steps)]
+    start = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    return time.perf_counter() - start
+
+
+def _time_physics(env: BobVecEnv, steps: int) -> float:
+    """Return seconds for the same number of raw ``mj_step`` calls on the same states."""
+    model, substeps = env.model, env.substeps
+    start = time.perf_counter()
+    for _ in range(steps):
+        for data in env.datas:
+            for _ in range(substeps):
+                mujoco.mj_step(model, data)
+    return time.perf_counter() - start
+
+
+def bench_env(batch_sizes=(1, 8, 32), seconds: float = 3.0, rounds: int = 3) -> dict:
+    """Measure control steps/s of the environment at each batch size and of raw physics.
+
+    Physics and environment are timed in alternating rounds on the same MjData states, so that
+    the ratio is measured under the same machine load; the median round is reported.
+    """
+    rng = np.random.default_rng(0)
+    results = {}
+    for n in batch_sizes:
+        env = BobVecEnv(EnvConfig(), n, seed=0)
+        env.reset()
+        steps = max(10, int(seconds * 3000 / n / rounds))
+        env_rates, physics_rates = [], []
+        for _ in range(rounds):
+            env_rates.append(n * steps / _time_env(env, steps, rng))
+            physics_rates.append(n * steps / _time_physics(env, steps))
+            env.reset()
+        env_rate, physics_rate = float(np.median(env_rates)), float(np.median(physics_rates))
+        results[f"env_steps_per_s_n{n}"] = env_rate
+        results[f"physics_control_steps_per_s_n{n}"] = physics_rate
+        results[f"env_to_physics_ratio_n{n}"] = env_rate / physics_rate
+    first = results[f"physics_control_steps_per_s_n{batch_sizes[0]}"]
+    results["mj_step_per_s"] = first * env.substeps
+    results["substeps"] = env.substeps
+    return results
