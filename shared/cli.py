@@ -104,6 +104,46 @@ def cmd_curriculum(args: argparse.Namespace) -> int:
     return main(args)
 
 
+def _service(module: str) -> Handler:
+    """Return a handler that runs ``services.<module>``'s main with the parsed arguments."""
+
+    def handler(args: argparse.Namespace) -> int:
+        import importlib
+
+        return importlib.import_module(f"services.{module}").main(args)
+
+    return handler
+
+
+SERVICES = {
+    "up": (
+        "up",
+        "run everything locally: router, learner, curriculum, evaluator, actors",
+        "Start the whole system on this machine (DESIGN section 2) and show a live status.",
+    ),
+    "learner": (
+        "learner.service",
+        "run the PPO learner service",
+        "Consume trajectory chunks, train PPO, broadcast weights, checkpoint.",
+    ),
+    "actor": (
+        "actor.service",
+        "run one stateless actor process",
+        "Run Bob rollouts with the latest weights and publish trajectory chunks.",
+    ),
+    "evaluator": (
+        "evaluator.service",
+        "run the evaluator service",
+        "Evaluate each new policy and answer metric queries (Zenoh and Prometheus).",
+    ),
+    "metrics": (
+        "evaluator.client",
+        "ask the evaluator for the latest metrics",
+        "Print the evaluator's latest figures, as a table or JSON, or plot the history.",
+    ),
+}
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run the benchmarks and print their figures (ratios measured in this run)."""
     from shared.bench.run import run_benchmarks
@@ -170,6 +210,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     curriculum_arguments(curriculum)
     curriculum.set_defaults(handler=cmd_curriculum)
+
+    import importlib
+
+    for command, (module, summary, description) in SERVICES.items():
+        service = sub.add_parser(command, help=summary, description=description)
+        try:
+            importlib.import_module(f"services.{module}").add_arguments(service)
+        except ModuleNotFoundError as error:  # a service still being built: say so, plainly
+            service.set_defaults(handler=lambda _a, e=error: print(f"not available: {e}") or 1)
+            continue
+        service.set_defaults(handler=_service(module))
 
     bench = sub.add_parser(
         "bench",

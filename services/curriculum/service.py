@@ -14,18 +14,15 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import queue
 import signal
-import socket
-import tempfile
 import threading
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
 
 from prometheus_client import Counter, Gauge
 
+from services.common import default_instance_id, write_json_atomic
 from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery, ZenohBus, default_endpoint
@@ -48,25 +45,6 @@ EPISODES = Counter(
 _log = logging.getLogger(__name__)
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write obj as JSON to path through a temporary file and a rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)  # make the rename itself durable
-        finally:
-            os.close(dir_fd)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def load_state(path: Path) -> CurriculumState | None:
     """Return the persisted state, None if there is none; raise ValueError if it is corrupt."""
     if not path.exists():
@@ -75,11 +53,6 @@ def load_state(path: Path) -> CurriculumState | None:
         return CurriculumState.from_dict(json.loads(path.read_text()))
     except json.JSONDecodeError as err:
         raise ValueError(f"{path} is not valid JSON; refusing to restart the curriculum") from err
-
-
-def default_instance_id() -> str:
-    """Return an id for this process: host name and pid."""
-    return f"{socket.gethostname()}-{os.getpid()}"
 
 
 class CurriculumService:

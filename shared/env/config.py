@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass, field
 
@@ -118,7 +119,7 @@ class EnvConfig:
 
     def to_dict(self) -> dict:
         """Return the config as JSON-able nested dicts (tuples become lists)."""
-        return asdict(self)
+        return json.loads(json.dumps(asdict(self)))
 
     @classmethod
     def from_dict(cls, data: dict) -> EnvConfig:

@@ -81,3 +81,13 @@ def alive_all(run: str, service: str | None = None) -> str:
 def last_chunk(key: str) -> str:
     """Return the last chunk of a key: the actor or instance id of traj, episodes, alive keys."""
     return key.rsplit("/", 1)[-1]
+
+
+def status(run: str, service: str, instance: str) -> str:
+    """Return the key of one service instance's status (publications and queryable)."""
+    return f"{root(run)}/status/{chunk(service)}/{chunk(instance)}"
+
+
+def status_all(run: str, service: str) -> str:
+    """Return the expression matching the status of every instance of a service."""
+    return f"{root(run)}/status/{chunk(service)}/*"

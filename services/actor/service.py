@@ -1,0 +1,294 @@
+"""The actor: a stateless process that runs Bob rollouts and publishes trajectory chunks.
+
+On start it fetches the run config, the latest weights and the curriculum state from the bus
+(queryables), then loops: act on a batch of environments for ``chunk`` steps with the CPU policy
+(one torch thread), publish the chunk with its behaviour policy version and log-probabilities,
+publish a summary per finished episode, and between chunks apply the newest weights and
+curriculum update. It keeps nothing on disk: kill it and start another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from prometheus_client import Counter, Gauge
+
+from services.common import (
+    add_bus_arguments,
+    connect,
+    default_instance_id,
+    setup_logging,
+    stop_on_signals,
+)
+from shared.env.config import EnvConfig
+from shared.env.vec_env import BobVecEnv
+from shared.rl.chunk import ChunkBuilder, TrajectoryChunk
+from shared.rl.model import ActorCritic
+from shared.rl.serialize import WeightsError, load_weights, model_from_bytes
+from shared.wire import keys
+from shared.wire.bus import Bus
+from shared.wire.messages import Message, encode, validate
+from shared.wire.metrics import REGISTRY, serve
+
+SERVICE = "actor"
+_log = logging.getLogger(__name__)
+
+ENV_STEPS = Counter("bobmimic_actor_env_steps", "Environment steps simulated.", registry=REGISTRY)
+EPISODES = Counter("bobmimic_actor_episodes", "Episodes finished.", registry=REGISTRY)
+TRAJ_BYTES = Counter("bobmimic_traj_bytes", "Trajectory bytes published.", registry=REGISTRY)
+STEPS_PER_S = Gauge(
+    "bobmimic_actor_steps_per_second", "Env steps/s, last chunk.", registry=REGISTRY
+)
+POLICY_VERSION = Gauge(
+    "bobmimic_actor_policy_version", "Weights version in use.", registry=REGISTRY
+)
+CURRICULUM_VERSION = Gauge(
+    "bobmimic_actor_curriculum_version", "Curriculum version applied.", registry=REGISTRY
+)
+MASS_SCALE = Gauge("bobmimic_actor_mass_scale", "Mass scale simulated.", registry=REGISTRY)
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    """What one actor process runs."""
+
+    run: str = "default"
+    """Run name (key prefix)."""
+    envs: int = 16
+    """Environments per process (one core's worth at the default chunk)."""
+    chunk: int = 64
+    """Steps per trajectory chunk."""
+    seed: int | None = None
+    """Environment seed (None: drawn from the OS)."""
+    instance: str = ""
+    """Instance id (liveliness, status, keys)."""
+    startup_timeout_s: float = 120.0
+    """How long to wait for the learner's config and weights before giving up."""
+    curriculum_wait_s: float = 5.0
+    """How long to wait for a curriculum answer before using the config's mass scale."""
+
+
+class ActorService:
+    """Run one actor on a bus until stopped."""
+
+    def __init__(self, bus: Bus, config: ActorConfig):
+        self.bus, self.config = bus, config
+        self.instance = config.instance or default_instance_id()
+        self.policy_version = -1
+        self.curriculum_version = -1
+        self.env_steps = 0
+        self.episodes = 0
+        self.chunks = 0
+        self.steps_per_s = 0.0
+        self.env: BobVecEnv | None = None
+        self.model: ActorCritic | None = None
+        self._weights = bus.subscribe(keys.weights(config.run), maxsize=4)
+        self._curriculum = bus.subscribe(keys.curriculum(config.run), maxsize=64)
+
+    # ---- start-up: everything an actor needs comes from the bus ---------------------------
+
+    def start(self, stop: threading.Event | None = None) -> None:
+        """Fetch config, weights and curriculum; build the environments; announce liveliness."""
+        run, timeout = self.config.run, self.config.startup_timeout_s
+        config_msg = self._fetch("run_config", keys.config(run), timeout, stop)
+        weights_msg = self._fetch("weights", keys.weights(run), timeout, stop)
+        env_config = EnvConfig.from_dict(config_msg.payload["env"])
+        seed = (
+            self.config.seed
+            if self.config.seed is not None
+            else int.from_bytes(np.random.bytes(4), "little")
+        )
+        self.env = BobVecEnv(env_config, self.config.envs, seed=seed)
+        self.model, self.policy_version = model_from_bytes(weights_msg.payload["blob"])
+        self.model.eval()
+        curriculum = self._fetch(
+            "curriculum", keys.curriculum(run), self.config.curriculum_wait_s, stop, required=False
+        )
+        if curriculum is not None:
+            self._apply_curriculum(curriculum)
+        self.bus.declare_queryable(keys.status(run, SERVICE, self.instance))
+        self.bus.declare_token(keys.alive(run, SERVICE, self.instance))
+        self._publish_status()
+        _log.info(
+            "actor %s ready: %d envs, weights v%d, mass scale %.2f",
+            self.instance,
+            self.config.envs,
+            self.policy_version,
+            self.env.mass_scale,
+        )
+
+    def _fetch(self, kind: str, key: str, timeout: float, stop, required: bool = True):
+        """Query ``key`` until a valid ``kind`` message answers (or time runs out)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not (stop and stop.is_set()):
+            answers = [validate(kind, data) for data in self.bus.get(key, timeout=1.0)]
+            valid = [m for m in answers if m is not None]
+            if valid:
+                return max(valid, key=lambda m: m.payload.get("version", 0))
+            time.sleep(0.2)
+        if required:
+            raise TimeoutError(
+                f"no valid {kind} answered on {key} within {timeout:.0f} s: "
+                "is the learner running and reachable?"
+            )
+        return None
+
+    # ---- the loop ---------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Collect and publish chunks until ``stop`` is set."""
+        torch.set_num_threads(1)
+        env, cfg = self.env, self.config
+        builder = ChunkBuilder(cfg.chunk, cfg.envs, env.obs_dim, env.act_dim)
+        obs = env.reset()
+        while not stop.is_set():
+            started = time.perf_counter()
+            motions = np.empty((cfg.chunk, cfg.envs), dtype=np.int32)
+            for t in range(cfg.chunk):
+                motions[t] = env.state.motion
+                obs = self._step(builder, obs)
+            chunk = builder.build(obs)
+            self.steps_per_s = cfg.chunk * cfg.envs / (time.perf_counter() - started)
+            self._publish_chunk(chunk, motions)
+            self._apply_updates()
+            self._publish_status()
+
+    def _step(self, builder: ChunkBuilder, obs: np.ndarray) -> np.ndarray:
+        """Act once on every environment and record the transition."""
+        with torch.no_grad():
+            action, logp, _ = self.model.act(torch.from_numpy(obs))
+        action = action.numpy()
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        builder.add(obs, action, logp.numpy(), reward, terminated, truncated, info.get("final_obs"))
+        done = terminated | truncated
+        for i in np.flatnonzero(done):
+            self._publish_episode(info, i, bool(terminated[i]))
+        return next_obs
+
+    def _publish_chunk(self, chunk: TrajectoryChunk, motions: np.ndarray) -> None:
+        """Send a chunk with its behaviour version (BLOCK: trajectories are never dropped)."""
+        self.chunks += 1
+        self.env_steps += chunk.num_transitions
+        payload = {
+            **chunk.as_dict(),
+            "actor_id": self.instance,
+            "chunk_id": self.chunks,
+            "policy_version": self.policy_version,
+            "env_steps": self.env_steps,
+            "mass_scale": self.env.mass_scale,
+            "curriculum_version": max(self.curriculum_version, 0),
+            "motion_ids": motions,
+        }
+        data = encode("traj_chunk", payload)
+        self.bus.publish(keys.traj(self.config.run, self.instance), data, block=True)
+        ENV_STEPS.inc(chunk.num_transitions)
+        TRAJ_BYTES.inc(len(data))
+        STEPS_PER_S.set(self.steps_per_s)
+
+    def _publish_episode(self, info: dict, i: int, terminated: bool) -> None:
+        """Send one finished episode's summary (to the curriculum service and the evaluator)."""
+        self.episodes += 1
+        EPISODES.inc()
+        payload = {
+            "actor_id": self.instance,
+            "length": int(info["episode_length"][i]),
+            "return": float(info["episode_return"][i]),
+            "motion": self.env.config.motions[int(info["motion"][i])],
+            "mass_scale": self.env.mass_scale,
+            "terminated": terminated,
+            "policy_version": self.policy_version,
+        }
+        self.bus.publish(
+            keys.episodes(self.config.run, self.instance), encode("episode", payload), block=True
+        )
+
+    # ---- updates between chunks -------------------------------------------------------------
+
+    def _apply_updates(self) -> None:
+        """Apply the newest valid weights and every newer curriculum update received."""
+        newest = _drain(self._weights, "weights", self.policy_version)
+        if newest is not None:
+            try:
+                self.policy_version = load_weights(self.model, newest.payload["blob"])
+            except WeightsError as error:
+                _log.warning("rejected weights v%s: %s", newest.payload["version"], error)
+        update = _drain(self._curriculum, "curriculum", self.curriculum_version)
+        if update is not None:
+            self._apply_curriculum(update)
+        POLICY_VERSION.set(self.policy_version)
+
+    def _apply_curriculum(self, message: Message) -> None:
+        """Set the mass scale of every environment at once."""
+        self.env.set_mass_scale(float(message.payload["mass_scale"]))
+        self.curriculum_version = int(message.payload["version"])
+        CURRICULUM_VERSION.set(self.curriculum_version)
+        MASS_SCALE.set(self.env.mass_scale)
+
+    def _publish_status(self) -> None:
+        """Keep this actor's status as its queryable's answer (what it runs, how fast)."""
+        body = {
+            "policy_version": self.policy_version,
+            "curriculum_version": self.curriculum_version,
+            "mass_scale": self.env.mass_scale,
+            "env_steps": self.env_steps,
+            "episodes": self.episodes,
+            "steps_per_s": self.steps_per_s,
+            "envs": self.config.envs,
+        }
+        data = encode("metrics", {"generated_at": time.time(), "body": body})
+        self.bus.set_latest(keys.status(self.config.run, SERVICE, self.instance), data)
+
+
+def _drain(sink: queue.Queue, kind: str, current: int) -> Message | None:
+    """Empty a subscription queue; return its newest valid message newer than ``current``."""
+    newest = None
+    while True:
+        try:
+            delivery = sink.get_nowait()
+        except queue.Empty:
+            return newest
+        message = validate(kind, delivery.data, min_version=current + 1)
+        if message is not None and (
+            newest is None or message.payload["version"] > newest.payload["version"]
+        ):
+            newest = message
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the actor's options."""
+    add_bus_arguments(parser)
+    defaults = ActorConfig()
+    parser.add_argument(
+        "--envs",
+        type=int,
+        default=defaults.envs,
+        help="environments in this process (default sized for one core)",
+    )
+    parser.add_argument(
+        "--chunk", type=int, default=defaults.chunk, help="steps per trajectory chunk"
+    )
+    parser.add_argument("--seed", type=int, help="environment seed (default: random)")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run one actor until SIGINT or SIGTERM."""
+    setup_logging()
+    torch.set_num_threads(1)
+    if args.metrics_port:
+        serve(args.metrics_port)
+    stop = stop_on_signals()
+    config = ActorConfig(
+        run=args.run, envs=args.envs, chunk=args.chunk, seed=args.seed, instance=args.id or ""
+    )
+    with connect(args) as bus:
+        actor = ActorService(bus, config)
+        actor.start(stop)
+        actor.run(stop)
+    return 0

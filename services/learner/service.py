@@ -1,0 +1,427 @@
+"""The learner: trajectory chunks in, PPO updates, weights out.
+
+It answers the ``config`` and ``weights`` queryables (actors are stateless and fetch both),
+consumes chunks from a bounded queue, drops those whose behaviour policy lags too far behind
+(counted), trains with ``shared.rl.PPO`` once a batch is full, and broadcasts every new version
+with congestion control BLOCK. It checkpoints every N updates and at shutdown, and resumes from
+the newest valid checkpoint in the run directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from prometheus_client import Counter, Gauge, Histogram
+
+from services.common import (
+    add_bus_arguments,
+    connect,
+    default_instance_id,
+    setup_logging,
+    stop_on_signals,
+    write_json_atomic,
+)
+from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
+from shared.env.observation import observation_dim
+from shared.rl import (
+    PPO,
+    ActorCritic,
+    PPOConfig,
+    RolloutStorage,
+    TrajectoryChunk,
+    UpdateLogger,
+    load_latest,
+    save_checkpoint,
+    weights_to_bytes,
+)
+from shared.robot.constants import NUM_DRIVEN
+from shared.wire import keys
+from shared.wire.bus import Bus
+from shared.wire.messages import encode, reject, validate
+from shared.wire.metrics import REGISTRY, serve, value
+
+SERVICE = "learner"
+CHUNK_FIELDS = tuple(f.name for f in dataclasses.fields(TrajectoryChunk))
+_log = logging.getLogger(__name__)
+
+SAMPLES = Counter("bobmimic_samples_consumed", "Transitions trained on.", registry=REGISTRY)
+DROPPED = Counter(
+    "bobmimic_samples_dropped", "Transitions dropped, by cause.", ["cause"], registry=REGISTRY
+)
+UPDATES = Counter("bobmimic_learner_updates", "PPO updates.", registry=REGISTRY)
+VERSION = Gauge("bobmimic_weights_version", "Newest weights version.", registry=REGISTRY)
+ENV_STEPS = Gauge("bobmimic_env_steps", "Env steps reported by all actors.", registry=REGISTRY)
+LAG = Histogram(
+    "bobmimic_policy_lag",
+    "Versions between a chunk's policy and the learner's.",
+    buckets=(0, 1, 2, 3, 4, 6, 8, 16),
+    registry=REGISTRY,
+)
+EPISODE_LENGTH = Gauge(
+    "bobmimic_train_episode_length", "Mean recent training episode length.", registry=REGISTRY
+)
+EPISODE_RETURN = Gauge(
+    "bobmimic_train_episode_return", "Mean recent training episode return.", registry=REGISTRY
+)
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Everything the learner service runs with; written resolved into the run directory."""
+
+    run: str = "default"
+    """Run name (key prefix)."""
+    run_dir: str = "runs/default"
+    """Checkpoints, TensorBoard events and the resolved config go here."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The environment every actor and the evaluator run (served as the run config)."""
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(surrogate="decoupled"))
+    """PPO settings; the decoupled surrogate copes best with lagging actors."""
+    batch_samples: int = 8192
+    """Transitions per PPO update."""
+    max_policy_lag: int = 4
+    """Chunks whose behaviour policy is more versions behind than this are dropped."""
+    queue_chunks: int = 128
+    """Bound of the incoming chunk queue; overflow is dropped and counted."""
+    checkpoint_every: int = 10
+    """Checkpoint every this many updates (and at shutdown)."""
+    status_every_s: float = 2.0
+    """Publish the learner status this often."""
+    resume: bool = True
+    """Resume from the newest checkpoint in run_dir when there is one."""
+    threads: int = 1
+    """Torch threads for the update."""
+    seed: int = 0
+    """Seed of the initial weights and the minibatch order."""
+
+
+class LearnerService:
+    """The learner's loop around ``shared.rl.PPO``."""
+
+    def __init__(self, bus: Bus, config: LearnerConfig, instance: str | None = None):
+        self.bus, self.config = bus, config
+        self.instance = instance or default_instance_id()
+        self.run_dir = Path(config.run_dir)
+        self.obs_dim = observation_dim(config.env.commands.enabled, len(config.env.motions))
+        self.act_dim = NUM_DRIVEN
+        torch.manual_seed(config.seed)
+        self.model = ActorCritic.from_config(self.obs_dim, self.act_dim, config.ppo)
+        self.ppo = PPO(self.model, config.ppo, seed=config.seed)
+        self.storage = RolloutStorage(4 * config.batch_samples, self.obs_dim, self.act_dim)
+        self.version = 0
+        self.counters = {"samples_consumed": 0.0, "updates": 0.0, "env_steps_base": 0.0}
+        self.actor_steps: dict[str, int] = {}
+        self.dropped_lag = 0
+        self.episodes: deque[tuple[int, float]] = deque(maxlen=200)
+        self.last_stats: dict[str, float] = {}
+        self.tb = UpdateLogger(self.run_dir / "tb")
+        self._traj = bus.subscribe(keys.traj_all(config.run), maxsize=config.queue_chunks)
+        self._episodes = bus.subscribe(keys.episodes_all(config.run), maxsize=4096)
+        self._last_status = 0.0
+
+    # ---- start-up ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Resume if asked, then serve the run config and the current weights."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.run_dir / "learner_config.json", dataclasses.asdict(self.config))
+        if self.config.resume:
+            checkpoint = load_latest(self.run_dir / "checkpoints", self.model, self.ppo.optimizer)
+            if checkpoint is not None:
+                self.version = checkpoint.version
+                self.counters.update(checkpoint.counters)
+                _log.info("resumed from %s: version %d", checkpoint.path.name, self.version)
+        run = self.config.run
+        run_config = {
+            "env": self.config.env.to_dict(),
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "run": run,
+        }
+        self.bus.declare_queryable(keys.config(run))
+        self.bus.set_latest(keys.config(run), encode("run_config", run_config))
+        self.bus.declare_queryable(keys.weights(run))
+        self.bus.declare_queryable(keys.status(run, SERVICE, self.instance))
+        self.bus.declare_token(keys.alive(run, SERVICE, self.instance))
+        self._publish_weights()
+        self._publish_status()
+
+    # ---- the loop ---------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        """Consume chunks and train until ``stop`` is set, then checkpoint."""
+        torch.set_num_threads(self.config.threads)
+        try:
+            while not stop.is_set():
+                self.poll(timeout=0.2)
+        finally:
+            self.checkpoint()
+
+    def poll(self, timeout: float) -> None:
+        """Take what arrived, train when a batch is full, publish status when due."""
+        try:
+            self.consume(self._traj.get(timeout=timeout).data)
+            while True:
+                self.consume(self._traj.get_nowait().data)
+        except queue.Empty:
+            pass
+        self._read_episodes()
+        if len(self.storage) >= self.config.batch_samples:
+            self.update()
+        if time.monotonic() - self._last_status > self.config.status_every_s:
+            self._publish_status()
+
+    def consume(self, data: bytes) -> bool:
+        """Validate one chunk and store it, or drop it (counted); return whether it was kept."""
+        message = validate("traj_chunk", data, obs_dim=self.obs_dim, act_dim=self.act_dim)
+        if message is None:
+            return False
+        p = message.payload
+        self.actor_steps[p["actor_id"]] = max(
+            self.actor_steps.get(p["actor_id"], 0), p["env_steps"]
+        )
+        transitions = int(np.prod(p["rewards"].shape))
+        lag = self.version - p["policy_version"]
+        LAG.observe(max(lag, 0))
+        if lag > self.config.max_policy_lag or lag < 0:
+            reject("traj_chunk", "stale", f"policy lag {lag} beyond {self.config.max_policy_lag}")
+            DROPPED.labels("policy_lag").inc(transitions)
+            self.dropped_lag += transitions
+            return False
+        chunk = TrajectoryChunk(**{name: np.array(p[name]) for name in CHUNK_FIELDS})
+        if transitions > self.storage.free:  # cannot happen below 4 batches; never raise
+            DROPPED.labels("storage_full").inc(transitions)
+            return False
+        self.storage.add_chunk(chunk)
+        return True
+
+    def update(self) -> dict[str, float]:
+        """Run one PPO update on the stored chunks and broadcast the new weights."""
+        started = time.perf_counter()
+        samples = len(self.storage)
+        stats = self.ppo.learn(self.storage)
+        self.version += 1
+        self.counters["samples_consumed"] += samples
+        self.counters["updates"] += 1
+        SAMPLES.inc(samples)
+        UPDATES.inc()
+        stats["update_seconds"] = time.perf_counter() - started
+        stats.update(self._episode_means())
+        self.last_stats = stats
+        self.tb.log(int(self.env_steps()), stats)
+        self._publish_weights()
+        if self.counters["updates"] % self.config.checkpoint_every == 0:
+            self.checkpoint()
+        _log.info(
+            "update v%d: %d samples, kl %.4f, ev %.2f, episode %.0f steps, %.2f s",
+            self.version,
+            samples,
+            stats.get("approx_kl", 0),
+            stats.get("explained_variance", 0),
+            stats.get("train_episode_length", 0),
+            stats["update_seconds"],
+        )
+        return stats
+
+    def checkpoint(self) -> None:
+        """Write a checkpoint of everything needed to resume."""
+        counters = {**self.counters, "env_steps_base": self.env_steps()}
+        save_checkpoint(
+            self.run_dir / "checkpoints", self.model, self.ppo.optimizer, self.version, counters
+        )
+
+    # ---- figures ----------------------------------------------------------------------------
+
+    def env_steps(self) -> float:
+        """Return env steps of all actors: before the last resume plus since."""
+        return self.counters["env_steps_base"] + sum(self.actor_steps.values())
+
+    def _read_episodes(self) -> None:
+        """Collect training episode summaries for the learning curves."""
+        while True:
+            try:
+                message = validate("episode", self._episodes.get_nowait().data)
+            except queue.Empty:
+                return
+            if message is not None:
+                self.episodes.append((message.payload["length"], message.payload["return"]))
+
+    def _episode_means(self) -> dict[str, float]:
+        """Return mean length and return of the recent training episodes."""
+        if not self.episodes:
+            return {}
+        lengths, returns = zip(*self.episodes, strict=True)
+        EPISODE_LENGTH.set(float(np.mean(lengths)))
+        EPISODE_RETURN.set(float(np.mean(returns)))
+        return {
+            "train_episode_length": float(np.mean(lengths)),
+            "train_episode_return": float(np.mean(returns)),
+        }
+
+    def dropped(self) -> dict[str, float]:
+        """Return dropped transitions (lag) and dropped or rejected chunks, by cause."""
+        expr = keys.traj_all(self.config.run)
+        return {
+            "policy_lag": float(self.dropped_lag),
+            "queue_overflow_chunks": value("bobmimic_bus_dropped_total", key=expr),
+            "invalid_chunks": sum(
+                value("bobmimic_messages_rejected_total", kind="traj_chunk", cause=c)
+                for c in (
+                    "decode",
+                    "schema",
+                    "kind",
+                    "field",
+                    "range",
+                    "dtype",
+                    "shape",
+                    "nonfinite",
+                    "too_large",
+                )
+            ),
+        }
+
+    def _publish_weights(self) -> None:
+        """Broadcast the current weights (BLOCK) and keep them as the queryable's answer."""
+        payload = {
+            "version": self.version,
+            "blob": weights_to_bytes(self.model, self.version),
+            "published_at": time.time(),
+        }
+        data = encode("weights", payload)
+        key = keys.weights(self.config.run)
+        self.bus.set_latest(key, data)
+        self.bus.publish(key, data, block=True)
+        VERSION.set(self.version)
+
+    def _publish_status(self) -> None:
+        """Publish the learner's figures for the evaluator and `bobmimic up`'s status line."""
+        self._last_status = time.monotonic()
+        ENV_STEPS.set(self.env_steps())
+        body = {
+            "weights_version": self.version,
+            "env_steps": self.env_steps(),
+            "samples_consumed": self.counters["samples_consumed"],
+            "updates": self.counters["updates"],
+            "dropped": self.dropped(),
+            "policy_lag": _histogram_mean(LAG),
+            "stored": len(self.storage),
+            "update": {k: v for k, v in self.last_stats.items() if isinstance(v, float)},
+        }
+        data = encode("metrics", {"generated_at": time.time(), "body": body})
+        key = keys.status(self.config.run, SERVICE, self.instance)
+        self.bus.set_latest(key, data)
+        self.bus.publish(f"{keys.root(self.config.run)}/status/learner", data, block=False)
+
+
+def _histogram_mean(histogram: Histogram) -> float:
+    """Return the mean of a prometheus histogram's observations (0 when empty)."""
+    total = count = 0.0
+    for metric in histogram.collect():
+        for sample in metric.samples:
+            if sample.name.endswith("_sum"):
+                total = sample.value
+            elif sample.name.endswith("_count"):
+                count = sample.value
+    return total / count if count else 0.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the learner's options."""
+    add_bus_arguments(parser)
+    defaults, ppo = LearnerConfig(), PPOConfig()
+    parser.add_argument("--run-dir", type=Path, help="checkpoints and logs (default runs/<run>)")
+    parser.add_argument(
+        "--motion",
+        action="append",
+        help="clip to imitate; repeat for the skill selector (default walk)",
+    )
+    parser.add_argument(
+        "--commands", action="store_true", help="velocity and heading commands (paper 3.5)"
+    )
+    parser.add_argument(
+        "--episode-seconds",
+        type=float,
+        default=TerminationConfig.episode_seconds,
+        help="episode time limit",
+    )
+    parser.add_argument(
+        "--batch", type=int, default=defaults.batch_samples, help="transitions per PPO update"
+    )
+    parser.add_argument("--epochs", type=int, default=ppo.epochs, help="PPO epochs per update")
+    parser.add_argument(
+        "--minibatch", type=int, default=ppo.minibatch_size, help="PPO minibatch size"
+    )
+    parser.add_argument("--lr", type=float, default=ppo.learning_rate, help="Adam learning rate")
+    parser.add_argument(
+        "--max-lag",
+        type=int,
+        default=defaults.max_policy_lag,
+        help="drop chunks more than this many versions behind",
+    )
+    parser.add_argument(
+        "--device", default="cpu", choices=("auto", "cpu", "cuda"), help="where the update runs"
+    )
+    parser.add_argument("--threads", type=int, default=defaults.threads, help="torch threads")
+    parser.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=defaults.checkpoint_every,
+        help="updates between checkpoints",
+    )
+    parser.add_argument(
+        "--no-resume",
+        action="store_true",
+        help="start fresh even if the run directory has a checkpoint",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
+
+
+def config_from_args(args: argparse.Namespace) -> LearnerConfig:
+    """Build the learner's config from its command line."""
+    env = EnvConfig(
+        motions=tuple(args.motion or ["walk"]),
+        commands=CommandConfig(enabled=args.commands),
+        termination=TerminationConfig(episode_seconds=args.episode_seconds),
+    )
+    ppo = PPOConfig(
+        surrogate="decoupled",
+        epochs=args.epochs,
+        minibatch_size=args.minibatch,
+        learning_rate=args.lr,
+        device=args.device,
+    )
+    return LearnerConfig(
+        run=args.run,
+        run_dir=str(args.run_dir or Path("runs") / args.run),
+        env=env,
+        ppo=ppo,
+        batch_samples=args.batch,
+        max_policy_lag=args.max_lag,
+        checkpoint_every=args.checkpoint_every,
+        resume=not args.no_resume,
+        threads=args.threads,
+        seed=args.seed,
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the learner until SIGINT or SIGTERM; checkpoint on the way out."""
+    setup_logging()
+    if args.metrics_port:
+        serve(args.metrics_port)
+    stop = stop_on_signals()
+    with connect(args) as bus:
+        learner = LearnerService(bus, config_from_args(args), args.id)
+        learner.start()
+        learner.run(stop)
+    return 0
