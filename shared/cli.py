@@ -97,13 +97,6 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_curriculum(args: argparse.Namespace) -> int:
-    """Run the curriculum service."""
-    from services.curriculum.service import main
-
-    return main(args)
-
-
 def _service(module: str) -> Handler:
     """Return a handler that runs ``services.<module>``'s main with the parsed arguments."""
 
@@ -116,6 +109,11 @@ def _service(module: str) -> Handler:
 
 
 SERVICES = {
+    "curriculum": (
+        "curriculum.service",
+        "run the mass-curriculum service",
+        "Track episode lengths and announce mass-scale stages (paper 3.6).",
+    ),
     "up": (
         "up",
         "run everything locally: router, learner, curriculum, evaluator, actors",
@@ -154,8 +152,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the argument parser with every subcommand."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Build the argument parser; a service's options are loaded only when it is the command.
+
+    Each service module registers its Prometheus metrics on import, and one process runs one
+    service: importing them all would mix their metrics.
+    """
     parser = argparse.ArgumentParser(
         prog="bobmimic",
         description="Teach the Bob biped to imitate DeepMimic motion clips with PPO, as a "
@@ -201,25 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     router.set_defaults(handler=cmd_router)
 
-    from services.curriculum.service import add_arguments as curriculum_arguments
-
-    curriculum = sub.add_parser(
-        "curriculum",
-        help="run the mass-curriculum service",
-        description="Track episode lengths and announce mass-scale stages (paper 3.6).",
-    )
-    curriculum_arguments(curriculum)
-    curriculum.set_defaults(handler=cmd_curriculum)
-
     import importlib
 
-    for command, (module, summary, description) in SERVICES.items():
-        service = sub.add_parser(command, help=summary, description=description)
-        try:
+    for name, (module, summary, description) in SERVICES.items():
+        service = sub.add_parser(name, help=summary, description=description)
+        if name == command:
             importlib.import_module(f"services.{module}").add_arguments(service)
-        except ModuleNotFoundError as error:  # a service still being built: say so, plainly
-            service.set_defaults(handler=lambda _a, e=error: print(f"not available: {e}") or 1)
-            continue
         service.set_defaults(handler=_service(module))
 
     bench = sub.add_parser(
@@ -241,7 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the `bobmimic` command line."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command).parse_args(argv)
     if args.command == "router" and not args.listen:
         args.listen = ["tcp/0.0.0.0:7447"]
     if getattr(args, "out", "") is None and args.command == "model":

@@ -254,10 +254,10 @@ def _drain(sink: queue.Queue, kind: str, current: int) -> Message | None:
             delivery = sink.get_nowait()
         except queue.Empty:
             return newest
-        message = validate(kind, delivery.data, min_version=current + 1)
-        if message is not None and (
-            newest is None or message.payload["version"] > newest.payload["version"]
-        ):
+        message = validate(kind, delivery.data)
+        if message is None or message.payload["version"] <= current:
+            continue  # invalid (counted by validate) or already applied (a repeat: fine)
+        if newest is None or message.payload["version"] > newest.payload["version"]:
             newest = message
 
 

@@ -89,8 +89,15 @@ def _heading_errors(env: BobVecEnv, heading: np.ndarray) -> np.ndarray:
     return np.abs(np.angle(np.exp(1j * diff)))  # wrapped to [0, pi]
 
 
-def _record(tally: _Tally, env: BobVecEnv, reward: np.ndarray, info: dict, command) -> None:
-    """Add one step of every running environment to the tally."""
+def _record(
+    tally: _Tally,
+    env: BobVecEnv,
+    reward: np.ndarray,
+    info: dict,
+    done: np.ndarray,
+    command: tuple[np.ndarray, np.ndarray] | None,
+) -> None:
+    """Add one step of every running environment to the tally (command: speed, heading)."""
     tally.steps += tally.running
     tally.failed |= tally.running & (info["fell"] | (info["body_error_m"] > FAIL_BODY_ERROR_M))
     tally.add("return", reward)
@@ -98,7 +105,7 @@ def _record(tally: _Tally, env: BobVecEnv, reward: np.ndarray, info: dict, comma
     tally.add("relative", info["body_error_relative_m"])
     tally.add("joint", info["joint_error_rad"])
     if command is not None:
-        speed, heading, done = command
+        speed, heading = command
         tally.add("speed", np.abs(info["speed"] - speed))
         live = ~done  # a finished env was reset: its velocity is the next episode's
         tally.add("heading", _heading_errors(env, heading), rows=live)
@@ -152,9 +159,12 @@ def evaluate_policy(
         action = model.act(torch.as_tensor(obs, dtype=torch.float32), deterministic=True)[0]
         obs, reward, terminated, truncated, info = env.step(action.numpy())
         done = terminated | truncated
-        _record(tally, env, reward, info, (speed, heading, done) if commands else None)
+        _record(tally, env, reward, info, done, (speed, heading) if commands else None)
         tally.running &= ~done
-    return {**_figures(tally, full_steps, env_config.control_dt, commands), "mass_scale": mass_scale}
+    return {
+        **_figures(tally, full_steps, env_config.control_dt, commands),
+        "mass_scale": mass_scale,
+    }
 
 
 def evaluate_weights(

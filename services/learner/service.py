@@ -54,13 +54,15 @@ SERVICE = "learner"
 CHUNK_FIELDS = tuple(f.name for f in dataclasses.fields(TrajectoryChunk))
 _log = logging.getLogger(__name__)
 
-SAMPLES = Counter("bobmimic_samples_consumed", "Transitions trained on.", registry=REGISTRY)
+SAMPLES = Counter("bobmimic_learner_samples_consumed", "Transitions trained on.", registry=REGISTRY)
 DROPPED = Counter(
     "bobmimic_samples_dropped", "Transitions dropped, by cause.", ["cause"], registry=REGISTRY
 )
 UPDATES = Counter("bobmimic_learner_updates", "PPO updates.", registry=REGISTRY)
-VERSION = Gauge("bobmimic_weights_version", "Newest weights version.", registry=REGISTRY)
-ENV_STEPS = Gauge("bobmimic_env_steps", "Env steps reported by all actors.", registry=REGISTRY)
+VERSION = Gauge("bobmimic_learner_weights_version", "Newest weights version.", registry=REGISTRY)
+ENV_STEPS = Gauge(
+    "bobmimic_learner_env_steps", "Env steps reported by all actors.", registry=REGISTRY
+)
 LAG = Histogram(
     "bobmimic_policy_lag",
     "Versions between a chunk's policy and the learner's.",

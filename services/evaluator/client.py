@@ -1,0 +1,210 @@
+"""`bobmimic metrics`: ask the evaluator for the latest metrics, print them, or plot the history.
+
+Without options it prints a table (system figures, then the evaluation per motion); ``--json``
+prints the metrics document as one JSON object; ``--plot FILE.png`` draws learning curves from
+the evaluator's history (or from ``--run-dir DIR/eval_history.jsonl`` without a bus). Exit code 1
+with a one-line error when no evaluator answers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from services.evaluator.history import HISTORY_FILE, load_history
+from shared.wire import keys
+from shared.wire.bus import ZenohBus, default_endpoint
+from shared.wire.messages import validate
+
+SYSTEM_ROWS = (
+    ("weights version", "weights_version"),
+    ("evaluated version", "evaluated_version"),
+    ("env steps", "env_steps"),
+    ("samples consumed", "samples_consumed"),
+    ("updates", "updates"),
+    ("policy lag", "policy_lag"),
+    ("live actors", "live_actors"),
+    ("mass scale", "mass_scale"),
+    ("curriculum stage", "curriculum_stage"),
+    ("dropped", "dropped"),
+)
+EVAL_COLUMNS = (
+    ("success", "success_rate"),
+    ("fraction", "episode_fraction"),
+    ("length s", "episode_length_s"),
+    ("return", "return"),
+    ("body mm", "body_pos_error_mm"),
+    ("rel mm", "body_pos_error_relative_mm"),
+    ("joint rad", "joint_angle_error_rad"),
+    ("speed m/s", "speed_error_mps"),
+    ("heading rad", "heading_error_rad"),
+)
+CURVES = (
+    ("return", "imitation return", "return"),
+    ("episode_length_s", "episode length (s)", "length"),
+    ("episode_fraction", "fraction of the episode survived", "fraction"),
+    ("success_rate", "success rate", "success"),
+    ("body_pos_error_mm", "body position error (mm, world)", "mm"),
+    ("joint_angle_error_rad", "joint angle error (rad)", "rad"),
+)
+
+
+class NoAnswer(RuntimeError):
+    """No evaluator answered the query."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the metrics command's options to parser."""
+    parser.add_argument(
+        "--connect",
+        action="append",
+        help=f"router endpoint (default {default_endpoint()}, the router of `bobmimic up`)",
+    )
+    parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+    parser.add_argument("--plot", metavar="FILE.png", help="draw learning curves into FILE.png")
+    parser.add_argument(
+        "--run-dir", type=Path, help="plot from DIR/eval_history.jsonl instead of asking"
+    )
+    parser.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for answers")
+
+
+def query(connect: Sequence[str], run: str, name: str, timeout: float) -> dict[str, Any]:
+    """Return the body of the metrics document `name` the evaluator serves; raise NoAnswer."""
+    key = keys.metrics(run, name)
+    try:
+        with ZenohBus(connect=list(connect), connect_timeout_s=timeout) as bus:
+            answers = bus.get(key, timeout=timeout)
+    except Exception as err:  # zenoh raises its ZError when no router is reachable
+        raise NoAnswer(f"cannot reach a router at {', '.join(connect)}: {err}") from None
+    for data in answers:
+        msg = validate("metrics", data)
+        if msg is not None:
+            return msg.payload["body"]
+    raise NoAnswer(f"no evaluator answered on {key} within {timeout:g} s")
+
+
+def _cell(v: Any) -> str:
+    """Format one value for the table."""
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.0f}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k}={n}" for k, n in v.items()) or "0"
+    return str(v)
+
+
+def format_table(doc: dict[str, Any]) -> str:
+    """Return the metrics document as a readable table: system figures, then per motion."""
+    lines = [f"{label:<18} {_cell(doc.get(name))}" for label, name in SYSTEM_ROWS]
+    for title, group in (("full mass", "eval"), ("curriculum scale", "eval_at_curriculum_scale")):
+        figures = doc.get(group) or {}
+        if not figures:
+            continue
+        columns = [(h, n) for h, n in EVAL_COLUMNS if any(n in f for f in figures.values())]
+        width = max(len("motion"), *map(len, figures))
+        lines += ["", f"evaluation at {title}"]
+        lines.append(" ".join([f"{'motion':<{width}}", *(f"{h:>11}" for h, _ in columns)]))
+        for motion, figs in figures.items():
+            cells = (f"{_cell(figs.get(n)):>11}" for _, n in columns)
+            lines.append(" ".join([f"{motion:<{width}}", *cells]))
+    if not doc.get("eval"):
+        lines += ["", "no evaluation yet"]
+    return "\n".join(lines)
+
+
+def read_history(path: Path) -> list[dict[str, Any]]:
+    """Return the evaluations in a history file (or a run directory holding one)."""
+    path = path / HISTORY_FILE if path.is_dir() else path
+    if not path.exists():
+        raise FileNotFoundError(f"no evaluation history at {path}")
+    return load_history(path)
+
+
+def _x_axis(history: list[dict[str, Any]]) -> tuple[list[float], str]:
+    """Return env steps as the x values, or weights versions where steps are unknown."""
+    steps = [entry.get("env_steps") for entry in history]
+    if all(isinstance(s, (int, float)) for s in steps):
+        return [float(s) for s in steps], "env steps"
+    return [float(entry["evaluated_version"]) for entry in history], "weights version"
+
+
+def _series(history: list[dict[str, Any]], motion: str, name: str) -> list[float]:
+    """Return one figure of one motion over the history (NaN where it is missing)."""
+    values = [entry.get("eval", {}).get(motion, {}).get(name) for entry in history]
+    return [float("nan") if v is None else float(v) for v in values]
+
+
+def _panel(ax: Any, history: list[dict[str, Any]], x: list[float], curve: tuple[str, ...]) -> None:
+    """Draw one figure per motion on ax, with the mass scale on a twin axis."""
+    name, title, ylabel = curve
+    for motion in sorted({m for entry in history for m in entry.get("eval", {})}):
+        (line,) = ax.plot(x, _series(history, motion, name), marker=".", label=motion)
+        if name == "body_pos_error_mm":
+            relative = _series(history, motion, "body_pos_error_relative_mm")
+            ax.plot(x, relative, "--", color=line.get_color(), label=f"{motion} root-relative")
+    scale = [entry.get("mass_scale") for entry in history]
+    twin = ax.twinx()
+    twin.step(x, [float("nan") if s is None else s for s in scale], "k:", where="post", alpha=0.5)
+    twin.set_ylim(0.0, 1.05)
+    twin.set_ylabel("mass scale (dotted)", color="0.4")
+    ax.set_title(title)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+
+
+def plot_history(history: list[dict[str, Any]], out_path: str | Path) -> Path:
+    """Draw learning curves (one line per motion, mass scale on a twin axis) into a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x, xlabel = _x_axis(history)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8), sharex=True)
+    for ax, curve in zip(axes.flat, CURVES, strict=True):
+        _panel(ax, history, x, curve)
+    for ax in axes[-1]:
+        ax.set_xlabel(xlabel)
+    fig.suptitle(f"evaluation at full mass over {len(history)} evaluations")
+    fig.tight_layout()
+    out = Path(out_path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def _plot(args: argparse.Namespace, connect: list[str]) -> int:
+    if args.run_dir:
+        history = read_history(args.run_dir)
+    else:
+        history = query(connect, args.run, "history", args.timeout).get("history", [])
+    if not history:
+        raise NoAnswer("the history holds no evaluation yet: nothing to plot")
+    out = plot_history(history, args.plot)
+    if args.json:
+        print(json.dumps({"plot": str(out), "evaluations": len(history)}))
+    else:
+        print(f"wrote {out} ({len(history)} evaluations)")
+    return 0
+
+
+def main(args: argparse.Namespace) -> int:
+    """Print the evaluator's latest metrics (table or JSON), or plot its history."""
+    connect = [args.connect] if isinstance(args.connect, str) else args.connect
+    connect = connect or [default_endpoint()]
+    try:
+        if args.plot:
+            return _plot(args, connect)
+        doc = query(connect, args.run, "latest", args.timeout)
+    except (NoAnswer, FileNotFoundError) as err:
+        print(f"bobmimic metrics: {err}", file=sys.stderr)
+        return 1
+    print(json.dumps(doc, indent=2, sort_keys=True) if args.json else format_table(doc))
+    return 0

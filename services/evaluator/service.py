@@ -1,0 +1,440 @@
+"""The evaluator service: weights in, evaluation figures and system metrics out.
+
+It fetches the run's env config from the learner's ``config`` queryable (retrying until it
+answers), follows the newest ``weights`` and the ``curriculum`` (subscriptions plus one query at
+start for late joining), the learner's status (``status/learner``) and the live actors'
+liveliness tokens. Every ``every_versions`` new weight versions or ``every_seconds`` seconds,
+whichever comes first, and only when a version newer than the last evaluated one exists, a
+spawned worker process evaluates every motion at full mass and, while the curriculum scale is
+below 1, at that scale too. The latest metrics document is the answer of ``metrics/latest``; the
+evaluations so far (bounded) answer ``metrics/history`` and are appended to
+``<run_dir>/eval_history.jsonl``, reloaded on restart. Prometheus: bobmimic_eval_*{motion},
+bobmimic_weights_version, bobmimic_live_actors, bobmimic_env_steps, bobmimic_samples_consumed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from prometheus_client import Counter, Gauge
+
+from services.evaluator.history import (
+    HISTORY_FILE,
+    append_history,
+    default_instance_id,
+    fit_history,
+    load_history,
+    number,
+    write_json_atomic,
+)
+from services.evaluator.worker import EvalWorker, Job, Outcome
+from shared.env.config import EnvConfig
+from shared.rl import model_from_bytes
+from shared.rl.tblog import UpdateLogger
+from shared.wire import keys
+from shared.wire.bus import Bus, Delivery, ZenohBus, default_endpoint
+from shared.wire.messages import Message, WireError, encode, reject, validate
+from shared.wire.metrics import REGISTRY, serve
+
+SERVICE = "evaluator"
+CONFIG_FILE = "evaluator_config.json"
+TB_DIR = "tb_eval"
+SYSTEM_FIELDS = ("env_steps", "samples_consumed", "policy_lag", "updates")
+GAUGED_FIGURES = ("success_rate", "episode_fraction", "body_pos_error_mm", "return")
+
+EVAL_GAUGES = {
+    name: Gauge(
+        f"bobmimic_eval_{name}",
+        f"Evaluation {name.replace('_', ' ')} per motion at full mass (latest evaluation).",
+        ["motion"],
+        registry=REGISTRY,
+    )
+    for name in GAUGED_FIGURES
+}
+WEIGHTS_VERSION = Gauge(
+    "bobmimic_weights_version", "Newest policy weights version seen.", registry=REGISTRY
+)
+LIVE_ACTORS = Gauge("bobmimic_live_actors", "Actors holding a liveliness token.", registry=REGISTRY)
+ENV_STEPS = Gauge(
+    "bobmimic_env_steps", "Env steps the learner reports (mirror of its total).", registry=REGISTRY
+)
+SAMPLES_CONSUMED = Gauge(
+    "bobmimic_samples_consumed", "Samples the learner reports consumed.", registry=REGISTRY
+)
+EVALUATIONS = Counter(
+    "bobmimic_evaluations",
+    "Evaluation jobs finished, by outcome (ok, error).",
+    ["outcome"],
+    registry=REGISTRY,
+)
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EvaluatorConfig:
+    """How often and how much the evaluator evaluates, and its housekeeping periods."""
+
+    episodes: int = 8
+    """Evaluation episodes per motion and mass scale (one batched env)."""
+    every_versions: int = 5
+    """Evaluate after this many new weight versions ..."""
+    every_seconds: float = 60.0
+    """... or after this many seconds, whichever comes first."""
+    seed: int = 0
+    """Seed of the evaluation environments (the same initial states for every version)."""
+    alive_seconds: float = 3.0
+    """Refresh the live-actor count this often."""
+    config_retry_seconds: float = 1.0
+    """Ask the learner for the run config again after this long without an answer."""
+    history_limit: int = 1000
+    """Most evaluations kept in memory and served as the history."""
+    queue_size: int = 64
+    """Bound of the subscription queue (weights, curriculum, learner status)."""
+
+
+def learner_status_key(run: str) -> str:
+    """Return the key the learner publishes its status on."""
+    return f"{keys.root(run)}/status/learner"
+
+
+class EvaluatorService:
+    """The I/O shell around evaluate_weights: bus, worker process, history, metrics."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        run_dir: Path,
+        run: str,
+        config: EvaluatorConfig | None = None,
+        instance_id: str | None = None,
+    ) -> None:
+        self.bus = bus
+        self.run_dir = Path(run_dir)
+        self.run_name = run
+        self.config = config or EvaluatorConfig()
+        self.instance_id = keys.chunk(instance_id or default_instance_id())
+        self.history = load_history(self.run_dir / HISTORY_FILE)[-self.config.history_limit :]
+        self.run_config: dict[str, Any] | None = None
+        self.weights: tuple[int, bytes] | None = None
+        self.curriculum: dict[str, Any] | None = None
+        self.learner: dict[str, Any] = {}
+        self.live_actors: int | None = None
+        self.worker = EvalWorker()
+        self._last_submitted = self.history[-1]["evaluated_version"] if self.history else None
+        self._last_eval_at = self.history[-1]["generated_at"] if self.history else 0.0
+        self._pending: dict[str, Any] | None = None
+        self._sink: queue.Queue[Delivery] | None = None
+        self._config_asked_at = -math.inf
+        self._alive_at = -math.inf
+        self._dirty = True
+        self._tb: UpdateLogger | None = None
+        self._handlers: dict[str, Callable[[bytes], None]] = {
+            keys.weights(run): self.on_weights,
+            keys.curriculum(run): self.on_curriculum,
+            learner_status_key(run): self.on_learner_status,
+        }
+
+    # ---- lifecycle ------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Subscribe, serve the metrics queryables, declare liveliness, catch up on state."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.run_dir / CONFIG_FILE, asdict(self.config))
+        self._tb = UpdateLogger(self.run_dir / TB_DIR, prefix="eval")
+        self._sink = queue.Queue(self.config.queue_size)
+        for key in self._handlers:
+            self.bus.subscribe(key, sink=self._sink)
+        self.bus.declare_queryable(keys.metrics(self.run_name, "latest"))
+        self.bus.declare_queryable(keys.metrics(self.run_name, "history"))
+        self.bus.declare_token(keys.alive(self.run_name, SERVICE, self.instance_id))
+        if self.history:
+            self._gauge_eval(self.history[-1]["eval"])
+        self._publish_history()
+        for key, handler in self._handlers.items():  # late join: the current values
+            for data in self.bus.get(key):
+                handler(data)
+        self._publish_latest()
+
+    def poll(self, timeout: float) -> int:
+        """Do one round of work: messages, config, actors, evaluation; return messages handled."""
+        assert self._sink is not None, "start() first"
+        handled = self._drain(timeout)
+        now = time.monotonic()
+        retry = now - self._config_asked_at >= self.config.config_retry_seconds
+        if self.run_config is None and retry:
+            self._config_asked_at = now
+            self.fetch_config()
+        if now - self._alive_at >= self.config.alive_seconds:
+            self._alive_at = now
+            self.refresh_actors()
+        self._collect(self.worker.result())
+        if self.evaluation_due():
+            self._submit()
+        if self._dirty:
+            self._publish_latest()
+        return handled
+
+    def run(self, stop: threading.Event, poll_s: float = 0.2) -> None:
+        """Start and work until stop is set, then stop the worker."""
+        try:
+            self.start()
+            while not stop.is_set():
+                self.poll(poll_s)
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the evaluation worker and flush TensorBoard (the bus belongs to the caller)."""
+        self.worker.close()
+        if self._tb is not None:
+            self._tb.close()
+
+    # ---- inputs ---------------------------------------------------------------------------
+
+    def _drain(self, timeout: float) -> int:
+        handled = 0
+        while handled < self.config.queue_size:
+            try:
+                delivery = self._sink.get(timeout=timeout if handled == 0 else 0.0)
+            except queue.Empty:
+                break
+            self._handlers[delivery.key](delivery.data)
+            handled += 1
+        return handled
+
+    def fetch_config(self) -> bool:
+        """Ask the learner's queryable for the run config; return whether one was accepted."""
+        for data in self.bus.get(keys.config(self.run_name), timeout=1.0):
+            msg = validate("run_config", data)
+            if msg is not None and self._accept_config(msg):
+                return True
+        return False
+
+    def _accept_config(self, msg: Message) -> bool:
+        try:
+            EnvConfig.from_dict(msg.payload["env"])
+        except Exception as err:  # unknown keys, wrong nesting: from_dict raises several types
+            reject("run_config", "field", f"env is not an EnvConfig: {type(err).__name__}: {err}")
+            return False
+        self.run_config = msg.payload
+        _log.info("run config: motions %s", msg.payload["env"].get("motions"))
+        self._dirty = True
+        return True
+
+    def on_weights(self, data: bytes) -> None:
+        """Keep the weights if they are newer than those held and load into a sane model."""
+        msg = validate("weights", data)
+        if msg is None or (self.weights and msg.payload["version"] <= self.weights[0]):
+            return
+        blob = msg.payload["blob"]
+        try:
+            model, _ = model_from_bytes(blob)
+        except Exception as err:  # WeightsError, or a check tripping on data it did not foresee
+            reject("weights", "decode", f"{type(err).__name__}: {err}")
+            return
+        cfg = self.run_config
+        if cfg and (model.obs_dim, model.act_dim) != (cfg["obs_dim"], cfg["act_dim"]):
+            reject("weights", "shape", f"model {model.obs_dim}x{model.act_dim} misfits the run")
+            return
+        self.weights = (msg.payload["version"], blob)
+        WEIGHTS_VERSION.set(self.weights[0])
+        self._dirty = True
+
+    def on_curriculum(self, data: bytes) -> None:
+        """Keep the newest curriculum update."""
+        msg = validate("curriculum", data)
+        if msg is None or (self.curriculum and msg.payload["version"] < self.curriculum["version"]):
+            return
+        self.curriculum = msg.payload
+        self._dirty = True
+
+    def on_learner_status(self, data: bytes) -> None:
+        """Keep the learner's latest status body and mirror its counters."""
+        msg = validate("metrics", data)
+        if msg is None:
+            return
+        self.learner = msg.payload["body"]
+        for gauge, name in ((ENV_STEPS, "env_steps"), (SAMPLES_CONSUMED, "samples_consumed")):
+            if (v := number(self.learner.get(name))) is not None:
+                gauge.set(v)
+        self._dirty = True
+
+    def refresh_actors(self) -> None:
+        """Count the actors holding a liveliness token."""
+        count = len(self.bus.alive(keys.alive_all(self.run_name, "actor")))
+        if count != self.live_actors:
+            self.live_actors = count
+            LIVE_ACTORS.set(count)
+            self._dirty = True
+
+    # ---- evaluation -----------------------------------------------------------------------
+
+    def mass_scale(self) -> float | None:
+        """Return the current curriculum scale (the env config's before any update)."""
+        if self.curriculum is not None:
+            return self.curriculum["mass_scale"]
+        return number(self.run_config["env"].get("mass_scale")) if self.run_config else None
+
+    def evaluation_due(self) -> bool:
+        """Return whether a newer version waits and enough versions or seconds have passed."""
+        if self.worker.busy or self.weights is None or self.run_config is None:
+            return False
+        version, last = self.weights[0], self._last_submitted
+        if last is None:
+            return True
+        if version <= last:
+            return False
+        elapsed = time.time() - self._last_eval_at
+        return version - last >= self.config.every_versions or elapsed >= self.config.every_seconds
+
+    def _submit(self) -> None:
+        version, blob = self.weights
+        scale = self.mass_scale()
+        scales = (1.0, scale) if scale is not None and 0.0 < scale < 1.0 else (1.0,)
+        cfg = self.config
+        self.worker.submit(Job(blob, self.run_config["env"], scales, cfg.episodes, cfg.seed))
+        self._pending = {**self.system(), "evaluated_version": version, "started_at": time.time()}
+        self._last_submitted, self._last_eval_at = version, time.time()
+        _log.info("evaluating weights v%d at mass scales %s", version, scales)
+
+    def _collect(self, outcome: Outcome | None) -> None:
+        if outcome is None:
+            return
+        pending, self._pending = self._pending, None
+        if outcome.figures is None:
+            EVALUATIONS.labels(outcome="error").inc()
+            _log.error("evaluation of v%s failed: %s", pending["evaluated_version"], outcome.error)
+            return
+        EVALUATIONS.labels(outcome="ok").inc()
+        entry = {
+            **pending,
+            "eval": outcome.figures[0],
+            "eval_at_curriculum_scale": outcome.figures[1] if len(outcome.figures) > 1 else {},
+            "eval_seconds": outcome.seconds,
+            "generated_at": time.time(),
+        }
+        append_history(self.run_dir / HISTORY_FILE, entry)
+        self.history = [*self.history, entry][-self.config.history_limit :]
+        self._gauge_eval(entry["eval"])
+        self._log_tensorboard(entry)
+        self._publish_history()
+        self._dirty = True
+        _log.info("evaluated v%d in %.1f s", entry["evaluated_version"], outcome.seconds)
+
+    def _gauge_eval(self, figures: dict[str, dict[str, float]]) -> None:
+        for motion, figs in figures.items():
+            for name, gauge in EVAL_GAUGES.items():
+                if (v := number(figs.get(name))) is not None:
+                    gauge.labels(motion=motion).set(v)
+
+    def _log_tensorboard(self, entry: dict[str, Any]) -> None:
+        step = number(entry.get("env_steps"))
+        step = int(step) if step is not None else entry["evaluated_version"]
+        values = {
+            f"{group}/{motion}/{name}": v
+            for group in ("eval", "eval_at_curriculum_scale")
+            for motion, figs in entry[group].items()
+            for name, v in figs.items()
+        }
+        self._tb.log(step, values)
+        self._tb.flush()
+
+    # ---- outputs --------------------------------------------------------------------------
+
+    def system(self) -> dict[str, Any]:
+        """Return the system figures: learner counters, versions, actors, curriculum."""
+        body = self.learner
+        held = self.weights[0] if self.weights else None
+        known = [int(v) for v in (held, body.get("weights_version")) if number(v) is not None]
+        return {
+            "weights_version": max(known) if known else None,
+            **{name: body.get(name) for name in SYSTEM_FIELDS},
+            "dropped": body.get("dropped", {}),
+            "live_actors": self.live_actors,
+            "mass_scale": self.mass_scale(),
+            "curriculum_stage": self.curriculum["stage"] if self.curriculum else None,
+        }
+
+    def document(self) -> dict[str, Any]:
+        """Return the latest metrics document: system figures and the last evaluation."""
+        last = self.history[-1] if self.history else {}
+        return {
+            **self.system(),
+            "eval": last.get("eval", {}),
+            "eval_at_curriculum_scale": last.get("eval_at_curriculum_scale", {}),
+            "evaluated_version": last.get("evaluated_version"),
+            "eval_seconds": last.get("eval_seconds"),
+            "evaluating": self._pending is not None,
+            "generated_at": time.time(),
+        }
+
+    def _publish_latest(self) -> None:
+        doc = self.document()
+        try:
+            data = encode("metrics", {"generated_at": doc["generated_at"], "body": doc})
+        except WireError as err:  # a learner body we cannot re-serve: keep the previous answer
+            _log.warning("metrics document not served: %s", err)
+            return
+        self.bus.set_latest(keys.metrics(self.run_name, "latest"), data)
+        self._dirty = False
+
+    def _publish_history(self) -> None:
+        self.bus.set_latest(keys.metrics(self.run_name, "history"), fit_history(self.history))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the evaluator service's options to parser."""
+    defaults = EvaluatorConfig()
+    parser.add_argument(
+        "--connect", action="append", help=f"router endpoint ({default_endpoint()})"
+    )
+    parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")
+    parser.add_argument("--run-dir", type=Path, help="history directory (default runs/<run>)")
+    parser.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on this port")
+    parser.add_argument(
+        "--episodes", type=int, default=defaults.episodes, help="episodes per motion and scale"
+    )
+    parser.add_argument(
+        "--every-versions",
+        type=int,
+        default=defaults.every_versions,
+        help="evaluate after this many new weight versions",
+    )
+    parser.add_argument(
+        "--every-seconds",
+        type=float,
+        default=defaults.every_seconds,
+        help="or after this many seconds, whichever first",
+    )
+    parser.add_argument("--id", help="instance id for the liveliness token (host-pid)")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run the evaluator service until SIGINT or SIGTERM."""
+    connect = [args.connect] if isinstance(args.connect, str) else args.connect
+    run_dir = args.run_dir or Path("runs") / args.run
+    if args.metrics_port:
+        serve(args.metrics_port)
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    config = EvaluatorConfig(
+        episodes=args.episodes,
+        every_versions=args.every_versions,
+        every_seconds=args.every_seconds,
+    )
+    with ZenohBus(connect=connect or [default_endpoint()]) as bus:
+        EvaluatorService(bus, Path(run_dir), args.run, config, args.id).run(stop)
+    return 0
