@@ -234,6 +234,7 @@ class ActorService:
     def _publish_status(self) -> None:
         """Keep this actor's status as its queryable's answer (what it runs, how fast)."""
         body = {
+            "instance": self.instance,
             "policy_version": self.policy_version,
             "curriculum_version": self.curriculum_version,
             "mass_scale": self.env.mass_scale,

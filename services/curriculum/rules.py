@@ -18,6 +18,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from shared.robot.constants import CONTROL_DT
+
 SCALE_TOL = 1e-6
 
 
@@ -35,7 +37,7 @@ class CurriculumConfig:
     """Extra episode length (in `unit`) needed to end each further stage."""
     unit: Literal["steps", "seconds"] = "steps"
     """Unit of first_threshold and threshold_step."""
-    control_dt: float = 1.0 / 30.0
+    control_dt: float = CONTROL_DT
     """Control step in seconds, to convert thresholds given in seconds into steps."""
     rule: Literal["longest", "percentile"] = "percentile"
     """longest: the paper's rule; percentile: a percentile of recent episodes must reach it."""

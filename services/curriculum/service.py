@@ -15,17 +15,23 @@ import argparse
 import json
 import logging
 import queue
-import signal
 import threading
 from dataclasses import asdict
 from pathlib import Path
 
 from prometheus_client import Counter, Gauge
 
-from services.common import default_instance_id, write_json_atomic
+from services.common import (
+    add_bus_arguments,
+    connect,
+    default_instance_id,
+    setup_logging,
+    stop_on_signals,
+    write_json_atomic,
+)
 from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
 from shared.wire import keys
-from shared.wire.bus import Bus, Delivery, ZenohBus, default_endpoint
+from shared.wire.bus import Bus, Delivery
 from shared.wire.messages import encode, validate
 from shared.wire.metrics import REGISTRY, serve
 
@@ -154,34 +160,52 @@ class CurriculumService:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the curriculum service's options to parser."""
-    parser.add_argument(
-        "--connect", action="append", help=f"router endpoint ({default_endpoint()})"
-    )
-    parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")
+    add_bus_arguments(parser)
+    defaults = CurriculumConfig()
     parser.add_argument("--run-dir", type=Path, help="state directory (default runs/<run>)")
     parser.add_argument(
         "--rule",
         choices=("longest", "percentile"),
-        default=CurriculumConfig.rule,
+        default=defaults.rule,
         help="longest: the paper's rule; percentile: p90 of recent episodes must reach it",
     )
-    parser.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on this port")
-    parser.add_argument("--id", help="instance id for the liveliness token (host-pid)")
+    parser.add_argument(
+        "--first-threshold",
+        type=float,
+        default=defaults.first_threshold,
+        help="episode length that ends stage 0 (in --unit)",
+    )
+    parser.add_argument(
+        "--threshold-step",
+        type=float,
+        default=defaults.threshold_step,
+        help="extra length for each further stage (in --unit)",
+    )
+    parser.add_argument(
+        "--unit", choices=("steps", "seconds"), default=defaults.unit, help="unit of the thresholds"
+    )
+    parser.add_argument(
+        "--min-episodes",
+        type=int,
+        default=defaults.min_episodes,
+        help="fewest episodes at a stage before the percentile rule may fire",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
     """Run the curriculum service until SIGINT or SIGTERM."""
-    connect = [args.connect] if isinstance(args.connect, str) else args.connect
-    run_dir = args.run_dir or Path("runs") / args.run
+    setup_logging()
     if args.metrics_port:
         serve(args.metrics_port)
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
-    with ZenohBus(connect=connect or [default_endpoint()]) as bus:
-        service = CurriculumService(
-            bus, Path(run_dir), args.run, CurriculumConfig(rule=args.rule), args.id
-        )
-        service.run(stop)
+    stop = stop_on_signals()
+    config = CurriculumConfig(
+        rule=args.rule,
+        first_threshold=args.first_threshold,
+        threshold_step=args.threshold_step,
+        unit=args.unit,
+        min_episodes=args.min_episodes,
+    )
+    with connect(args) as bus:
+        run_dir = Path(args.run_dir or Path("runs") / args.run)
+        CurriculumService(bus, run_dir, args.run, config, args.id).run(stop)
     return 0

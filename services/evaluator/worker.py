@@ -110,6 +110,7 @@ class EvalWorker:
 
     def _start(self) -> None:
         self._jobs, self._results = self._ctx.Queue(), self._ctx.Queue()
+        self._jobs.cancel_join_thread()  # a dead worker must not make this process hang at exit
         self._proc = self._ctx.Process(
             target=_serve, args=(self._jobs, self._results), name="bobmimic-eval", daemon=True
         )

@@ -95,6 +95,8 @@ class LearnerConfig:
     """Chunks whose behaviour policy is more versions behind than this are dropped."""
     queue_chunks: int = 128
     """Bound of the incoming chunk queue; overflow is dropped and counted."""
+    max_chunk_bytes: int = 16 << 20
+    """Larger chunks are rejected before decoding (64 envs x 64 steps is about 2 MB)."""
     checkpoint_every: int = 10
     """Checkpoint every this many updates (and at shutdown)."""
     status_every_s: float = 2.0
@@ -123,6 +125,7 @@ class LearnerService:
         self.version = 0
         self.counters = {"samples_consumed": 0.0, "updates": 0.0, "env_steps_base": 0.0}
         self.actor_steps: dict[str, int] = {}
+        self.consumed_by_actor: dict[str, int] = {}
         self.dropped_lag = 0
         self.episodes: deque[tuple[int, float]] = deque(maxlen=200)
         self.last_stats: dict[str, float] = {}
@@ -185,7 +188,13 @@ class LearnerService:
 
     def consume(self, data: bytes) -> bool:
         """Validate one chunk and store it, or drop it (counted); return whether it was kept."""
-        message = validate("traj_chunk", data, obs_dim=self.obs_dim, act_dim=self.act_dim)
+        message = validate(
+            "traj_chunk",
+            data,
+            obs_dim=self.obs_dim,
+            act_dim=self.act_dim,
+            max_bytes=self.config.max_chunk_bytes,
+        )
         if message is None:
             return False
         p = message.payload
@@ -205,6 +214,8 @@ class LearnerService:
             DROPPED.labels("storage_full").inc(transitions)
             return False
         self.storage.add_chunk(chunk)
+        actor = p["actor_id"]
+        self.consumed_by_actor[actor] = self.consumed_by_actor.get(actor, 0) + transitions
         return True
 
     def update(self) -> dict[str, float]:
@@ -310,6 +321,8 @@ class LearnerService:
         self._last_status = time.monotonic()
         ENV_STEPS.set(self.env_steps())
         body = {
+            "instance": self.instance,
+            "consumed_by_actor": dict(self.consumed_by_actor),
             "weights_version": self.version,
             "env_steps": self.env_steps(),
             "samples_consumed": self.counters["samples_consumed"],
