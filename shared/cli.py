@@ -71,6 +71,25 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_play(args: argparse.Namespace) -> int:
+    """Run a trained policy and render it."""
+    from shared.play import PolicyError, play
+
+    try:
+        summary = play(args.checkpoint, args.motion, args.seconds, args.out, args.mass_scale)
+    except PolicyError as error:
+        print(f"bobmimic play: {error}", file=sys.stderr)
+        return 2
+    print(
+        json.dumps(summary, indent=2)
+        if args.json
+        else f"{summary['motion']}: {summary['seconds']:.1f} s "
+        f"({'fell' if summary['fell'] else 'did not fall'}), return {summary['return']:.1f}, "
+        f"body error {summary['body_pos_error_mm']:.0f} mm, policy v{summary['version']}"
+    )
+    return 0
+
+
 def cmd_model(args: argparse.Namespace) -> int:
     """Regenerate Bob's committed MJCF from the `.rbs`."""
     from shared.robot.mjcf import main
@@ -144,7 +163,7 @@ SERVICES = {
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run the benchmarks and print their figures (ratios measured in this run)."""
-    from shared.bench.run import run_benchmarks
+    from services.bench import run_benchmarks
 
     results = run_benchmarks(args.parts or None, quick=args.quick)
     if args.json:
@@ -183,6 +202,20 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     retarget.add_argument("--height", type=int, default=320, help="frame height in pixels")
     _assets_flag(retarget)
     retarget.set_defaults(handler=cmd_retarget)
+
+    play = sub.add_parser(
+        "play",
+        help="run a trained policy and render it",
+        description="Run a checkpoint (a run directory or its checkpoints/ folder) "
+        "deterministically; print how long Bob lasted and render a video.",
+    )
+    play.add_argument("checkpoint", help="run directory, checkpoints folder or ckpt-*.json")
+    play.add_argument("--motion", help="which of the policy's motions (default: drawn)")
+    play.add_argument("--out", metavar="FILE", help="render to .mp4/.gif or a .png sheet")
+    play.add_argument("--seconds", type=float, default=10.0, help="longest episode to run")
+    play.add_argument("--mass-scale", type=float, default=1.0, help="mass scale to run at")
+    play.add_argument("--json", action="store_true", help="print the summary as JSON")
+    play.set_defaults(handler=cmd_play)
 
     model = sub.add_parser("model", help="regenerate Bob's MJCF from bob.rbs")
     model.add_argument("--out", default=None, help="output file (default: the committed model)")

@@ -195,3 +195,16 @@ def test_config_round_trips_through_a_dict():
     assert EnvConfig.from_dict(config.to_dict()) == config
     with pytest.raises(TypeError):
         EnvConfig.from_dict({**config.to_dict(), "bogus": 1})
+
+
+def test_residual_actions_aim_at_the_reference_and_range_actions_span_the_range():
+    residual = BobVecEnv(EnvConfig(action_mode="residual"), 2, seed=0)
+    residual.reset()
+    upcoming = residual._times() + residual.config.control_dt
+    targets = residual._targets(np.zeros((2, 26)), upcoming)
+    reference = residual._reference(upcoming)[0][:, 7 + residual.table.driven]
+    assert np.allclose(targets, np.clip(reference, residual._lower, residual._upper))
+    ranged = BobVecEnv(EnvConfig(), 1, seed=0)
+    low = ranged._targets(-np.ones((1, 26)), ranged._times())
+    high = ranged._targets(np.ones((1, 26)), ranged._times())
+    assert np.allclose(low, ranged._lower) and np.allclose(high, ranged._upper)

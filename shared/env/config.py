@@ -91,6 +91,9 @@ class EnvConfig:
     """Physics step (s): 120 Hz, the paper's; control_dt must be a multiple of it."""
     mass_scale: float = 1.0
     """Initial mass scale in (0, 1]; the curriculum service changes it at run time."""
+    action_mode: str = "range"
+    """range: a in [-1, 1] spans each joint's range (the paper); residual: a scales half the
+    range around the reference pose of the step being taken."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)

@@ -116,7 +116,7 @@ class BobVecEnv:
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
-        targets = self._targets(actions)
+        targets = self._targets(actions, self._times() + self.config.control_dt)
         self._apply_pushes()
         for i, data in enumerate(self.datas):
             data.ctrl[:] = targets[i]
@@ -243,10 +243,14 @@ class BobVecEnv:
 
     # ---- physics helpers --------------------------------------------------------------------
 
-    def _targets(self, actions: np.ndarray) -> np.ndarray:
-        """Map actions in [-1, 1] to PD targets over each driven joint's range."""
+    def _targets(self, actions: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Map actions in [-1, 1] to PD targets over each joint's range or around the reference."""
         a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
-        return self._lower + 0.5 * (a + 1.0) * (self._upper - self._lower)
+        half_range = 0.5 * (self._upper - self._lower)
+        if self.config.action_mode == "residual":
+            reference = self._reference(times)[0][:, 7 + self.table.driven]
+            return np.clip(reference + a * half_range, self._lower, self._upper)
+        return self._lower + (a + 1.0) * half_range
 
     def _apply_pushes(self) -> None:
         """Start, continue or end random pushes on the pelvis (off when push_force is 0)."""

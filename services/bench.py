@@ -1,0 +1,129 @@
+"""`bobmimic bench`: every part of DESIGN section 7, measured in one run on this machine.
+
+physics and env come from `shared.bench.env`, learner from `shared.rl.bench`; the actor and the
+system parts need the services and a real Zenoh router, so they live here.
+"""
+
+from __future__ import annotations
+
+import sys
+
+PARTS = ("physics", "env", "learner", "actor", "system")
+
+
+def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
+    """Run ``parts`` (all when None) and return {part: figures}."""
+    parts = list(parts or PARTS)
+    unknown = sorted(set(parts) - set(PARTS))
+    if unknown:
+        raise SystemExit(f"bobmimic bench: unknown part(s) {unknown}; choose from {list(PARTS)}")
+    results: dict[str, dict] = {}
+    if "physics" in parts or "env" in parts:
+        from shared.bench.env import bench_env
+
+        sizes = (1, 8, 32) if "env" in parts else (1,)
+        figures = bench_env(sizes, seconds=1.0 if quick else 3.0, rounds=1 if quick else 3)
+        results["physics"] = {
+            "mj_step_per_s": figures["mj_step_per_s"],
+            "substeps": figures["substeps"],
+        }
+        if "env" in parts:
+            results["env"] = {
+                k: v
+                for k, v in figures.items()
+                if k.startswith("env_") or k.startswith("physics_control")
+            }
+    if "learner" in parts:
+        from shared.rl.bench import bench_all
+
+        results["learner"] = bench_all(seconds=2.0 if quick else 8.0)
+    if "actor" in parts:
+        results["actor"] = bench_actor(quick=quick)
+    if "system" in parts:
+        results["system"] = bench_system(quick=quick)
+    _report(results)
+    return results
+
+
+def _report(results: dict) -> None:
+    """Print every figure, one per line, on stderr."""
+    for part, figures in results.items():
+        print(f"[{part}]", file=sys.stderr)
+        for name, value in figures.items():
+            shown = f"{value:,.3f}" if isinstance(value, float) else str(value)
+            print(f"  {name:<40} {shown}", file=sys.stderr)
+
+
+def bench_actor(quick: bool = False, envs: int = 16) -> dict:
+    """Measure one actor's steps/s with inference and publishing, against raw physics."""
+    import threading
+    import time
+
+    from services.actor.service import ActorConfig, ActorService
+    from services.learner.service import LearnerConfig, LearnerService
+    from shared.bench.env import bench_env
+    from shared.wire.bus import ZenohBus, start_router
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    seconds = 8.0 if quick else 30.0
+    with (
+        start_router([endpoint]),
+        ZenohBus(connect=[endpoint]) as lbus,
+        ZenohBus(connect=[endpoint]) as abus,
+    ):
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            learner = LearnerService(lbus, LearnerConfig(run="bench", run_dir=tmp, resume=False))
+            learner.start()  # answers config and weights; its queue overflows (counted)
+            actor = ActorService(
+                abus,
+                ActorConfig(
+                    run="bench", envs=envs, seed=0, instance="bench", curriculum_wait_s=0.1
+                ),
+            )
+            actor.start()
+            stop = threading.Event()
+            thread = threading.Thread(target=actor.run, args=(stop,))
+            thread.start()
+            time.sleep(2.0)  # warm-up
+            steps, started = actor.env_steps, time.perf_counter()
+            time.sleep(seconds)
+            rate = (actor.env_steps - steps) / (time.perf_counter() - started)
+            stop.set()
+            thread.join()
+    physics = bench_env((envs,), seconds=2.0, rounds=1)[f"physics_control_steps_per_s_n{envs}"]
+    return {
+        "actor_steps_per_s": rate,
+        "physics_control_steps_per_s": physics,
+        "actor_to_physics_ratio": rate / physics,
+        "envs": envs,
+    }
+
+
+def bench_system(quick: bool = False) -> dict:
+    """Measure trained env steps/s with 1 and 2 actors, and weight broadcast latency."""
+    import tempfile
+
+    from services.broadcast_bench import broadcast_latency, trained_steps_per_s
+
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for actors in (1, 2):
+            results[f"trained_steps_per_s_{actors}_actors"] = trained_steps_per_s(
+                actors, seconds=30.0 if quick else 90.0, run_dir=tmp
+            )
+    for subscribers in (2, 4, 8):
+        p50, p99 = broadcast_latency(subscribers, messages=10 if quick else 40)
+        results[f"weight_broadcast_p50_ms_{subscribers}"] = 1000 * p50
+        results[f"weight_broadcast_p99_ms_{subscribers}"] = 1000 * p99
+    return results
+
+
+def _free_port() -> int:
+    """Return a free TCP port on loopback."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -1,0 +1,121 @@
+"""System benchmarks: trained steps/s of `bobmimic up`, and weight broadcast latency.
+
+Both start real processes around a real Zenoh router on loopback.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from shared.wire import keys
+from shared.wire.bus import ZenohBus, start_router
+from shared.wire.messages import encode, validate
+
+_SUBSCRIBER = """
+import json, sys, time
+from shared.wire.bus import ZenohBus
+from shared.wire.messages import validate
+bus = ZenohBus(connect=[sys.argv[1]])
+sink = bus.subscribe(sys.argv[2], maxsize=1000)
+print("ready", flush=True)
+latencies = []
+while len(latencies) < int(sys.argv[3]):
+    message = validate("weights", sink.get(timeout=120).data)
+    if message is not None:
+        latencies.append(time.time() - message.payload["published_at"])
+print(json.dumps(latencies), flush=True)
+bus.close()
+"""
+
+
+def _free_port() -> int:
+    """Return a free TCP port on loopback."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def broadcast_latency(subscribers: int, messages: int = 40) -> tuple[float, float]:
+    """Return (p50, p99) seconds from publishing real-size weights to their arrival."""
+    from shared.rl import ActorCritic, weights_to_bytes
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    key = keys.weights("bench")
+    blob = weights_to_bytes(ActorCritic(102, 26), 0)
+    with start_router([endpoint]), ZenohBus(connect=[endpoint]) as bus:
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", _SUBSCRIBER, endpoint, key, str(messages)],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            for _ in range(subscribers)
+        ]
+        for proc in procs:
+            proc.stdout.readline()  # "ready"
+        time.sleep(1.0)  # let the subscriptions propagate to the router
+        for version in range(messages):
+            payload = {"version": version, "blob": blob, "published_at": time.time()}
+            bus.publish(key, encode("weights", payload), block=True)
+            time.sleep(0.25)
+        latencies = [x for proc in procs for x in json.loads(proc.communicate(timeout=120)[0])]
+    return float(np.percentile(latencies, 50)), float(np.percentile(latencies, 99))
+
+
+def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
+    """Run `bobmimic up` with ``actors`` actors; return samples the learner trained on per s."""
+    port = _free_port()
+    run = f"bench-{actors}"
+    argv = [
+        sys.executable,
+        "-m",
+        "shared.cli",
+        "up",
+        "--actors",
+        str(actors),
+        "--run",
+        run,
+        "--run-dir",
+        str(Path(run_dir) / run),
+        "--port",
+        str(port),
+        "--metrics-port",
+        str(_free_port()),
+        "--no-curriculum",
+        "--duration",
+        str(seconds + 60),
+    ]
+    up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with ZenohBus(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=60) as bus:
+            status = bus.subscribe(f"{keys.root(run)}/status/learner", maxsize=100)
+            first = _consumed_after(status, lambda body: body["samples_consumed"] > 0)
+            started = time.monotonic()
+            time.sleep(seconds)
+            last = _consumed_after(status, lambda body: True)
+            return (last - first) / (time.monotonic() - started)
+    finally:
+        up.terminate()
+        up.wait(120)
+
+
+def _consumed_after(sink, condition, timeout: float = 180.0) -> float:
+    """Return samples_consumed from the newest learner status satisfying ``condition``."""
+    deadline = time.monotonic() + timeout
+    newest = None
+    while time.monotonic() < deadline:
+        while not sink.empty():
+            message = validate("metrics", sink.get_nowait().data)
+            if message is not None:
+                newest = message.payload["body"]
+        if newest is not None and condition(newest):
+            return float(newest["samples_consumed"])
+        time.sleep(0.5)
+    raise TimeoutError("the learner published no status")
