@@ -80,7 +80,8 @@ def query(connect: Sequence[str], run: str, name: str, timeout: float) -> dict[s
         with ZenohBus(connect=list(connect), connect_timeout_s=timeout) as bus:
             answers = bus.get(key, timeout=timeout)
     except Exception as err:  # zenoh raises its ZError when no router is reachable
-        raise NoAnswer(f"cannot reach a router at {', '.join(connect)}: {err}") from None
+        where = ", ".join(connect)
+        raise NoAnswer(f"no router reachable at {where} ({type(err).__name__})") from None
     for data in answers:
         msg = validate("metrics", data)
         if msg is not None:

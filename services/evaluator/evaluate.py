@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import torch
@@ -23,21 +22,6 @@ from shared.rl import ActorCritic, model_from_bytes
 
 FAIL_BODY_ERROR_M = 0.5
 """An episode fails once the mean distance of Bob's bodies to the reference exceeds this (m)."""
-
-
-class _PinnedMotion:
-    """A numpy Generator stand-in whose integer draws (the env's motion pick) return one index."""
-
-    def __init__(self, rng: np.random.Generator, index: int) -> None:
-        self._rng = rng
-        self._index = index
-
-    def integers(self, *_args: Any, **_kwargs: Any) -> int:
-        """Return the pinned motion index."""
-        return self._index
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._rng, name)
 
 
 @dataclass
@@ -146,8 +130,7 @@ def evaluate_policy(
     index = env_config.motions.index(motion)
     env = BobVecEnv(env_config, episodes, seed)
     env.set_mass_scale(mass_scale)
-    if len(env_config.motions) > 1:
-        env.rng = _PinnedMotion(env.rng, index)
+    env.pinned_motion = index
     obs = env.reset()
     if not (env.state.motion == index).all():
         raise RuntimeError(f"could not pin the environments to motion {motion!r}")

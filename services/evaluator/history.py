@@ -11,8 +11,6 @@ import json
 import logging
 import math
 import os
-import socket
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -29,23 +27,6 @@ def number(v: Any) -> float | None:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         return None
     return float(v)
-
-
-def default_instance_id() -> str:
-    """Return an id for this process: host name and pid."""
-    return f"{socket.gethostname()}-{os.getpid()}"
-
-
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write obj as JSON to path through a temporary file and a rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def load_history(path: Path) -> list[dict[str, Any]]:

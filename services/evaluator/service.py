@@ -28,14 +28,13 @@ from typing import Any
 
 from prometheus_client import Counter, Gauge
 
+from services.common import default_instance_id, write_json_atomic
 from services.evaluator.history import (
     HISTORY_FILE,
     append_history,
-    default_instance_id,
     fit_history,
     load_history,
     number,
-    write_json_atomic,
 )
 from services.evaluator.worker import EvalWorker, Job, Outcome
 from shared.env.config import EnvConfig
@@ -99,7 +98,7 @@ class EvaluatorConfig:
     """Ask the learner for the run config again after this long without an answer."""
     history_limit: int = 1000
     """Most evaluations kept in memory and served as the history."""
-    queue_size: int = 64
+    queue_size: int = 32
     """Bound of the subscription queue (weights, curriculum, learner status)."""
 
 
@@ -139,11 +138,13 @@ class EvaluatorService:
         self._alive_at = -math.inf
         self._dirty = True
         self._tb: UpdateLogger | None = None
-        self._handlers: dict[str, Callable[[bytes], None]] = {
-            keys.weights(run): self.on_weights,
-            keys.curriculum(run): self.on_curriculum,
-            learner_status_key(run): self.on_learner_status,
-        }
+        self._inputs: tuple[tuple[str, str, Callable[[bytes], None]], ...] = (
+            # (subscribed key, key queried at start for the current value, handler)
+            (keys.weights(run), keys.weights(run), self.on_weights),
+            (keys.curriculum(run), keys.curriculum(run), self.on_curriculum),
+            (learner_status_key(run), keys.status_all(run, "learner"), self.on_learner_status),
+        )
+        self._handlers = {key: handler for key, _, handler in self._inputs}
 
     # ---- lifecycle ------------------------------------------------------------------------
 
@@ -161,7 +162,9 @@ class EvaluatorService:
         if self.history:
             self._gauge_eval(self.history[-1]["eval"])
         self._publish_history()
-        for key, handler in self._handlers.items():  # late join: the current values
+        self._config_asked_at = time.monotonic()
+        self.fetch_config()
+        for _, key, handler in self._inputs:  # late join: the current values
             for data in self.bus.get(key):
                 handler(data)
         self._publish_latest()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import queue
+import signal
 import time
 from dataclasses import dataclass
 from multiprocessing.process import BaseProcess
@@ -48,6 +49,7 @@ class Outcome:
 
 def _serve(jobs: mp.Queue, results: mp.Queue) -> None:
     """Run jobs from the queue until a None arrives (the worker process's main)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the service stops us
     from services.evaluator.evaluate import evaluate_weights
 
     while (job := jobs.get()) is not None:

@@ -93,6 +93,7 @@ class BobVecEnv:
             push_force=np.zeros((num_envs, 2)),
         )
         self._max_steps = int(round(config.termination.episode_seconds / config.control_dt))
+        self.pinned_motion: int | None = None  # set to draw every episode's motion as this one
 
     # ---- public API -------------------------------------------------------------------------
 
@@ -171,7 +172,8 @@ class BobVecEnv:
     def _reset_one(self, i: int) -> None:
         """Start episode ``i``: draw motion, phase and command; place Bob on the reference."""
         st, cfg = self.state, self.config
-        st.motion[i] = self.rng.integers(len(self.references))
+        drawn = self.rng.integers(len(self.references))  # drawn always: same seed, same stream
+        st.motion[i] = drawn if self.pinned_motion is None else self.pinned_motion
         ref = self.references[st.motion[i]]
         top = 1.0 if ref.loop == "wrap" else 0.5
         st.start_time[i] = self.rng.uniform(0.0, top) * ref.duration

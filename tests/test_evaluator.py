@@ -1,0 +1,106 @@
+"""Evaluator figures: deterministic batched first episodes of a real policy in the real env."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from services.evaluator.evaluate import evaluate_policy, evaluate_weights, max_episode_steps
+from shared.env import BobVecEnv
+from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
+from shared.rl import ActorCritic, weights_to_bytes
+
+SHORT = EnvConfig(termination=TerminationConfig(episode_seconds=1.0))
+FIGURES = {
+    "episodes",
+    "episode_length_s",
+    "episode_fraction",
+    "success_rate",
+    "body_pos_error_mm",
+    "body_pos_error_relative_mm",
+    "joint_angle_error_rad",
+    "return",
+    "mass_scale",
+}
+
+
+def fresh_model(config: EnvConfig) -> ActorCritic:
+    """Return a freshly initialised (seeded) ActorCritic with the env's dimensions."""
+    env = BobVecEnv(config, 1, 0)
+    torch.manual_seed(0)
+    return ActorCritic(env.obs_dim, env.act_dim)
+
+
+@pytest.fixture(scope="module")
+def model() -> ActorCritic:
+    return fresh_model(SHORT)
+
+
+def test_figures_are_finite_in_range_and_reproducible(model: ActorCritic) -> None:
+    figures = evaluate_policy(model, SHORT, "walk", 1.0, 3, seed=1)
+    assert set(figures) == FIGURES
+    assert all(math.isfinite(v) for v in figures.values())
+    assert figures["episodes"] == 3 and figures["mass_scale"] == 1.0
+    assert 0.0 < figures["episode_length_s"] <= 1.0
+    assert 0.0 < figures["episode_fraction"] <= 1.0
+    assert figures["episode_fraction"] == pytest.approx(figures["episode_length_s"] / 1.0)
+    assert 0.0 <= figures["success_rate"] <= 1.0
+    for name in ("body_pos_error_mm", "body_pos_error_relative_mm", "joint_angle_error_rad"):
+        assert figures[name] > 0.0
+    assert figures["body_pos_error_mm"] < 1000.0  # episodes end once the mean error passes 0.5 m
+    assert figures["return"] > 0.0
+    assert evaluate_policy(model, SHORT, "walk", 1.0, 3, seed=1) == figures
+    assert evaluate_policy(model, SHORT, "walk", 1.0, 3, seed=2) != figures
+
+
+def test_short_episodes_survive_to_the_time_limit(model: ActorCritic) -> None:
+    three_steps = replace(
+        SHORT, termination=TerminationConfig(episode_seconds=3 * SHORT.control_dt)
+    )
+    figures = evaluate_policy(model, three_steps, "walk", 0.5, 2, seed=0)
+    assert figures["success_rate"] == 1.0 and figures["episode_fraction"] == 1.0
+    assert figures["episode_length_s"] == pytest.approx(3 * SHORT.control_dt)
+    assert figures["mass_scale"] == 0.5
+
+
+def test_untrained_policy_fails_within_a_long_episode(model: ActorCritic) -> None:
+    long = replace(SHORT, termination=TerminationConfig(episode_seconds=5.0))
+    figures = evaluate_policy(model, long, "walk", 1.0, 2, seed=0)
+    assert figures["success_rate"] == 0.0 and figures["episode_fraction"] < 1.0
+
+
+def test_none_clips_count_the_steps_left_in_the_clip() -> None:
+    config = EnvConfig(motions=("kick",), termination=TerminationConfig(episode_seconds=100.0))
+    env = BobVecEnv(config, 4, seed=3)
+    env.reset()
+    full = max_episode_steps(env)
+    left = (env.references[0].duration - env.state.start_time) / config.control_dt
+    np.testing.assert_array_equal(full, np.ceil(left - 1e-9))
+    assert (full < round(100.0 / config.control_dt)).all()
+
+
+def test_commands_and_several_motions() -> None:
+    config = EnvConfig(
+        motions=("walk", "kick"),
+        commands=CommandConfig(enabled=True),
+        termination=TerminationConfig(episode_seconds=0.5),
+    )
+    model = fresh_model(config)
+    for motion in config.motions:  # each evaluation is pinned to its motion (checked inside)
+        figures = evaluate_policy(model, config, motion, 1.0, 2, seed=0)
+        assert 0.0 <= figures["speed_error_mps"] < 10.0
+        assert 0.0 <= figures["heading_error_rad"] <= math.pi
+    with pytest.raises(ValueError):
+        evaluate_policy(model, config, "run", 1.0, 2, seed=0)
+
+
+def test_evaluate_weights_runs_every_motion_at_every_scale(model: ActorCritic) -> None:
+    config = replace(SHORT, termination=TerminationConfig(episode_seconds=0.2))
+    out = evaluate_weights(weights_to_bytes(model, 4), config.to_dict(), (1.0, 0.3), 2, seed=0)
+    assert [list(by_motion) for by_motion in out] == [["walk"], ["walk"]]
+    assert [by_motion["walk"]["mass_scale"] for by_motion in out] == [1.0, 0.3]
+    assert out[0]["walk"] == evaluate_policy(model, config, "walk", 1.0, 2, seed=0)
