@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import validate
+from tests.support import free_port
 
 FAST_LEARNER = [
     "--batch",
@@ -29,24 +28,6 @@ FAST_LEARNER = [
 FAST_CURRICULUM = ["--first-threshold", "5", "--threshold-step", "1", "--min-episodes", "2"]
 FAST_ACTOR = ["--envs", "4", "--chunk", "16"]
 FAST_EVALUATOR = ["--episodes", "2", "--every-versions", "2", "--every-seconds", "5"]
-
-
-def free_port() -> int:
-    """Return a TCP port that is free on loopback right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(condition, timeout: float, what: str, interval: float = 0.5):
-    """Poll ``condition()`` until it returns something truthy; fail the test on timeout."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        result = condition()
-        if result:
-            return result
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 class Cluster:

@@ -6,11 +6,8 @@ import json
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import msgpack
@@ -22,6 +19,7 @@ from shared.wire import keys
 from shared.wire.bus import Delivery, InProcBus, InProcHub, ZenohBus, start_router
 from shared.wire.messages import Message, encode, validate
 from shared.wire.metrics import value
+from tests.support import free_endpoint, wait_for
 
 RUN = "t"
 PAPER = CurriculumConfig(rule="longest")
@@ -141,23 +139,6 @@ def test_malformed_episodes_are_counted_not_raised(hub: InProcHub, tmp_path: Pat
         after = value("bobmimic_messages_rejected_total", kind="episode", cause=cause)
         assert after == before[cause] + 1, cause
     assert service.curriculum.state.stage == 0
-
-
-def free_endpoint() -> str:
-    """Return a loopback TCP endpoint on a port that was free a moment ago."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
-
-
-def wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> bool:
-    """Poll condition until it holds or timeout seconds pass; return its last value."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
 
 
 MAIN = (

@@ -6,7 +6,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,6 +25,7 @@ from shared.wire import keys
 from shared.wire.bus import Bus, InProcBus, InProcHub, ZenohBus, start_router
 from shared.wire.messages import encode, validate
 from shared.wire.metrics import value
+from tests.support import free_endpoint, wait_for
 
 RUN = "t"
 ENV = EnvConfig(termination=TerminationConfig(episode_seconds=0.5))
@@ -249,28 +249,11 @@ def test_plot_history_writes_a_png(tmp_path: Path) -> None:
     assert "walk" in table and "success" in table
 
 
-def free_endpoint() -> str:
-    """Return a loopback TCP endpoint on a port that was free a moment ago."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
-
-
 def metrics_args(endpoint: str, *extra: str) -> argparse.Namespace:
     """Parse `bobmimic metrics` options."""
     parser = argparse.ArgumentParser()
     client.add_arguments(parser)
     return parser.parse_args(["--connect", endpoint, "--run", RUN, "--timeout", "2", *extra])
-
-
-def wait_for(condition: Callable[[], bool], timeout: float) -> bool:
-    """Poll condition until it holds or timeout seconds pass; return its last value."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.1)
-    return True
 
 
 MAIN = (

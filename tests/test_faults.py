@@ -19,7 +19,7 @@ from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import encode
 from shared.wire.metrics import value
-from tests.cluster import free_port, wait_for
+from tests.support import free_port, wait_for
 
 RUN = "faults"
 

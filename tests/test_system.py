@@ -12,8 +12,8 @@ from tests.cluster import (
     FAST_EVALUATOR,
     FAST_LEARNER,
     Cluster,
-    wait_for,
 )
+from tests.support import wait_for
 
 pytestmark = pytest.mark.slow
 

@@ -4,34 +4,17 @@ from __future__ import annotations
 
 import os
 import queue
-import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import pytest
 
 from shared.wire.bus import Bus, Delivery, InProcBus, InProcHub, ZenohBus, start_router
 from shared.wire.metrics import value
+from tests.support import free_endpoint, wait_for
 
 RUN = "bobmimic/test"
-
-
-def free_endpoint() -> str:
-    """Return a loopback TCP endpoint on a port that was free a moment ago."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
-
-
-def wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> bool:
-    """Poll condition until it holds or timeout seconds pass; return its last value."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 def receive(sink: queue.Queue[Delivery], timeout: float = 5.0) -> Delivery:

@@ -18,7 +18,6 @@ import argparse
 import logging
 import math
 import queue
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -28,7 +27,14 @@ from typing import Any
 
 from prometheus_client import Counter, Gauge
 
-from services.common import default_instance_id, write_json_atomic
+from services.common import (
+    add_bus_arguments,
+    connect,
+    default_instance_id,
+    setup_logging,
+    stop_on_signals,
+    write_json_atomic,
+)
 from services.evaluator.history import (
     HISTORY_FILE,
     append_history,
@@ -41,7 +47,7 @@ from shared.env.config import EnvConfig
 from shared.rl import model_from_bytes
 from shared.rl.tblog import UpdateLogger
 from shared.wire import keys
-from shared.wire.bus import Bus, Delivery, ZenohBus, default_endpoint
+from shared.wire.bus import Bus, Delivery
 from shared.wire.messages import Message, WireError, encode, reject, validate
 from shared.wire.metrics import REGISTRY, serve
 
@@ -399,12 +405,8 @@ class EvaluatorService:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the evaluator service's options to parser."""
     defaults = EvaluatorConfig()
-    parser.add_argument(
-        "--connect", action="append", help=f"router endpoint ({default_endpoint()})"
-    )
-    parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")
+    add_bus_arguments(parser)
     parser.add_argument("--run-dir", type=Path, help="history directory (default runs/<run>)")
-    parser.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on this port")
     parser.add_argument(
         "--episodes", type=int, default=defaults.episodes, help="episodes per motion and scale"
     )
@@ -420,24 +422,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=defaults.every_seconds,
         help="or after this many seconds, whichever first",
     )
-    parser.add_argument("--id", help="instance id for the liveliness token (host-pid)")
 
 
 def main(args: argparse.Namespace) -> int:
     """Run the evaluator service until SIGINT or SIGTERM."""
-    connect = [args.connect] if isinstance(args.connect, str) else args.connect
+    setup_logging()
     run_dir = args.run_dir or Path("runs") / args.run
     if args.metrics_port:
         serve(args.metrics_port)
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     config = EvaluatorConfig(
         episodes=args.episodes,
         every_versions=args.every_versions,
         every_seconds=args.every_seconds,
     )
-    with ZenohBus(connect=connect or [default_endpoint()]) as bus:
+    with connect(args) as bus:
         EvaluatorService(bus, Path(run_dir), args.run, config, args.id).run(stop)
     return 0
