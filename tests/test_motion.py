@@ -170,3 +170,15 @@ def test_checksum_mismatch_and_missing_files(tmp_path, monkeypatch):
     monkeypatch.setenv("BOBMIMIC_ASSETS", str(tmp_path / "missing"))
     with pytest.raises(AssetError, match="BOBMIMIC_ASSETS"):
         assets_dir()
+
+
+def test_quaternion_rotation_helpers_agree_with_the_matrix():
+    rng = np.random.default_rng(3)
+    q = quat.normalize(rng.normal(size=(100, 4)))
+    v = rng.normal(size=(100, 3))
+    matrices = quat.to_matrix(q)
+    assert np.allclose(quat.rotate(q, v), np.einsum("nij,nj->ni", matrices, v))
+    assert np.allclose(quat.up_axis(q), matrices[:, :, 2])
+    assert np.allclose(
+        quat.to_matrix(quat.from_yaw(np.array([0.3])))[0, :2, 0], [np.cos(0.3), np.sin(0.3)]
+    )

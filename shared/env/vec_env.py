@@ -285,8 +285,7 @@ class BobVecEnv:
         """Return where the episode ends early: ground contact, too low, tilted or too far."""
         cfg = self.config.termination
         fell = (qpos[:, 2] < cfg.min_root_height) | (body_error > cfg.max_body_error_m)
-        up = quat.to_matrix(qpos[:, 3:7])[:, :, 2]
-        ref_up = quat.to_matrix(ref_qpos[:, 3:7])[:, :, 2]
+        up, ref_up = quat.up_axis(qpos[:, 3:7]), quat.up_axis(ref_qpos[:, 3:7])
         fell |= np.arccos(np.clip(np.sum(up * ref_up, axis=1), -1, 1)) > cfg.max_tilt_rad
         if cfg.fall_contact:  # a sphere touches the plane z = 0 exactly when it reaches it
             heights = np.stack([d.geom_xpos[self._fall_spheres, 2] for d in self.datas])

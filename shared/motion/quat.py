@@ -131,5 +131,13 @@ def from_yaw(yaw_angle: np.ndarray) -> np.ndarray:
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors [..., 3] by unit quaternions [..., 4]."""
-    return np.einsum("...ij,...j->...i", to_matrix(q), v)
+    """Rotate vectors [..., 3] by unit quaternions [..., 4]: v + 2w (u x v) + 2 u x (u x v)."""
+    w, u = q[..., :1], q[..., 1:]
+    uv = np.cross(u, v)
+    return v + 2.0 * (w * uv + np.cross(u, uv))
+
+
+def up_axis(q: np.ndarray) -> np.ndarray:
+    """Return the body's +Z axis in the world for unit quaternions [..., 4]."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)

@@ -15,7 +15,7 @@ where the humanoid's feet touch the ground (within ``CONTACT_HEIGHT``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, cached_property
 
 import mujoco
 import numpy as np
@@ -117,19 +117,28 @@ class Reference:
             return cycles, t - cycles * self.duration
         return np.zeros_like(t), np.clip(t, 0.0, self.duration)
 
+    @cached_property
+    def _packed(self) -> np.ndarray:
+        """Return qpos, qvel and body positions side by side, to interpolate them in one go."""
+        return np.concatenate(
+            [self.qpos, self.qvel, self.body_pos.reshape(len(self.qpos), -1)], axis=1
+        )
+
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (qpos, qvel, body_pos) of the reference at times ``t`` [B]."""
         cycles, tau = self.phase_time(t)
         position = tau / self.dt
-        i0 = np.minimum(np.floor(position).astype(int), len(self.qpos) - 2)
+        i0 = np.minimum(position.astype(int), len(self.qpos) - 2)  # tau >= 0: int() floors
         f = (position - i0)[:, None]
-        qpos = (1 - f) * self.qpos[i0] + f * self.qpos[i0 + 1]
+        rows = self._packed[i0]
+        packed = rows + f * (self._packed[i0 + 1] - rows)  # lerp every column at once
+        nq, nv = self.qpos.shape[1], self.qvel.shape[1]
+        qpos, qvel = packed[:, :nq], packed[:, nq : nq + nv]
         qpos[:, 3:7] = quat.slerp(self.qpos[i0, 3:7], self.qpos[i0 + 1, 3:7], f[:, 0])
         shift = cycles[:, None] * self.cycle_offset
         qpos[:, :3] += shift
-        qvel = (1 - f) * self.qvel[i0] + f * self.qvel[i0 + 1]
-        body = (1 - f[:, :, None]) * self.body_pos[i0] + f[:, :, None] * self.body_pos[i0 + 1]
-        return qpos, qvel, body + shift[:, None, :]
+        body = packed[:, nq + nv :].reshape(len(t), -1, 3) + shift[:, None, :]
+        return qpos, qvel, body
 
 
 @cache
