@@ -4,6 +4,7 @@ A learner and an actor run in this process on real Zenoh sessions (through an in
 so that the Prometheus counters can be read directly; the test then checks that training goes on.
 """
 
+import dataclasses
 import resource
 import threading
 import time
@@ -106,6 +107,10 @@ def test_malformed_input_on_every_topic_is_rejected_and_counted(system):
         ),
         (keys.episodes(RUN, "intruder"), raw("episode", {"actor_id": "x"}), "episode", "field"),
     ]
+    # No training during the barrage: an update would let the honest actor's chunks overflow
+    # the queue, and a dropped message is counted as dropped, not as rejected by its cause.
+    training = learner.config
+    learner.config = dataclasses.replace(training, batch_samples=10**9)
     for key, data, kind, cause in cases:
         before = rejected(kind, cause)
         intruder.publish(key, data, block=True)
@@ -113,6 +118,7 @@ def test_malformed_input_on_every_topic_is_rejected_and_counted(system):
         while rejected(kind, cause) == before and time.monotonic() < deadline:
             learner.poll(0.05)  # keep the learner's queue drained, as its loop does
         assert rejected(kind, cause) > before, (kind, cause)
+    learner.config = training
     assert actor.env.mass_scale <= 1.0 and actor.policy_version >= 0
     # Nothing crashed: the learner keeps training on the honest actor's chunks.
     version = learner.version
