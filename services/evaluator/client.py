@@ -181,6 +181,42 @@ def plot_history(history: list[dict[str, Any]], out_path: str | Path) -> Path:
     return out
 
 
+TRAINING_CURVES = (
+    ("ppo/train_episode_length", "training episode length (steps)"),
+    ("ppo/train_episode_return", "training episode return"),
+    ("ppo/approx_kl", "approximate KL per update"),
+    ("ppo/explained_variance", "value explained variance"),
+)
+
+
+def plot_training(run_dir: str | Path, out_path: str | Path) -> Path | None:
+    """Draw the learner's TensorBoard curves (vs env steps) into a PNG; None without events."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(Path(run_dir) / "tb"), size_guidance={"scalars": 0})
+    events.Reload()
+    tags = set(events.Tags().get("scalars", []))
+    if not tags:
+        return None
+    fig, axes = plt.subplots(1, len(TRAINING_CURVES), figsize=(18, 3.6))
+    for ax, (tag, title) in zip(axes, TRAINING_CURVES, strict=True):
+        if tag in tags:
+            points = events.Scalars(tag)
+            ax.plot([p.step / 1e6 for p in points], [p.value for p in points], lw=1)
+        ax.set_title(title)
+        ax.set_xlabel("env steps (millions)")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(out_path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
 def _plot(args: argparse.Namespace, connect: list[str]) -> int:
     if args.run_dir:
         history = read_history(args.run_dir)
@@ -189,6 +225,8 @@ def _plot(args: argparse.Namespace, connect: list[str]) -> int:
     if not history:
         raise NoAnswer("the history holds no evaluation yet: nothing to plot")
     out = plot_history(history, args.plot)
+    if args.run_dir:  # the learner's own curves sit beside the history in the run directory
+        plot_training(args.run_dir, out.with_name(f"{out.stem}_training{out.suffix}"))
     if args.json:
         print(json.dumps({"plot": str(out), "evaluations": len(history)}))
     else:

@@ -372,6 +372,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--batch", type=int, default=defaults.batch_samples, help="transitions per PPO update"
     )
+    parser.add_argument(
+        "--action-mode",
+        choices=("range", "residual"),
+        default="range",
+        help="range: actions span each joint's range (the paper); residual: around the reference",
+    )
+    parser.add_argument("--gamma", type=float, default=ppo.gamma, help="discount factor")
+    parser.add_argument(
+        "--target-kl",
+        type=float,
+        default=ppo.target_kl,
+        help="stop an update's epochs once the mean KL exceeds this",
+    )
     parser.add_argument("--epochs", type=int, default=ppo.epochs, help="PPO epochs per update")
     parser.add_argument(
         "--minibatch", type=int, default=ppo.minibatch_size, help="PPO minibatch size"
@@ -407,9 +420,12 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         motions=tuple(args.motion or ["walk"]),
         commands=CommandConfig(enabled=args.commands),
         termination=TerminationConfig(episode_seconds=args.episode_seconds),
+        action_mode=args.action_mode,
     )
     ppo = PPOConfig(
         surrogate="decoupled",
+        gamma=args.gamma,
+        target_kl=args.target_kl,
         epochs=args.epochs,
         minibatch_size=args.minibatch,
         learning_rate=args.lr,
