@@ -201,6 +201,8 @@ class BobVecEnv:
 
     def _clip_ended(self) -> np.ndarray:
         """Return where a `none` clip has played to its end (phase > 1)."""
+        if self._looping.all():
+            return np.zeros(self.num_envs, dtype=bool)
         motion = self.state.motion
         return ~self._looping[motion] & (self._times() >= self._durations[motion])
 
