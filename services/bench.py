@@ -8,50 +8,45 @@ from __future__ import annotations
 
 import sys
 
+from shared.bench.env import bench_env
+from shared.rl.bench import bench_all
+
 PARTS = ("physics", "env", "learner", "actor", "system")
 
 
 def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
-    """Run ``parts`` (all when None) and return {part: figures}."""
+    """Run ``parts`` (all when None), report each as it finishes, return {part: figures}."""
     parts = list(parts or PARTS)
     unknown = sorted(set(parts) - set(PARTS))
     if unknown:
         raise SystemExit(f"bobmimic bench: unknown part(s) {unknown}; choose from {list(PARTS)}")
     results: dict[str, dict] = {}
     if "physics" in parts or "env" in parts:
-        from shared.bench.env import bench_env
-
+        print("bench: physics and env ...", file=sys.stderr, flush=True)
         sizes = (1, 8, 32) if "env" in parts else (1,)
         figures = bench_env(sizes, seconds=1.0 if quick else 3.0, rounds=1 if quick else 3)
-        results["physics"] = {
-            "mj_step_per_s": figures["mj_step_per_s"],
-            "substeps": figures["substeps"],
-        }
+        _report(results, "physics", {k: figures[k] for k in ("mj_step_per_s", "substeps")})
         if "env" in parts:
-            results["env"] = {
-                k: v
-                for k, v in figures.items()
-                if k.startswith("env_") or k.startswith("physics_control")
-            }
-    if "learner" in parts:
-        from shared.rl.bench import bench_all
-
-        results["learner"] = bench_all(seconds=2.0 if quick else 8.0)
-    if "actor" in parts:
-        results["actor"] = bench_actor(quick=quick)
-    if "system" in parts:
-        results["system"] = bench_system(quick=quick)
-    _report(results)
+            env = {k: v for k, v in figures.items() if k.startswith(("env_", "physics_control"))}
+            _report(results, "env", env)
+    for part, run in (
+        ("learner", lambda: bench_all(seconds=2.0 if quick else 8.0)),
+        ("actor", lambda: bench_actor(quick=quick)),
+        ("system", lambda: bench_system(quick=quick)),
+    ):
+        if part in parts:
+            print(f"bench: {part} ...", file=sys.stderr, flush=True)
+            _report(results, part, run())
     return results
 
 
-def _report(results: dict) -> None:
-    """Print every figure, one per line, on stderr."""
-    for part, figures in results.items():
-        print(f"[{part}]", file=sys.stderr)
-        for name, value in figures.items():
-            shown = f"{value:,.3f}" if isinstance(value, float) else str(value)
-            print(f"  {name:<40} {shown}", file=sys.stderr)
+def _report(results: dict, part: str, figures: dict) -> None:
+    """Keep one part's figures and print them, one per line, on stderr."""
+    results[part] = figures
+    print(f"[{part}]", file=sys.stderr)
+    for name, value in figures.items():
+        shown = f"{value:,.3f}" if isinstance(value, float) else str(value)
+        print(f"  {name:<40} {shown}", file=sys.stderr, flush=True)
 
 
 def bench_actor(quick: bool = False, envs: int = 16) -> dict:

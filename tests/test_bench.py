@@ -1,0 +1,20 @@
+"""`bobmimic bench` smoke test: figures come out, finite and in a sane range (not timed)."""
+
+import math
+
+import pytest
+
+from services.bench import run_benchmarks
+
+
+def test_physics_and_env_figures():
+    results = run_benchmarks(["physics", "env"], quick=True)
+    assert results["physics"]["mj_step_per_s"] > 100
+    for n in (1, 8, 32):
+        ratio = results["env"][f"env_to_physics_ratio_n{n}"]
+        assert math.isfinite(ratio) and 0.0 < ratio < 2.0
+
+
+def test_unknown_part_is_a_clear_error():
+    with pytest.raises(SystemExit, match="unknown part"):
+        run_benchmarks(["warp-drive"])
