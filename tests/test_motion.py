@@ -182,3 +182,16 @@ def test_quaternion_rotation_helpers_agree_with_the_matrix():
     assert np.allclose(
         quat.to_matrix(quat.from_yaw(np.array([0.3])))[0, :2, 0], [np.cos(0.3), np.sin(0.3)]
     )
+
+
+@pytest.mark.parametrize("name", SHOWN)
+def test_root_orientation_between_rows_matches_slerp(references, name):
+    ref = references[name]
+    assert np.all(np.sum(ref.qpos[:-1, 3:7] * ref.qpos[1:, 3:7], axis=1) > 0)  # sign-continuous
+    t = np.linspace(0.0, 1.99 * ref.duration, 400)
+    _, tau = ref.phase_time(t)
+    position = tau / ref.dt
+    i0 = np.minimum(position.astype(int), len(ref.qpos) - 2)
+    expected = quat.slerp(ref.qpos[i0, 3:7], ref.qpos[i0 + 1, 3:7], position - i0)
+    got = ref.at(t)[0][:, 3:7]
+    assert quat.angle(quat.mul(quat.conj(expected), got)).max() < 1e-4

@@ -134,7 +134,9 @@ class Reference:
         packed = rows + f * (self._packed[i0 + 1] - rows)  # lerp every column at once
         nq, nv = self.qpos.shape[1], self.qvel.shape[1]
         qpos, qvel = packed[:, :nq], packed[:, nq : nq + nv]
-        qpos[:, 3:7] = quat.slerp(self.qpos[i0, 3:7], self.qpos[i0 + 1, 3:7], f[:, 0])
+        # Rows are 1/60 s apart and sign-continuous (see build_reference), so normalising the
+        # lerped quaternion (nlerp) equals slerp to about 1e-6 rad at a fraction of the cost.
+        qpos[:, 3:7] /= np.linalg.norm(qpos[:, 3:7], axis=1, keepdims=True)
         shift = cycles[:, None] * self.cycle_offset
         qpos[:, :3] += shift
         body = packed[:, nq + nv :].reshape(len(t), -1, 3) + shift[:, None, :]
@@ -230,6 +232,7 @@ def build_reference(
     qpos[:, 2] += height
     bob_low += height
 
+    qpos[:, 3:7] = _sign_continuous(qpos[:, 3:7])
     qvel = _velocities(model, qpos, dt, clip.loop)
     fk = BobFK(model)
     body_pos = fk.body_positions(qpos)
@@ -261,6 +264,13 @@ def build_reference(
         joint_names=joint_table().names,
         stats=stats,
     )
+
+
+def _sign_continuous(q: np.ndarray) -> np.ndarray:
+    """Flip quaternion rows (q and -q are one rotation) so that neighbours are never opposed."""
+    flips = np.sum(q[1:] * q[:-1], axis=1) < 0.0
+    signs = np.concatenate([[1.0], np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)])
+    return q * signs[:, None]
 
 
 def _lowest_points(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray) -> np.ndarray:
