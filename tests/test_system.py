@@ -128,3 +128,38 @@ def test_evaluator_answers_bobmimic_metrics(cluster):
         assert key in walk, key
     assert document["live_actors"] == 1
     assert document["env_steps"] > 0
+
+
+def test_bobmimic_up_runs_everything_and_stops_cleanly(tmp_path):
+    from tests.support import free_port
+
+    run_dir = tmp_path / "up"
+    argv = [
+        sys.executable,
+        "-m",
+        "shared.cli",
+        "up",
+        "--actors",
+        "1",
+        "--envs",
+        "4",
+        "--run",
+        "uptest",
+        "--run-dir",
+        str(run_dir),
+        "--port",
+        str(free_port()),
+        "--metrics-port",
+        str(free_port()),
+        "--duration",
+        "60",
+        "--learner-args",
+        *FAST_LEARNER,
+    ]
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "stopping" in result.stderr
+    for service in ("learner", "curriculum", "evaluator", "actor-0"):
+        assert (run_dir / "logs" / f"{service}.log").stat().st_size > 0, service
+    assert list((run_dir / "checkpoints").glob("ckpt-*.json")), "no checkpoint left behind"
+    assert (run_dir / "curriculum.json").exists()

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from prometheus_client import Counter, Gauge
+from prometheus_client import Counter, Gauge, Histogram
 
 from services.common import (
     add_bus_arguments,
@@ -34,7 +34,7 @@ from shared.rl.model import ActorCritic
 from shared.rl.serialize import WeightsError, load_weights, model_from_bytes
 from shared.wire import keys
 from shared.wire.bus import Bus
-from shared.wire.messages import Message, encode, validate
+from shared.wire.messages import Message, encode, reject, validate
 from shared.wire.metrics import REGISTRY, serve
 
 SERVICE = "actor"
@@ -51,6 +51,12 @@ POLICY_VERSION = Gauge(
 )
 CURRICULUM_VERSION = Gauge(
     "bobmimic_actor_curriculum_version", "Curriculum version applied.", registry=REGISTRY
+)
+BROADCAST_LATENCY = Histogram(
+    "bobmimic_weight_broadcast_latency_seconds",
+    "From the learner's publish of a weights version to this actor's first use of it.",
+    buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0),
+    registry=REGISTRY,
 )
 MASS_SCALE = Gauge("bobmimic_actor_mass_scale", "Mass scale simulated.", registry=REGISTRY)
 
@@ -217,8 +223,9 @@ class ActorService:
         if newest is not None:
             try:
                 self.policy_version = load_weights(self.model, newest.payload["blob"])
+                BROADCAST_LATENCY.observe(max(0.0, time.time() - newest.payload["published_at"]))
             except WeightsError as error:
-                _log.warning("rejected weights v%s: %s", newest.payload["version"], error)
+                reject("weights", "decode", f"v{newest.payload['version']}: {error}")
         update = _drain(self._curriculum, "curriculum", self.curriculum_version)
         if update is not None:
             self._apply_curriculum(update)
