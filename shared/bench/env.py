@@ -33,8 +33,7 @@ def _time_physics(env: BobVecEnv, steps: int) -> float:
     start = time.perf_counter()
     for _ in range(steps):
         for data in env.datas:
-            for _ in range(substeps):
-                mujoco.mj_step(model, data)
+            mujoco.mj_step(model, data, substeps)
     return time.perf_counter() - start
 
 

@@ -119,11 +119,11 @@ class BobVecEnv:
         """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
         targets = self._targets(actions, self._times() + self.config.control_dt)
         self._apply_pushes()
-        for i, data in enumerate(self.datas):
-            data.ctrl[:] = targets[i]
-            for _ in range(self.substeps):
-                mujoco.mj_step(self.model, data)
-            mujoco.mj_kinematics(self.model, data)
+        model, substeps = self.model, self.substeps
+        for data, target in zip(self.datas, targets, strict=True):
+            data.ctrl[:] = target
+            mujoco.mj_step(model, data, substeps)
+            mujoco.mj_kinematics(model, data)  # body positions of the new state, not the last
         self.state.steps += 1
         qpos, qvel, xpos = self._gather()
         ref_qpos, ref_qvel, ref_body = self._reference(self._times())
