@@ -106,7 +106,9 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     from shared.wire.bus import start_router
 
-    extra = json.loads(Path(args.config).read_text()) if args.config else None
+    extra = json.loads(Path(args.config).read_text()) if args.config else {}
+    if args.connect:  # mesh with other routers (past one machine)
+        extra["connect/endpoints"] = args.connect
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -233,6 +235,12 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "--config",
         metavar="FILE.json",
         help="extra Zenoh config as a JSON map of path -> value (auth, ACL)",
+    )
+    router.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="another router to mesh with (repeatable), e.g. tcp/MAIN_HOST:7447",
     )
     router.set_defaults(handler=cmd_router)
 

@@ -155,3 +155,21 @@ def test_invalid_keys_raise(pair: Pair) -> None:
         pair.a.subscribe(f"{RUN}//x")
     with pytest.raises(ValueError):
         pair.a.declare_queryable(f"{RUN}/*")
+
+
+def test_credentials_come_from_the_environment(tmp_path, monkeypatch):
+    from shared.wire.bus import credentials
+
+    monkeypatch.delenv("BOBMIMIC_ZENOH_USER", raising=False)
+    assert credentials() == {}
+    secret = tmp_path / "password"
+    secret.write_text("s3cret\n")
+    monkeypatch.setenv("BOBMIMIC_ZENOH_USER", "actor")
+    monkeypatch.setenv("BOBMIMIC_ZENOH_PASSWORD_FILE", str(secret))
+    assert credentials() == {
+        "transport/auth/usrpwd/user": "actor",
+        "transport/auth/usrpwd/password": "s3cret",
+    }
+    monkeypatch.delenv("BOBMIMIC_ZENOH_PASSWORD_FILE")
+    with pytest.raises(ValueError, match="BOBMIMIC_ZENOH_PASSWORD"):
+        credentials()

@@ -18,10 +18,12 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import zenoh
@@ -241,7 +243,30 @@ def _zenoh_config(
         cfg.insert_json5("connect/timeout_ms", json.dumps(int(connect_timeout_s * 1000)))
     for path, value in (extra or {}).items():
         cfg.insert_json5(path, json.dumps(value))
+    # After extra: a config file's whole "transport" section would otherwise drop the password.
+    for path, value in credentials().items():
+        if path not in (extra or {}):
+            cfg.insert_json5(path, json.dumps(value))
     return cfg
+
+
+def credentials() -> dict[str, str]:
+    """Return Zenoh user/password settings from BOBMIMIC_ZENOH_USER and ..._PASSWORD(_FILE).
+
+    The router's access control grants rights by user name (deploy/zenoh/router.json), so the
+    user is the service's role; without BOBMIMIC_ZENOH_USER sessions are anonymous.
+    """
+    user = os.environ.get("BOBMIMIC_ZENOH_USER")
+    if not user:
+        return {}
+    password = os.environ.get("BOBMIMIC_ZENOH_PASSWORD")
+    if password is None:
+        file = os.environ.get("BOBMIMIC_ZENOH_PASSWORD_FILE")
+        if not file:
+            raise ValueError("BOBMIMIC_ZENOH_USER is set but neither BOBMIMIC_ZENOH_PASSWORD "
+                             "nor BOBMIMIC_ZENOH_PASSWORD_FILE is")
+        password = Path(file).read_text().strip()
+    return {"transport/auth/usrpwd/user": user, "transport/auth/usrpwd/password": password}
 
 
 class Router:

@@ -1,0 +1,67 @@
+# The evaluator: answers `bobmimic metrics`; its history persists on its own volume.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: evaluator
+  labels: { app.kubernetes.io/name: evaluator }
+spec:
+  replicas: 1
+  strategy: { type: Recreate }
+  selector: { matchLabels: { app.kubernetes.io/name: evaluator } }
+  template:
+    metadata:
+      labels: { app.kubernetes.io/name: evaluator }
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "9100"
+        prometheus.io/path: /metrics
+    spec:
+      securityContext: { runAsNonRoot: true, runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001 }
+      containers:
+        - name: evaluator
+          image: bobmimic:latest
+          args:
+            - evaluator
+            - --connect=tcp/router:7447
+            - --run=compose
+            - --run-dir=/runs/compose
+            - --metrics-port=9100
+            - --episodes=4
+            - --every-seconds=60
+          env:
+            - { name: BOBMIMIC_ASSETS, value: /assets }
+            - { name: BOBMIMIC_ZENOH_USER, value: evaluator }
+            - { name: BOBMIMIC_ZENOH_PASSWORD_FILE, value: /run/secrets/zenoh-password }
+            - { name: OMP_NUM_THREADS, value: "1" }
+            - { name: MKL_NUM_THREADS, value: "1" }
+            - { name: OPENBLAS_NUM_THREADS, value: "1" }
+          ports: [{ name: metrics, containerPort: 9100 }]
+          readinessProbe: { httpGet: { path: /metrics, port: 9100 }, periodSeconds: 10 }
+          livenessProbe:
+            httpGet: { path: /metrics, port: 9100 }
+            initialDelaySeconds: 120
+            periodSeconds: 10
+            failureThreshold: 3
+          resources: { requests: { cpu: 500m, memory: 1Gi } }
+          securityContext:
+            readOnlyRootFilesystem: true
+            allowPrivilegeEscalation: false
+            capabilities: { drop: [ALL] }
+          volumeMounts:
+            - { name: assets, mountPath: /assets, readOnly: true }
+            - { name: password, mountPath: /run/secrets/zenoh-password, subPath: evaluator-password, readOnly: true }
+            - { name: tmp, mountPath: /tmp }
+            - { name: runs, mountPath: /runs }
+      volumes:
+        - { name: assets, persistentVolumeClaim: { claimName: bobmimic-assets, readOnly: true } }
+        - { name: password, secret: { secretName: bobmimic-zenoh, items: [{ key: evaluator-password, path: evaluator-password }] } }
+        - { name: tmp, emptyDir: {} }
+        - { name: runs, persistentVolumeClaim: { claimName: evaluator-runs } }
+---
+apiVersion: v1
+kind: PersistentVolumeClaim
+metadata:
+  name: evaluator-runs
+spec:
+  accessModes: [ReadWriteOnce]
+  resources: { requests: { storage: 1Gi } }
