@@ -197,7 +197,10 @@ def plot_training(run_dir: str | Path, out_path: str | Path) -> Path | None:
     import matplotlib.pyplot as plt
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    events = EventAccumulator(str(Path(run_dir) / "tb"), size_guidance={"scalars": 0})
+    folder = Path(run_dir) / "tb"
+    if not folder.is_dir():
+        return None
+    events = EventAccumulator(str(folder), size_guidance={"scalars": 0})
     events.Reload()
     tags = set(events.Tags().get("scalars", []))
     if not tags:
