@@ -97,7 +97,6 @@ def test_malformed_input_on_every_topic_is_rejected_and_counted(system):
         (traj, raw("telepathy", {"x": 1}), "traj_chunk", "kind"),
         (traj, raw("traj_chunk", valid_chunk_payload(obs_dim + 3)), "traj_chunk", "shape"),
         (traj, raw("traj_chunk", nan_rewards), "traj_chunk", "nonfinite"),
-        (traj, b"\x00" * (20 << 20), "traj_chunk", "too_large"),
         (keys.weights(RUN), b"not weights", "weights", "decode"),
         (
             keys.curriculum(RUN),
@@ -158,3 +157,24 @@ def test_a_flood_leaves_memory_bounded(system):
     assert learner._traj.qsize() <= learner.config.queue_chunks
     grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss_before) / 1024
     assert grown_mb < 200, f"resident memory grew by {grown_mb:.0f} MB"
+
+
+def test_a_huge_chunk_is_rejected_before_decoding(tmp_path):
+    """20 MB on a trajectory key, past the learner's chunk limit: counted as too_large."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with (
+        start_router([endpoint]),
+        ZenohBus(connect=[endpoint]) as lbus,
+        ZenohBus(connect=[endpoint]) as intruder,
+    ):
+        config = LearnerConfig(run=RUN, run_dir=str(tmp_path), resume=False)
+        learner = LearnerService(lbus, config, "learner")
+        learner.start()
+        time.sleep(0.5)  # let the subscription reach the router
+        before = rejected("traj_chunk", "too_large")
+        intruder.publish(keys.traj(RUN, "intruder"), b"\x00" * (20 << 20), block=True)
+        deadline = time.monotonic() + 30
+        while rejected("traj_chunk", "too_large") == before and time.monotonic() < deadline:
+            learner.poll(0.1)
+        assert rejected("traj_chunk", "too_large") > before
+        assert learner.version == 0 and len(learner.storage) == 0
