@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 
+from services.common import free_port
 from shared.bench.env import bench_env
 from shared.rl.bench import bench_all
 
@@ -59,7 +60,7 @@ def bench_actor(quick: bool = False, envs: int = 16) -> dict:
     from shared.bench.env import bench_env
     from shared.wire.bus import ZenohBus, start_router
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     seconds = 8.0 if quick else 30.0
     with (
         start_router([endpoint]),
@@ -113,12 +114,3 @@ def bench_system(quick: bool = False) -> dict:
         results[f"weight_broadcast_p50_ms_{subscribers}"] = 1000 * p50
         results[f"weight_broadcast_p99_ms_{subscribers}"] = 1000 * p99
     return results
-
-
-def _free_port() -> int:
-    """Return a free TCP port on loopback."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]

@@ -6,7 +6,6 @@ Both start real processes around a real Zenoh router on loopback.
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.common import free_port
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import encode, validate
@@ -35,18 +35,11 @@ bus.close()
 """
 
 
-def _free_port() -> int:
-    """Return a free TCP port on loopback."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def broadcast_latency(subscribers: int, messages: int = 40) -> tuple[float, float]:
     """Return (p50, p99) seconds from publishing real-size weights to their arrival."""
     from shared.rl import ActorCritic, weights_to_bytes
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     key = keys.weights("bench")
     blob = weights_to_bytes(ActorCritic(102, 26), 0)
     with start_router([endpoint]), ZenohBus(connect=[endpoint]) as bus:
@@ -71,7 +64,7 @@ def broadcast_latency(subscribers: int, messages: int = 40) -> tuple[float, floa
 
 def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
     """Run `bobmimic up` with ``actors`` actors; return samples the learner trained on per s."""
-    port = _free_port()
+    port = free_port()
     run = f"bench-{actors}"
     argv = [
         sys.executable,
@@ -87,7 +80,7 @@ def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
         "--port",
         str(port),
         "--metrics-port",
-        str(_free_port()),
+        str(free_port()),
         "--no-curriculum",
         "--duration",
         str(seconds + 60),

@@ -35,6 +35,28 @@ def write_json_atomic(path: Path, obj: Any) -> None:
         raise
 
 
+def free_port() -> int:
+    """Return a TCP port that is free on loopback right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_service(args: argparse.Namespace) -> threading.Event:
+    """Do what every service process does first: log, serve its metrics, catch stop signals."""
+    from shared.wire.metrics import serve
+
+    setup_logging()
+    if args.metrics_port:
+        serve(args.metrics_port)
+    return stop_on_signals()
+
+
+def run_dir(args: argparse.Namespace) -> Path:
+    """Return --run-dir, by default runs/<run>."""
+    return Path(args.run_dir or Path("runs") / args.run)
+
+
 def default_instance_id() -> str:
     """Return an id for this process: host name and pid."""
     return f"{socket.gethostname()}-{os.getpid()}"
@@ -52,7 +74,9 @@ def stop_on_signals() -> threading.Event:
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """Add --connect, --run, --metrics-port and --id, common to every service."""
     parser.add_argument(
-        "--connect", action="append", metavar="ENDPOINT",
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
         help=f"router endpoint, repeatable (default {default_endpoint()})",
     )
     parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")

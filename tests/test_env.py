@@ -15,12 +15,6 @@ from shared.motion import quat
 DEFAULT_MOTIONS = ("walk", "run", "jump")
 
 
-def reference_actions(env: BobVecEnv) -> np.ndarray:
-    """Return the normalised actions whose PD targets are the reference's joint angles."""
-    ref_qpos = env.reference_state()[0][:, 7:][:, env.table.driven]
-    return 2 * (ref_qpos - env._lower) / (env._upper - env._lower) - 1
-
-
 @pytest.mark.parametrize("motion", DEFAULT_MOTIONS)
 def test_observations_match_the_declared_space(motion):
     env = gym.make("BobMimic-v0", motion=motion)
@@ -93,7 +87,7 @@ def test_non_loop_clip_ends_at_phase_one():
     env.state.start_time[:] = env.references[0].duration - 0.5 * config.control_dt
     ref_qpos, ref_qvel, _ = env.reference_state()
     env.datas[0].qpos[:], env.datas[0].qvel[:] = ref_qpos[0], ref_qvel[0]
-    _, _, terminated, _, info = env.step(reference_actions(env))
+    _, _, terminated, _, info = env.step(env.reference_actions())
     assert terminated[0] and not info["fell"][0]
 
 
@@ -114,7 +108,7 @@ def test_time_limit_truncates():
     env.reset()
     truncated = np.zeros(2, dtype=bool)
     for _ in range(3):
-        _, _, terminated, truncated, _ = env.step(reference_actions(env))
+        _, _, terminated, truncated, _ = env.step(env.reference_actions())
     assert truncated.all() and not terminated.any()
 
 
@@ -131,7 +125,7 @@ def test_commands_turn_the_initial_heading_and_speed():
     velocity = np.stack([d.qvel[:2] for d in env.datas])
     heading_of_velocity = np.arctan2(velocity[:, 1], velocity[:, 0])
     assert np.abs(np.angle(np.exp(1j * (heading_of_velocity - env.state.heading)))).max() < 0.5
-    _, _, _, _, info = env.step(reference_actions(env))
+    _, _, _, _, info = env.step(env.reference_actions())
     assert "reward_goal" in info and "reward_com" not in info
 
 
@@ -169,7 +163,7 @@ def test_holding_the_reference_beats_doing_nothing():
             total += env.step(policy(env))[1].mean()
         return total / 20
 
-    assert mean_reward(reference_actions) > mean_reward(lambda e: np.zeros((8, 26))) + 0.1
+    assert mean_reward(BobVecEnv.reference_actions) > mean_reward(lambda e: np.zeros((8, 26))) + 0.1
 
 
 def test_pushes_and_noise_are_off_by_default_and_work_when_on():
@@ -208,3 +202,7 @@ def test_residual_actions_aim_at_the_reference_and_range_actions_span_the_range(
     low = ranged._targets(-np.ones((1, 26)), ranged._times())
     high = ranged._targets(np.ones((1, 26)), ranged._times())
     assert np.allclose(low, ranged._lower) and np.allclose(high, ranged._upper)
+    upcoming = ranged._times() + ranged.config.control_dt
+    aimed = ranged._targets(ranged.reference_actions(), upcoming)
+    reference = ranged._reference(upcoming)[0][:, 7 + ranged.table.driven]
+    assert np.allclose(aimed, np.clip(reference, ranged._lower, ranged._upper))

@@ -24,8 +24,7 @@ from services.common import (
     add_bus_arguments,
     connect,
     default_instance_id,
-    setup_logging,
-    stop_on_signals,
+    start_service,
 )
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
@@ -35,7 +34,7 @@ from shared.rl.serialize import WeightsError, load_weights, model_from_bytes
 from shared.wire import keys
 from shared.wire.bus import Bus
 from shared.wire.messages import Message, encode, reject, validate
-from shared.wire.metrics import REGISTRY, serve
+from shared.wire.metrics import REGISTRY
 
 SERVICE = "actor"
 _log = logging.getLogger(__name__)
@@ -287,11 +286,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run one actor until SIGINT or SIGTERM."""
-    setup_logging()
     torch.set_num_threads(1)
-    if args.metrics_port:
-        serve(args.metrics_port)
-    stop = stop_on_signals()
+    stop = start_service(args)
     config = ActorConfig(
         run=args.run, envs=args.envs, chunk=args.chunk, seed=args.seed, instance=args.id or ""
     )

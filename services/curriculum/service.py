@@ -25,15 +25,15 @@ from services.common import (
     add_bus_arguments,
     connect,
     default_instance_id,
-    setup_logging,
-    stop_on_signals,
+    run_dir,
+    start_service,
     write_json_atomic,
 )
 from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery
 from shared.wire.messages import encode, validate
-from shared.wire.metrics import REGISTRY, serve
+from shared.wire.metrics import REGISTRY
 
 STATE_FILE = "curriculum.json"
 CONFIG_FILE = "curriculum_config.json"
@@ -194,10 +194,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run the curriculum service until SIGINT or SIGTERM."""
-    setup_logging()
-    if args.metrics_port:
-        serve(args.metrics_port)
-    stop = stop_on_signals()
+    stop = start_service(args)
     config = CurriculumConfig(
         rule=args.rule,
         first_threshold=args.first_threshold,
@@ -206,6 +203,5 @@ def main(args: argparse.Namespace) -> int:
         min_episodes=args.min_episodes,
     )
     with connect(args) as bus:
-        run_dir = Path(args.run_dir or Path("runs") / args.run)
-        CurriculumService(bus, run_dir, args.run, config, args.id).run(stop)
+        CurriculumService(bus, run_dir(args), args.run, config, args.id).run(stop)
     return 0

@@ -31,8 +31,8 @@ from services.common import (
     add_bus_arguments,
     connect,
     default_instance_id,
-    setup_logging,
-    stop_on_signals,
+    run_dir,
+    start_service,
     write_json_atomic,
 )
 from services.evaluator.history import (
@@ -49,7 +49,7 @@ from shared.rl.tblog import UpdateLogger
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery
 from shared.wire.messages import Message, WireError, encode, reject, validate
-from shared.wire.metrics import REGISTRY, serve
+from shared.wire.metrics import REGISTRY
 
 SERVICE = "evaluator"
 CONFIG_FILE = "evaluator_config.json"
@@ -426,16 +426,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Run the evaluator service until SIGINT or SIGTERM."""
-    setup_logging()
-    run_dir = args.run_dir or Path("runs") / args.run
-    if args.metrics_port:
-        serve(args.metrics_port)
-    stop = stop_on_signals()
+    stop = start_service(args)
     config = EvaluatorConfig(
         episodes=args.episodes,
         every_versions=args.every_versions,
         every_seconds=args.every_seconds,
     )
     with connect(args) as bus:
-        EvaluatorService(bus, Path(run_dir), args.run, config, args.id).run(stop)
+        EvaluatorService(bus, run_dir(args), args.run, config, args.id).run(stop)
     return 0

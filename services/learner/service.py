@@ -27,8 +27,8 @@ from services.common import (
     add_bus_arguments,
     connect,
     default_instance_id,
-    setup_logging,
-    stop_on_signals,
+    run_dir,
+    start_service,
     write_json_atomic,
 )
 from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
@@ -48,7 +48,7 @@ from shared.robot.constants import NUM_DRIVEN
 from shared.wire import keys
 from shared.wire.bus import Bus
 from shared.wire.messages import encode, reject, validate
-from shared.wire.metrics import REGISTRY, serve, value
+from shared.wire.metrics import REGISTRY, value
 
 SERVICE = "learner"
 CHUNK_FIELDS = tuple(f.name for f in dataclasses.fields(TrajectoryChunk))
@@ -433,7 +433,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
     )
     return LearnerConfig(
         run=args.run,
-        run_dir=str(args.run_dir or Path("runs") / args.run),
+        run_dir=str(run_dir(args)),
         env=env,
         ppo=ppo,
         batch_samples=args.batch,
@@ -447,10 +447,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
 
 def main(args: argparse.Namespace) -> int:
     """Run the learner until SIGINT or SIGTERM; checkpoint on the way out."""
-    setup_logging()
-    if args.metrics_port:
-        serve(args.metrics_port)
-    stop = stop_on_signals()
+    stop = start_service(args)
     with connect(args) as bus:
         learner = LearnerService(bus, config_from_args(args), args.id)
         learner.start()

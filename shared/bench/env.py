@@ -13,8 +13,7 @@ from shared.env.vec_env import BobVecEnv
 
 def tracking_actions(env: BobVecEnv, rng: np.random.Generator, noise: float) -> np.ndarray:
     """Return actions aiming at the reference pose plus noise: a mid-training policy's load."""
-    ref = env.reference_state()[0][:, 7:][:, env.table.driven]
-    base = 2 * (ref - env._lower) / (env._upper - env._lower) - 1
+    base = env.reference_actions()
     return base + rng.normal(0.0, noise, base.shape)
 
 

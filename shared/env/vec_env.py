@@ -163,6 +163,14 @@ class BobVecEnv:
             looping, np.mod(times, durations) / durations, np.minimum(times / durations, 1.0)
         )
 
+    def reference_actions(self) -> np.ndarray:
+        """Return the actions whose PD targets are the reference pose of the next step."""
+        if self.config.action_mode == "residual":
+            return np.zeros((self.num_envs, self.act_dim))
+        upcoming = self._reference(self._times() + self.config.control_dt)[0]
+        targets = upcoming[:, 7 + self.table.driven]
+        return np.clip(2.0 * (targets - self._lower) / (self._upper - self._lower) - 1.0, -1, 1)
+
     def reference_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return the reference (qpos, qvel, body positions) at each environment's time."""
         return self._reference(self._times())
