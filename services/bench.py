@@ -28,7 +28,11 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
         figures = bench_env(sizes, seconds=1.0 if quick else 3.0, rounds=1 if quick else 3)
         _report(results, "physics", {k: figures[k] for k in ("mj_step_per_s", "substeps")})
         if "env" in parts:
-            env = {k: v for k, v in figures.items() if k.startswith(("env_", "physics_control"))}
+            env = {
+                k: v
+                for k, v in figures.items()
+                if k.startswith(("env_", "physics_control", "free_physics"))
+            }
             _report(results, "env", env)
     for part, run in (
         ("learner", lambda: bench_all(seconds=2.0 if quick else 8.0)),
@@ -51,7 +55,12 @@ def _report(results: dict, part: str, figures: dict) -> None:
 
 
 def bench_actor(quick: bool = False, envs: int = 16) -> dict:
-    """Measure one actor's steps/s with inference and publishing, against raw physics."""
+    """Measure one actor's steps/s with inference and publishing, against its own physics.
+
+    The ratio is the share of the actor's wall time spent inside ``mj_step`` (steps counted
+    in published chunks; the physics clock runs per step, so a chunk in progress at either
+    end of the window makes a small difference either way).
+    """
     import threading
     import time
 
@@ -83,16 +92,21 @@ def bench_actor(quick: bool = False, envs: int = 16) -> dict:
             thread = threading.Thread(target=actor.run, args=(stop,))
             thread.start()
             time.sleep(2.0)  # warm-up
-            steps, started = actor.env_steps, time.perf_counter()
+            steps, physics = actor.env_steps, actor.env.physics_seconds
+            started = time.perf_counter()
             time.sleep(seconds)
-            rate = (actor.env_steps - steps) / (time.perf_counter() - started)
+            wall = time.perf_counter() - started
+            stepped, physics = actor.env_steps - steps, actor.env.physics_seconds - physics
             stop.set()
             thread.join()
-    physics = bench_env((envs,), seconds=2.0, rounds=1)[f"physics_control_steps_per_s_n{envs}"]
+    free = bench_env((envs,), seconds=2.0, rounds=1)[f"free_physics_control_steps_per_s_n{envs}"]
+    rate = stepped / wall
     return {
         "actor_steps_per_s": rate,
-        "physics_control_steps_per_s": physics,
-        "actor_to_physics_ratio": rate / physics,
+        "physics_control_steps_per_s": stepped / physics,
+        "actor_to_physics_ratio": physics / wall,
+        "free_physics_control_steps_per_s": free,
+        "actor_to_free_physics_ratio": rate / free,
         "envs": envs,
     }
 

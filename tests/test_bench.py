@@ -12,7 +12,7 @@ def test_physics_and_env_figures():
     assert results["physics"]["mj_step_per_s"] > 100
     for n in (1, 8, 32):
         ratio = results["env"][f"env_to_physics_ratio_n{n}"]
-        assert math.isfinite(ratio) and 0.0 < ratio < 2.0
+        assert math.isfinite(ratio) and 0.0 < ratio <= 1.0  # a share of the wall time
 
 
 def test_unknown_part_is_a_clear_error():

@@ -58,11 +58,26 @@ def test_reset_places_bob_on_the_reference():
         assert np.abs(data.xpos[1:] - ref_body[i]).max() < 1e-3
 
 
+def test_batch_buffers_hold_each_simulation_and_resets_are_fresh():
+    env = BobVecEnv(EnvConfig(), 3, seed=2)
+    env.reset()
+    for _ in range(40):  # long enough for some episodes to end and reset
+        env.step(np.random.default_rng(1).uniform(-1, 1, (3, 26)))
+    for i, data in enumerate(env.datas):
+        assert np.array_equal(env.sim.qpos[i], data.qpos)
+        assert np.array_equal(env.sim.qvel[i], data.qvel)
+        assert np.array_equal(env.sim.body_pos[i], data.xpos[1:])
+        assert np.allclose(env.sim.pelvis_rotation[i], quat.to_matrix(data.qpos[3:7]))
+    env._reset_rows(np.array([1]))
+    fresh = env.datas[1]
+    assert fresh.time == 0.0 and not fresh.qacc_warmstart.any() and not fresh.xfrc_applied.any()
+    assert np.array_equal(fresh.ctrl, fresh.qpos[7:][env.table.driven])
+
+
 def test_rewards_are_one_on_the_reference():
     env = BobVecEnv(EnvConfig(), 2, seed=0)
     env.reset()
-    qpos, qvel, xpos = env._gather()
-    terms, errors = env._rewards(qpos, qvel, xpos, *env.reference_state())
+    terms, errors = env._rewards(env.sim, *env.reference_state())
     for name, value in terms.items():
         assert np.allclose(value, 1.0, atol=1e-6), name
     assert np.all(errors["body_error_m"] < 1e-3)

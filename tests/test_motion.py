@@ -184,6 +184,20 @@ def test_quaternion_rotation_helpers_agree_with_the_matrix():
     )
 
 
+def test_quaternion_product_and_rotation_vector():
+    rng = np.random.default_rng(4)
+    a, b = quat.normalize(rng.normal(size=(2, 50, 4)))
+    # The product's matrix is the matrices' product, for batches and for a single quaternion.
+    assert np.allclose(quat.to_matrix(quat.mul(a, b)), quat.to_matrix(a) @ quat.to_matrix(b))
+    assert np.allclose(quat.mul(a[0], b), quat.mul(np.repeat(a[:1], 50, axis=0), b))
+    axis = quat.normalize(rng.normal(size=(50, 4)))[:, 1:]
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.r_[rng.uniform(0.0, np.pi, 45), 0.0, 1e-9, 1e-5, np.pi - 1e-6, 0.5]
+    q = quat.from_axis_angle(axis, angle)
+    q[-1] *= -1.0  # -q is the same rotation: the same rotation vector
+    assert np.allclose(quat.to_rotvec(q), axis * angle[:, None], atol=1e-9)
+
+
 @pytest.mark.parametrize("name", SHOWN)
 def test_root_orientation_between_rows_matches_slerp(references, name):
     ref = references[name]

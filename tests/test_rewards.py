@@ -1,9 +1,11 @@
 """Each reward term on its own: 1 at the reference, falling monotonically away from it."""
 
+import mujoco
 import numpy as np
 import pytest
 
 from shared.env import rewards as R
+from shared.motion import quat
 from shared.robot.model import joint_table, load_model
 
 SCALES = np.linspace(0.0, 1.0, 6)
@@ -38,6 +40,21 @@ def test_pose_reward_counts_the_root_rotation(groups):
     errors = R.joint_rotation_errors(groups, hinges, hinges, tilted, upright)
     assert errors.max() == pytest.approx(0.4)
     assert R.joint_rotation_errors(groups, hinges, hinges, tilted, upright, False).max() == 0
+
+
+def test_chain_rotations_from_mujoco_bodies_equal_the_composed_hinges(groups):
+    model = load_model()
+    data = mujoco.MjData(model)
+    table = joint_table()
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        data.qpos[7:] = rng.uniform(table.lower, table.upper)
+        data.qpos[3:7] = quat.normalize(rng.normal(size=4))
+        mujoco.mj_kinematics(model, data)
+        from_bodies = R.body_chain_quaternions(groups, data.xquat[None])
+        composed = R.chain_quaternions(groups, data.qpos[None, 7:])
+        # equal as rotations: |q1 . q2| = 1
+        assert np.allclose(np.abs(np.sum(from_bodies * composed, axis=-1)), 1.0, atol=1e-12)
 
 
 def test_velocity_reward():

@@ -2,9 +2,10 @@
 
 On start it fetches the run config, the latest weights and the curriculum state from the bus
 (queryables), then loops: act on a batch of environments for ``chunk`` steps with the CPU policy
-(one torch thread), publish the chunk with its behaviour policy version and log-probabilities,
-publish a summary per finished episode, and between chunks apply the newest weights and
-curriculum update. It keeps nothing on disk: kill it and start another.
+(the torch model's actor, sampled in numpy: `shared.rl.inference`), publish the chunk with its
+behaviour policy version and log-probabilities, publish a summary per finished episode, and
+between chunks apply the newest weights and curriculum update. It keeps nothing on disk: kill
+it and start another.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from services.common import (
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
 from shared.rl.chunk import ChunkBuilder, TrajectoryChunk
+from shared.rl.inference import NumpyPolicy
 from shared.rl.model import ActorCritic
 from shared.rl.serialize import WeightsError, load_weights, model_from_bytes
 from shared.wire import keys
@@ -94,6 +96,7 @@ class ActorService:
         self.steps_per_s = 0.0
         self.env: BobVecEnv | None = None
         self.model: ActorCritic | None = None
+        self.policy: NumpyPolicy | None = None  # the model's actor, for sampling
         self._weights = bus.subscribe(keys.weights(config.run), maxsize=4)
         self._curriculum = bus.subscribe(keys.curriculum(config.run), maxsize=64)
 
@@ -113,6 +116,7 @@ class ActorService:
         self.env = BobVecEnv(env_config, self.config.envs, seed=seed)
         self.model, self.policy_version = model_from_bytes(weights_msg.payload["blob"])
         self.model.eval()
+        self.policy = NumpyPolicy(self.model, seed=seed)
         curriculum = self._fetch(
             "curriculum", keys.curriculum(run), self.config.curriculum_wait_s, stop, required=False
         )
@@ -167,11 +171,9 @@ class ActorService:
 
     def _step(self, builder: ChunkBuilder, obs: np.ndarray) -> np.ndarray:
         """Act once on every environment and record the transition."""
-        with torch.no_grad():
-            action, logp, _ = self.model.act(torch.from_numpy(obs))
-        action = action.numpy()
+        action, logp = self.policy.act(obs)
         next_obs, reward, terminated, truncated, info = self.env.step(action)
-        builder.add(obs, action, logp.numpy(), reward, terminated, truncated, info.get("final_obs"))
+        builder.add(obs, action, logp, reward, terminated, truncated, info.get("final_obs"))
         done = terminated | truncated
         for i in np.flatnonzero(done):
             self._publish_episode(info, i, bool(terminated[i]))
@@ -222,6 +224,7 @@ class ActorService:
         if newest is not None:
             try:
                 self.policy_version = load_weights(self.model, newest.payload["blob"])
+                self.policy.load(self.model)
                 BROADCAST_LATENCY.observe(max(0.0, time.time() - newest.payload["published_at"]))
             except WeightsError as error:
                 reject("weights", "decode", f"v{newest.payload['version']}: {error}")

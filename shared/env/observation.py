@@ -36,13 +36,6 @@ def observation_dim(commands: bool, motions: int) -> int:
     )
 
 
-def to_heading_frame(yaw: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-    """Rotate world vectors [N, 3] by -yaw about +Z."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    x, y = vectors[:, 0], vectors[:, 1]
-    return np.stack([c * x + s * y, -s * x + c * y, vectors[:, 2]], axis=1)
-
-
 def build_observation(
     qpos: np.ndarray,
     qvel: np.ndarray,
@@ -50,26 +43,44 @@ def build_observation(
     phase: np.ndarray,
     command: np.ndarray | None,
     skill: np.ndarray | None,
+    root_rotation: np.ndarray | None = None,
+    relative_rotation: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Assemble observations [N, dim] from simulated and reference states."""
-    root_q = qpos[:, 3:7]
-    yaw = quat.yaw(root_q)
-    offset = to_heading_frame(yaw, ref_qpos[:, :3] - qpos[:, :3])
-    offset[:, 2] = qpos[:, 2]
-    relative = quat.to_rotvec(quat.mul(quat.conj(ref_qpos[:, 3:7]), root_q))
-    angular_world = quat.rotate(root_q, qvel[:, 3:6])  # MuJoCo's free joint: body-frame omega
-    parts = [
-        offset,
-        relative,
-        qpos[:, 7:],
-        to_heading_frame(yaw, qvel[:, :3]),
-        to_heading_frame(yaw, angular_world),
-        qvel[:, 6:],
-        np.stack([np.sin(2 * np.pi * phase), np.cos(2 * np.pi * phase)], axis=1),
-    ]
+    """Assemble observations [N, dim] from simulated and reference states.
+
+    When already known: ``root_rotation``, the pelvis rotation matrices [N, 3, 3] (MuJoCo's
+    xmat), and ``relative_rotation``, the pelvis quaternion relative to the reference's.
+    """
+    n = len(qpos)
+    rotation = quat.to_matrix(qpos[:, 3:7]) if root_rotation is None else root_rotation
+    yaw = np.arctan2(rotation[:, 1, 0], rotation[:, 0, 0])  # heading of the pelvis' +X axis
+    c, s = np.cos(yaw), np.sin(yaw)
+    to_heading = np.zeros((n, 3, 3))  # Rz(-yaw), transposed: row vectors times it
+    to_heading[:, 0, 0] = to_heading[:, 1, 1] = c
+    to_heading[:, 0, 1], to_heading[:, 1, 0] = -s, s
+    to_heading[:, 2, 2] = 1.0
+    world = np.empty((n, 3, 3))  # reference offset, linear and angular velocity (world)
+    world[:, 0] = ref_qpos[:, :3] - qpos[:, :3]
+    world[:, 1] = qvel[:, :3]
+    world[:, 2] = (rotation @ qvel[:, 3:6, None])[..., 0]  # MuJoCo's free joint: body-frame omega
+    local = world @ to_heading
+    dim = STATE_DIM + PHASE_DIM
+    extra = (0 if command is None else COMMAND_DIM) + (0 if skill is None else skill.shape[1])
+    obs = np.empty((n, dim + extra), dtype=np.float32)
+    obs[:, 0:2] = local[:, 0, :2]
+    obs[:, 2] = qpos[:, 2]
+    if relative_rotation is None:
+        relative_rotation = quat.mul(quat.conj(ref_qpos[:, 3:7]), qpos[:, 3:7])
+    obs[:, 3:6] = quat.to_rotvec(relative_rotation)
+    obs[:, 6:50] = qpos[:, 7:]
+    obs[:, 50:56] = local[:, 1:].reshape(n, 6)
+    obs[:, 56:100] = qvel[:, 6:]
+    angle = 2 * np.pi * phase
+    obs[:, 100], obs[:, 101] = np.sin(angle), np.cos(angle)
     if command is not None:  # columns: speed, goal heading
         delta = command[:, 1] - yaw
-        parts.append(np.stack([command[:, 0], np.cos(delta), np.sin(delta)], axis=1))
+        obs[:, dim], obs[:, dim + 1], obs[:, dim + 2] = command[:, 0], np.cos(delta), np.sin(delta)
+        dim += COMMAND_DIM
     if skill is not None:
-        parts.append(skill)
-    return np.concatenate(parts, axis=1).astype(np.float32)
+        obs[:, dim:] = skill
+    return obs

@@ -5,6 +5,7 @@ Every function takes arrays whose first axis is the batch and returns one value 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import mujoco
@@ -22,14 +23,18 @@ class JointGroups:
     chain_columns: np.ndarray  # [8, 3] hinge indices per chain; index 44 is a zero pad column
     chain_axes: np.ndarray  # [8, 3, 3] hinge axes per chain (pad axis for the 2-hinge ankles)
     revolute_columns: np.ndarray  # [4] knees and elbows
+    chain_basis: np.ndarray  # [8, 8, 4] see chain_quaternions
+    chain_bodies: np.ndarray  # [8, 2] body before each chain's first hinge, body of its last
 
 
 def joint_groups(model: mujoco.MjModel) -> JointGroups:
     """Build the chain tables of Table 1 from the model."""
     names = joint_table().names
     pad = len(names)
-    columns, axes = [], []
+    columns, axes, bodies = [], [], []
     for chain in SPHERICAL_CHAINS.values():
+        first, last = (model.jnt_bodyid[model.joint(n).id] for n in (chain[0], chain[-1]))
+        bodies.append((model.body_parentid[first], last))
         chain_axes = [model.joint(n).axis.copy() for n in chain]
         index = [names.index(n) for n in chain]
         if len(chain) == 2:
@@ -38,16 +43,45 @@ def joint_groups(model: mujoco.MjModel) -> JointGroups:
         columns.append(index)
         axes.append(chain_axes)
     revolute = [names.index(n) for n in REVOLUTE_JOINTS.values()]
-    return JointGroups(np.array(columns), np.array(axes), np.array(revolute))
+    axes = np.array(axes)
+    return JointGroups(
+        np.array(columns), axes, np.array(revolute), _chain_basis(axes), np.array(bodies)
+    )
+
+
+def _chain_basis(axes: np.ndarray) -> np.ndarray:
+    """Return the 8 quaternions B[c, m] that expand each chain's product (see below)."""
+    basis = np.empty((len(axes), 8, 4))
+    for c, chain in enumerate(axes):
+        # Hinge k is cos(t_k/2) * 1 + sin(t_k/2) * (0, axis_k): pick one factor per hinge.
+        factors = [(np.array([1.0, 0.0, 0.0, 0.0]), np.r_[0.0, axis]) for axis in chain]
+        for m, picks in enumerate(itertools.product((0, 1), repeat=3)):
+            first, second, third = (factors[k][p] for k, p in enumerate(picks))
+            basis[c, m] = quat.mul(quat.mul(first, second), third)
+    return basis
 
 
 def chain_quaternions(groups: JointGroups, hinges: np.ndarray) -> np.ndarray:
-    """Compose each chain's hinge rotations into one quaternion per chain: [N, 8, 4]."""
+    """Compose each chain's hinge rotations into one quaternion per chain: [N, 8, 4].
+
+    q1 q2 q3 with q_k = c_k + s_k (0, a_k) expands into 8 products c/s x c/s x c/s, each times
+    a constant quaternion of the chain: one matmul instead of two quaternion products.
+    """
     padded = np.concatenate([hinges, np.zeros((len(hinges), 1))], axis=1)
-    angles = padded[:, groups.chain_columns]  # [N, 8, 3]
-    q = quat.from_axis_angle(groups.chain_axes[:, 0], angles[..., 0])
-    q = quat.mul(q, quat.from_axis_angle(groups.chain_axes[:, 1], angles[..., 1]))
-    return quat.mul(q, quat.from_axis_angle(groups.chain_axes[:, 2], angles[..., 2]))
+    half = 0.5 * padded[:, groups.chain_columns]  # [N, 8, 3]; the pad column gives c 1, s 0
+    f = np.stack([np.cos(half), np.sin(half)], axis=-1)  # [N, 8, 3, 2]
+    terms = f[:, :, 0, :, None, None] * f[:, :, 1, None, :, None] * f[:, :, 2, None, None, :]
+    return (terms.reshape(len(hinges), -1, 1, 8) @ groups.chain_basis)[:, :, 0]
+
+
+def body_chain_quaternions(groups: JointGroups, body_quat: np.ndarray) -> np.ndarray:
+    """Return each chain's rotation [N, 8, 4] from MuJoCo's world body orientations [N, nbody, 4].
+
+    Bob's bodies have no rest rotation and each chain's hinges are the only joints between its
+    two bodies, so this equals `chain_quaternions` of the hinge angles, with no trigonometry.
+    """
+    before, last = groups.chain_bodies[:, 0], groups.chain_bodies[:, 1]
+    return quat.mul(quat.conj(body_quat[:, before]), body_quat[:, last])
 
 
 def joint_rotation_errors(
@@ -57,32 +91,37 @@ def joint_rotation_errors(
     root_quat: np.ndarray,
     ref_root_quat: np.ndarray,
     include_root: bool = True,
+    chains: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Return the rotation angle of q_ref (-) q per DeepMimic joint (axis-angle magnitude)."""
-    n = len(hinges)
-    both = chain_quaternions(groups, np.concatenate([hinges, ref_hinges]))  # one batched call
-    sim, ref = both[:n], both[n:]
+    """Return the rotation angle of q_ref (-) q per DeepMimic joint (axis-angle magnitude).
+
+    ``chains``: Bob's chain rotations when already known (`body_chain_quaternions`).
+    """
+    if chains is None:
+        chains = chain_quaternions(groups, hinges)
+    # |q_ref . q| is the cosine of half the angle of q_ref (-) q = q_ref q^-1.
+    cos_half = np.abs(np.einsum("ncj,ncj->nc", chains, chain_quaternions(groups, ref_hinges)))
     if include_root:  # the root orientation as a ninth spherical joint
-        sim = np.concatenate([sim, root_quat[:, None]], axis=1)
-        ref = np.concatenate([ref, ref_root_quat[:, None]], axis=1)
-    spherical = quat.angle(quat.mul(ref, quat.conj(sim)))
+        root = np.abs(np.einsum("nj,nj->n", root_quat, ref_root_quat))
+        cos_half = np.concatenate([cos_half, root[:, None]], axis=1)
+    spherical = 2.0 * np.arccos(np.minimum(cos_half, 1.0))
     revolute = hinges[:, groups.revolute_columns] - ref_hinges[:, groups.revolute_columns]
     return np.concatenate([spherical, np.abs(revolute)], axis=1)
 
 
 def pose_reward(rotation_errors: np.ndarray, scale: float) -> np.ndarray:
     """r_p = exp(-scale * sum_j |q_ref_j (-) q_j|^2) (eq. 2)."""
-    return np.exp(-scale * np.sum(rotation_errors**2, axis=1))
+    return np.exp(-scale * _sum_squares(rotation_errors))
 
 
 def velocity_reward(velocity: np.ndarray, ref_velocity: np.ndarray, scale: float) -> np.ndarray:
     """r_v = exp(-scale * sum_j |qdot_ref_j - qdot_j|^2) (eq. 3)."""
-    return np.exp(-scale * np.sum((ref_velocity - velocity) ** 2, axis=1))
+    return np.exp(-scale * _sum_squares(ref_velocity - velocity))
 
 
 def com_reward(com: np.ndarray, ref_com: np.ndarray, scale: float) -> np.ndarray:
     """r_c = exp(-scale * |p_ref_c - p_c|^2), world frame (eq. 4)."""
-    return np.exp(-scale * np.sum((ref_com - com) ** 2, axis=1))
+    return np.exp(-scale * _sum_squares(ref_com - com))
 
 
 def end_effector_reward(
@@ -99,3 +138,8 @@ def goal_reward(
     direction = np.stack([np.cos(heading), np.sin(heading)], axis=1)
     projected = np.sum(root_velocity_xy * direction, axis=1)
     return np.exp(-scale * np.maximum(speed - projected, 0.0) ** 2)
+
+
+def _sum_squares(rows: np.ndarray) -> np.ndarray:
+    """Return the sum of squares of each row [N, K] (one einsum: fast on small batches)."""
+    return np.einsum("ij,ij->i", rows, rows)

@@ -6,6 +6,7 @@ once) and own one MjData each. Observations and rewards are computed on arrays o
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import mujoco
@@ -20,6 +21,8 @@ from shared.motion.retarget import Reference, build_reference
 from shared.robot.model import foot_body_ids, joint_table, load_model, set_mass_scale
 
 EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
+_QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
+_RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WARMSTART
 _REFERENCES: dict[tuple[str, float, str | None], Reference] = {}
 
 
@@ -29,6 +32,21 @@ def reference_for(motion: str, dt: float, assets: str | None) -> Reference:
     if key not in _REFERENCES:
         _REFERENCES[key] = build_reference(load_clip(motion, assets), dt)
     return _REFERENCES[key]
+
+
+@dataclass(frozen=True)
+class SimState:
+    """What the reward, termination and observation read of every simulation, one row each.
+
+    Views into buffers that every step overwrites: read them, never keep them.
+    """
+
+    qpos: np.ndarray  # [N, nq]
+    qvel: np.ndarray  # [N, nv]
+    body_pos: np.ndarray  # [N, nbody-1, 3] world positions of Bob's bodies
+    body_quat: np.ndarray  # [N, nbody, 4] world orientations (world body first)
+    pelvis_rotation: np.ndarray  # [N, 3, 3]
+    geom_height: np.ndarray  # [N, ngeom] world z of every geom's centre
 
 
 @dataclass
@@ -67,8 +85,9 @@ class BobVecEnv:
         feet = np.zeros(self.model.nbody, dtype=bool)
         feet[foot_body_ids(self.model)] = True
         spheres = np.flatnonzero(self.model.geom_group == 3)  # the .rbs collision spheres
-        self._fall_spheres = spheres[~feet[self.model.geom_bodyid[spheres]]]
-        self._fall_radius = self.model.geom_size[self._fall_spheres, 0]
+        fall_spheres = spheres[~feet[self.model.geom_bodyid[spheres]]]
+        self._fall_height = np.full(self.model.ngeom, -np.inf)  # per geom: fall when this low
+        self._fall_height[fall_spheres] = self.model.geom_size[fall_spheres, 0]
         self._effectors = np.array([self.model.body(n).id - 1 for n in EFFECTORS])
         self._body_mass = self.model.body_mass[1:].copy()
         self._driven_qvel = 6 + self.table.driven
@@ -78,6 +97,13 @@ class BobVecEnv:
         )
         self._durations = np.array([r.duration for r in self.references])
         self._looping = np.array([r.loop == "wrap" for r in self.references])
+        self._vel_cols = (
+            self._driven_qvel if config.commands.enabled else np.r_[0:6, self._driven_qvel]
+        )
+        self._driven_qpos = 7 + self.table.driven
+        self._min_tilt_cos = float(np.cos(config.termination.max_tilt_rad))
+        self._allocate_buffers()
+        self.physics_seconds = 0.0  # time spent inside mj_step, for the benchmark's ratio
         self._mass_scale = 1.0
         self.set_mass_scale(config.mass_scale)
         zeros = np.zeros(num_envs)
@@ -109,37 +135,32 @@ class BobVecEnv:
 
     def reset(self) -> np.ndarray:
         """Reset every environment (random state initialisation) and return observations."""
-        for i in range(self.num_envs):
-            self._reset_one(i)
-        return self._observe(*self._gather()[:2])
+        rows = np.arange(self.num_envs)
+        self._reset_rows(rows)
+        return self._observe(self.sim, rows=rows)
 
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
-        targets = self._targets(actions, self._times() + self.config.control_dt)
         self._apply_pushes()
-        model, substeps = self.model, self.substeps
-        for data, target in zip(self.datas, targets, strict=True):
-            data.ctrl[:] = target
-            mujoco.mj_step(model, data, substeps)
-            mujoco.mj_kinematics(model, data)  # body positions of the new state, not the last
+        self._simulate(self._targets(actions, self._times() + self.config.control_dt))
         self.state.steps += 1
-        qpos, qvel, xpos = self._gather()
-        ref_qpos, ref_qvel, ref_body = self._reference(self._times())
-        terms, errors = self._rewards(qpos, qvel, xpos, ref_qpos, ref_qvel, ref_body)
+        sim, ref = self.sim, self._reference(self._times())
+        relative = quat.mul(quat.conj(ref[0][:, 3:7]), sim.qpos[:, 3:7])  # pelvis vs reference
+        terms, errors = self._rewards(sim, *ref)
         reward = self._total(terms)
         self.state.returns += reward
-        fell = self._fell(qpos, ref_qpos, errors["body_error_m"])
-        clip_end = self._clip_ended()
-        terminated = fell | clip_end
+        fell = self._fell(sim, relative, errors["body_error_m"])
+        terminated = fell | self._clip_ended()
         truncated = ~terminated & (self.state.steps >= self._max_steps)
-        obs = self._observe(qpos, qvel, ref_qpos)
+        phase = self.phase()
+        obs = self._observe(sim, ref[0], phase=phase, relative=relative)
         info = {
             **terms,
             **errors,
             "fell": fell,
-            "phase": self.phase(),
+            "phase": phase,
             "motion": self.state.motion.copy(),
             "mass_scale": self._mass_scale,
         }
@@ -149,9 +170,8 @@ class BobVecEnv:
             info["episode_return"] = self.state.returns.copy()
             info["episode_length"] = self.state.steps.copy()
             rows = np.flatnonzero(done)
-            for i in rows:
-                self._reset_one(i)
-            obs[rows] = self._observe(*self._gather(rows)[:2], rows=rows)
+            self._reset_rows(rows)
+            obs[rows] = self._observe(self.sim, rows=rows)
         return obs, reward, terminated, truncated, info
 
     def phase(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
@@ -177,31 +197,36 @@ class BobVecEnv:
 
     # ---- episodes ---------------------------------------------------------------------------
 
-    def _reset_one(self, i: int) -> None:
-        """Start episode ``i``: draw motion, phase and command; place Bob on the reference."""
+    def _reset_rows(self, rows: np.ndarray) -> None:
+        """Start episodes ``rows``: draw motion, phase and command; place Bob on the reference."""
         st, cfg = self.state, self.config
-        drawn = self.rng.integers(len(self.references))  # drawn always: same seed, same stream
-        st.motion[i] = drawn if self.pinned_motion is None else self.pinned_motion
-        ref = self.references[st.motion[i]]
-        top = 1.0 if ref.loop == "wrap" else 0.5
-        st.start_time[i] = self.rng.uniform(0.0, top) * ref.duration
-        st.steps[i] = 0
-        st.returns[i] = 0.0
-        st.push_left[i] = 0
-        clip_speed = np.linalg.norm(ref.cycle_offset[:2]) / ref.duration
-        if cfg.commands.enabled:
-            st.heading[i] = self.rng.uniform(*cfg.commands.heading_range)
-            st.speed[i] = self.rng.uniform(*cfg.commands.speed_range)
-            st.speed_ratio[i] = st.speed[i] / clip_speed if clip_speed > 1e-6 else 1.0
-        else:
-            st.heading[i], st.speed[i], st.speed_ratio[i] = 0.0, clip_speed, 1.0
-        qpos, qvel, _ = self._reference(st.start_time[i : i + 1], rows=np.array([i]))
-        data = self.datas[i]
-        mujoco.mj_resetData(self.model, data)
-        data.qpos[:] = qpos[0]
-        data.qvel[:] = qvel[0]
-        data.ctrl[:] = qpos[0, 7:][self.table.driven]
-        mujoco.mj_forward(self.model, data)
+        for i in rows:  # draws in a fixed order per row: same seed, same stream
+            drawn = self.rng.integers(len(self.references))
+            st.motion[i] = drawn if self.pinned_motion is None else self.pinned_motion
+            ref = self.references[st.motion[i]]
+            top = 1.0 if ref.loop == "wrap" else 0.5
+            st.start_time[i] = self.rng.uniform(0.0, top) * ref.duration
+            clip_speed = np.linalg.norm(ref.cycle_offset[:2]) / ref.duration
+            if cfg.commands.enabled:
+                st.heading[i] = self.rng.uniform(*cfg.commands.heading_range)
+                st.speed[i] = self.rng.uniform(*cfg.commands.speed_range)
+                st.speed_ratio[i] = st.speed[i] / clip_speed if clip_speed > 1e-6 else 1.0
+            else:
+                st.heading[i], st.speed[i], st.speed_ratio[i] = 0.0, clip_speed, 1.0
+        st.steps[rows] = 0
+        st.returns[rows] = 0.0
+        st.push_left[rows] = 0
+        qpos, qvel, _ = self._reference(st.start_time[rows], rows=rows)
+        state = np.repeat(self._initial_state[None], len(rows), axis=0)
+        nq, nv = self.model.nq, self.model.nv
+        state[:, self._state_qpos : self._state_qpos + nq] = qpos
+        state[:, self._state_qpos + nq : self._state_qpos + nq + nv] = qvel
+        state[:, self._state_ctrl : self._state_ctrl + self.act_dim] = qpos[:, self._driven_qpos]
+        for k, i in enumerate(rows):  # setState from a fresh MjData's state: a cheap reset
+            data = self.datas[i]
+            mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
+            mujoco.mj_forward(self.model, data)
+            self._read(i, data)
 
     def _times(self) -> np.ndarray:
         """Return each environment's reference time."""
@@ -219,13 +244,13 @@ class BobVecEnv:
     def _reference(self, times: np.ndarray, rows: np.ndarray | None = None):
         """Sample each row's motion at ``times``, turned and scaled by its command."""
         rows = np.arange(self.num_envs) if rows is None else rows
-        motions = self.state.motion[rows]
-        qpos = np.empty((len(rows), self.model.nq))
-        qvel = np.empty((len(rows), self.model.nv))
-        body = np.empty((len(rows), self.model.nbody - 1, 3))
         if len(self.references) == 1:
-            qpos[:], qvel[:], body[:] = self.references[0].at(times)
+            qpos, qvel, body = self.references[0].at(times)
         else:
+            motions = self.state.motion[rows]
+            qpos = np.empty((len(rows), self.model.nq))
+            qvel = np.empty((len(rows), self.model.nv))
+            body = np.empty((len(rows), self.model.nbody - 1, 3))
             for m in np.unique(motions):
                 sel = motions == m
                 qpos[sel], qvel[sel], body[sel] = self.references[m].at(times[sel])
@@ -283,30 +308,71 @@ class BobVecEnv:
             data.xfrc_applied[1, :2] = st.push_force[i] if st.push_left[i] > 0 else 0.0
         st.push_left = np.maximum(st.push_left - 1, 0)
 
-    def _gather(self, rows=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Stack qpos, qvel and body positions over the batch (or the given rows)."""
-        datas = self.datas if rows is None else [self.datas[i] for i in rows]
-        qpos = np.stack([d.qpos for d in datas])
-        qvel = np.stack([d.qvel for d in datas])
-        xpos = np.stack([d.xpos[1:] for d in datas])
-        return qpos, qvel, xpos
+    def _allocate_buffers(self) -> None:
+        """Allocate the per-environment copies of MjData fields that the batch math reads."""
+        m, n = self.model, self.num_envs
+        self._state = np.zeros((n, m.nq + m.nv))
+        self._xpos = np.zeros((n, m.nbody, 3))
+        self._xquat = np.zeros((n, m.nbody, 4))
+        self._pelvis_rotation = np.zeros((n, 9))
+        self._geom_height = np.zeros((n, m.ngeom))
+        self.sim = SimState(
+            qpos=self._state[:, : m.nq],
+            qvel=self._state[:, m.nq :],
+            body_pos=self._xpos[:, 1:],
+            body_quat=self._xquat,
+            pelvis_rotation=self._pelvis_rotation.reshape(n, 3, 3),
+            geom_height=self._geom_height,
+        )
+        fresh = mujoco.MjData(m)
+        self._initial_state = np.zeros(mujoco.mj_stateSize(m, _RESET_STATE))
+        mujoco.mj_getState(m, fresh, self._initial_state, _RESET_STATE)
+        # Offsets of qpos and ctrl in that state vector (components in mjtState bit order).
+        self._state_qpos = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
+        before_ctrl = _RESET_STATE & (mujoco.mjtState.mjSTATE_CTRL - 1)
+        self._state_ctrl = mujoco.mj_stateSize(m, before_ctrl)
 
-    def _fell(self, qpos: np.ndarray, ref_qpos: np.ndarray, body_error: np.ndarray) -> np.ndarray:
-        """Return where the episode ends early: ground contact, too low, tilted or too far."""
+    def _simulate(self, targets: np.ndarray) -> None:
+        """Step every simulation to the next control step and read its new state."""
+        model, substeps, clock = self.model, self.substeps, time.perf_counter
+        physics = 0.0
+        for i, data in enumerate(self.datas):
+            data.ctrl[:] = targets[i]
+            start = clock()
+            mujoco.mj_step(model, data, substeps)
+            physics += clock() - start
+            self._read(i, data)
+        self.physics_seconds += physics
+
+    def _read(self, i: int, data: mujoco.MjData) -> None:
+        """Copy simulation ``i``'s state into the batch buffers (kinematics of that state)."""
+        mujoco.mj_kinematics(self.model, data)  # body frames of the new state, not the last
+        mujoco.mj_getState(self.model, data, self._state[i], _QPOS_QVEL)
+        self._xpos[i] = data.xpos
+        self._xquat[i] = data.xquat
+        self._pelvis_rotation[i] = data.xmat[1]
+        self._geom_height[i] = data.geom_xpos[:, 2]
+
+    def _fell(self, sim: SimState, relative: np.ndarray, body_error: np.ndarray) -> np.ndarray:
+        """Return where the episode ends early: ground contact, too low, tilted or too far.
+
+        ``relative``: the pelvis rotation relative to the reference's, q_ref^-1 q.
+        """
         cfg = self.config.termination
-        fell = (qpos[:, 2] < cfg.min_root_height) | (body_error > cfg.max_body_error_m)
-        up, ref_up = quat.up_axis(qpos[:, 3:7]), quat.up_axis(ref_qpos[:, 3:7])
-        fell |= np.arccos(np.clip(np.sum(up * ref_up, axis=1), -1, 1)) > cfg.max_tilt_rad
+        fell = (sim.qpos[:, 2] < cfg.min_root_height) | (body_error > cfg.max_body_error_m)
+        # The cosine between the two up axes is the zz entry of the relative rotation matrix.
+        x, y = relative[:, 1], relative[:, 2]
+        fell |= 1.0 - 2.0 * (x * x + y * y) < self._min_tilt_cos
         if cfg.fall_contact:  # a sphere touches the plane z = 0 exactly when it reaches it
-            heights = np.stack([d.geom_xpos[self._fall_spheres, 2] for d in self.datas])
-            fell |= np.any(heights <= self._fall_radius, axis=1)
+            fell |= np.any(sim.geom_height <= self._fall_height, axis=1)
         return fell
 
     # ---- rewards and observations -----------------------------------------------------------
 
-    def _rewards(self, qpos, qvel, xpos, ref_qpos, ref_qvel, ref_body) -> tuple[dict, dict]:
+    def _rewards(self, sim: SimState, ref_qpos, ref_qvel, ref_body) -> tuple[dict, dict]:
         """Compute every reward term and the tracking errors, one value per environment."""
         cfg = self.config.reward
+        qpos, qvel, xpos = sim.qpos, sim.qvel, sim.body_pos
         rot_err = R.joint_rotation_errors(
             self.groups,
             qpos[:, 7:],
@@ -314,16 +380,16 @@ class BobVecEnv:
             qpos[:, 3:7],
             ref_qpos[:, 3:7],
             cfg.include_root_rotation,
+            chains=R.body_chain_quaternions(self.groups, sim.body_quat),
         )
-        commands = self.config.commands.enabled
-        vel_cols = self._driven_qvel if commands else np.r_[0:6, self._driven_qvel]
+        cols = self._vel_cols
         terms = {
             "reward_pose": R.pose_reward(rot_err, cfg.pose_scale),
             "reward_velocity": R.velocity_reward(
-                qvel[:, vel_cols], ref_qvel[:, vel_cols], cfg.velocity_scale
+                qvel[:, cols], ref_qvel[:, cols], cfg.velocity_scale
             ),
         }
-        if commands:
+        if self.config.commands.enabled:
             terms["reward_goal"] = R.goal_reward(
                 qvel[:, :2], self.state.heading, self.state.speed, cfg.goal_scale
             )
@@ -334,18 +400,14 @@ class BobVecEnv:
             ee = xpos[:, self._effectors] - qpos[:, None, :3]
             ref_ee = ref_body[:, self._effectors] - ref_qpos[:, None, :3]
             terms["reward_end_effector"] = R.end_effector_reward(ee, ref_ee, cfg.end_effector_scale)
-        distance = np.linalg.norm(xpos - ref_body, axis=2)
-        relative = np.linalg.norm(
-            (xpos - qpos[:, None, :3]) - (ref_body - ref_qpos[:, None, :3]), axis=2
-        )
-        driven = self.table.driven
+        offset = xpos - ref_body
+        relative = offset - (qpos[:, None, :3] - ref_qpos[:, None, :3])
+        driven = self._driven_qpos
         errors = {
-            "body_error_m": distance.mean(axis=1),
-            "body_error_relative_m": relative.mean(axis=1),
-            "joint_error_rad": np.abs(qpos[:, 7:][:, driven] - ref_qpos[:, 7:][:, driven]).mean(
-                axis=1
-            ),
-            "speed": np.linalg.norm(qvel[:, :2], axis=1),
+            "body_error_m": _row_norms(offset).mean(axis=1),
+            "body_error_relative_m": _row_norms(relative).mean(axis=1),
+            "joint_error_rad": np.abs(qpos[:, driven] - ref_qpos[:, driven]).mean(axis=1),
+            "speed": np.hypot(qvel[:, 0], qvel[:, 1]),
         }
         return terms, errors
 
@@ -368,18 +430,32 @@ class BobVecEnv:
         }
         return sum(weights[name] * value for name, value in terms.items())
 
-    def _observe(self, qpos, qvel, ref_qpos=None, rows=None) -> np.ndarray:
+    def _observe(self, sim: SimState, ref_qpos=None, rows=None, phase=None, relative=None):
         """Build observations for the batch or ``rows`` (reference sampled when not given)."""
-        rows = np.arange(self.num_envs) if rows is None else rows
         if ref_qpos is None:
             ref_qpos = self._reference(self._times()[rows], rows=rows)[0]
+        rows = slice(None) if rows is None else rows  # a slice: no copies for the whole batch
         command = skill = None
         if self.config.commands.enabled:
             command = np.stack([self.state.speed[rows], self.state.heading[rows]], axis=1)
         if self.config.skill_selector:
             skill = np.eye(len(self.references))[self.state.motion[rows]]
-        obs = build_observation(qpos, qvel, ref_qpos, self.phase(rows), command, skill)
+        obs = build_observation(
+            sim.qpos[rows],
+            sim.qvel[rows],
+            ref_qpos,
+            self.phase(rows) if phase is None else phase,
+            command,
+            skill,
+            root_rotation=sim.pelvis_rotation[rows],
+            relative_rotation=relative,
+        )
         noise = self.config.perturbations.observation_noise
         if noise > 0:
             obs += self.rng.normal(0.0, noise, obs.shape).astype(np.float32)
         return obs
+
+
+def _row_norms(vectors: np.ndarray) -> np.ndarray:
+    """Return the Euclidean norm over the last axis (faster than np.linalg.norm on small arrays)."""
+    return np.sqrt(np.einsum("...i,...i->...", vectors, vectors))

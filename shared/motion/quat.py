@@ -15,19 +15,17 @@ def conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
+# Row r of the Hamilton product a * b is a[_MUL_INDEX[r]] * _MUL_SIGN[r] dotted with b: building
+# that left-multiplication matrix and one matmul is several times faster than 16 products.
+_MUL_INDEX = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_MUL_SIGN = np.array(
+    [[1.0, -1.0, -1.0, -1.0], [1.0, 1.0, -1.0, 1.0], [1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, 1.0]]
+)
+
+
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Return the Hamilton product a * b."""
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    """Return the Hamilton product a * b (leading axes broadcast)."""
+    return ((np.asarray(a)[..., _MUL_INDEX] * _MUL_SIGN) @ np.asarray(b)[..., None])[..., 0]
 
 
 def rotate_frame(q: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -115,12 +113,12 @@ def compose(axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
 
 def to_rotvec(q: np.ndarray) -> np.ndarray:
     """Convert unit quaternions to rotation vectors (axis times angle, angle in [0, pi])."""
-    q = np.where(q[..., :1] < 0.0, -q, q)  # the same rotation with w >= 0: the short angle
-    vector = q[..., 1:]
-    sin_half = np.linalg.norm(vector, axis=-1, keepdims=True)
-    half = np.arctan2(sin_half, q[..., :1])
-    scale = np.where(sin_half > 1e-9, 2.0 * half / np.maximum(sin_half, 1e-12), 2.0)
-    return vector * scale
+    w, vector = q[..., 0], q[..., 1:]
+    sin_half = np.sqrt(np.einsum("...i,...i->...", vector, vector))
+    # angle / sin(angle / 2) with w >= 0 (q and -q are one rotation: the short angle); the
+    # floor keeps 0 / 0 away, and below it the vector is too small for the scale to matter.
+    scale = 2.0 * np.arctan2(sin_half, np.abs(w)) / np.maximum(sin_half, 1e-12)
+    return vector * np.copysign(scale, w)[..., None]
 
 
 def from_yaw(yaw_angle: np.ndarray) -> np.ndarray:

@@ -118,25 +118,26 @@ class Reference:
         return np.zeros_like(t), np.clip(t, 0.0, self.duration)
 
     @cached_property
-    def _packed(self) -> np.ndarray:
-        """Return qpos, qvel and body positions side by side, to interpolate them in one go."""
-        return np.concatenate(
+    def _packed(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return qpos, qvel and body positions side by side, and each row's step to the next."""
+        rows = np.concatenate(
             [self.qpos, self.qvel, self.body_pos.reshape(len(self.qpos), -1)], axis=1
         )
+        return rows[:-1], np.diff(rows, axis=0)
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (qpos, qvel, body_pos) of the reference at times ``t`` [B]."""
         cycles, tau = self.phase_time(t)
         position = tau / self.dt
         i0 = np.minimum(position.astype(int), len(self.qpos) - 2)  # tau >= 0: int() floors
-        f = (position - i0)[:, None]
-        rows = self._packed[i0]
-        packed = rows + f * (self._packed[i0 + 1] - rows)  # lerp every column at once
+        rows, steps = self._packed
+        packed = rows[i0] + (position - i0)[:, None] * steps[i0]  # lerp every column at once
         nq, nv = self.qpos.shape[1], self.qvel.shape[1]
         qpos, qvel = packed[:, :nq], packed[:, nq : nq + nv]
         # Rows are 1/60 s apart and sign-continuous (see build_reference), so normalising the
         # lerped quaternion (nlerp) equals slerp to about 1e-6 rad at a fraction of the cost.
-        qpos[:, 3:7] /= np.linalg.norm(qpos[:, 3:7], axis=1, keepdims=True)
+        root = qpos[:, 3:7]
+        root /= np.sqrt(np.einsum("ij,ij->i", root, root))[:, None]
         shift = cycles[:, None] * self.cycle_offset
         qpos[:, :3] += shift
         body = packed[:, nq + nv :].reshape(len(t), -1, 3) + shift[:, None, :]

@@ -1,0 +1,69 @@
+"""The policy half of an `ActorCritic` in numpy, for the actors' per-step sampling.
+
+At an actor's batch sizes (8 to 32 rows) torch spends most of a forward pass in per-operator
+dispatch; the same three matrix products in numpy cost a third of that, and an actor needs
+neither the critic nor autograd. The torch model stays the one source of the weights: `load`
+copies them after every update, and a test holds the two to the same means and log-probs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from shared.rl.model import ActorCritic
+
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+_ACTIVATIONS = {
+    "relu": lambda x: np.maximum(x, 0.0, out=x),
+    "tanh": lambda x: np.tanh(x, out=x),
+    "elu": lambda x: np.where(x > 0.0, x, np.expm1(np.minimum(x, 0.0))),
+}
+
+
+class NumpyPolicy:
+    """Sample actions and their log-probabilities as `ActorCritic.act` does, in float32."""
+
+    def __init__(self, model: ActorCritic, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.load(model)
+
+    @torch.no_grad()
+    def load(self, model: ActorCritic) -> None:
+        """Copy the normaliser, the actor MLP and the log std out of ``model``."""
+        norm = model.normalizer
+        self.mean = norm.mean.to(torch.float32).numpy().copy()
+        self.std = (norm.var + norm.eps).sqrt().to(torch.float32).numpy().copy()
+        self.clip = float(norm.clip)
+        linears = [layer for layer in model.actor if isinstance(layer, nn.Linear)]
+        self.layers = [
+            (layer.weight.T.to(torch.float32).numpy().copy(), layer.bias.float().numpy().copy())
+            for layer in linears
+        ]
+        self.activation = _ACTIVATIONS[model.activation]
+        self.log_std = model.log_std.float().numpy().copy()
+        self.std_action = np.exp(self.log_std)
+        self._logp_constant = float(self.log_std.sum() + len(self.log_std) * _LOG_SQRT_2PI)
+
+    def mean_action(self, obs: np.ndarray) -> np.ndarray:
+        """Return the Gaussian mean mu(obs) [N, act_dim] of raw observations [N, obs_dim]."""
+        x = np.clip(
+            (np.asarray(obs, dtype=np.float32) - self.mean) / self.std, -self.clip, self.clip
+        )
+        for weight, bias in self.layers[:-1]:
+            x = self.activation(x @ weight + bias)
+        weight, bias = self.layers[-1]
+        return x @ weight + bias
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Sample a = mu + sigma * N(0, I); return (action, log-prob of that action)."""
+        mean = self.mean_action(obs)
+        if deterministic:
+            action = mean
+        else:
+            action = mean + self.std_action * self.rng.standard_normal(mean.shape, np.float32)
+        z = (action - mean) / self.std_action
+        return action, -0.5 * np.einsum("ij,ij->i", z, z) - self._logp_constant
