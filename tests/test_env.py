@@ -209,15 +209,47 @@ def test_config_round_trips_through_a_dict():
 def test_residual_actions_aim_at_the_reference_and_range_actions_span_the_range():
     residual = BobVecEnv(EnvConfig(action_mode="residual"), 2, seed=0)
     residual.reset()
-    upcoming = residual._times() + residual.config.control_dt
+    upcoming = residual._reference(residual._times() + residual.config.control_dt)[0]
     targets = residual._targets(np.zeros((2, 26)), upcoming)
-    reference = residual._reference(upcoming)[0][:, 7 + residual.table.driven]
+    reference = upcoming[:, 7 + residual.table.driven]
     assert np.allclose(targets, np.clip(reference, residual._lower, residual._upper))
     ranged = BobVecEnv(EnvConfig(), 1, seed=0)
-    low = ranged._targets(-np.ones((1, 26)), ranged._times())
-    high = ranged._targets(np.ones((1, 26)), ranged._times())
+    now = ranged._reference(ranged._times())[0]
+    low = ranged._targets(-np.ones((1, 26)), now)
+    high = ranged._targets(np.ones((1, 26)), now)
     assert np.allclose(low, ranged._lower) and np.allclose(high, ranged._upper)
-    upcoming = ranged._times() + ranged.config.control_dt
+    upcoming = ranged._reference(ranged._times() + ranged.config.control_dt)[0]
     aimed = ranged._targets(ranged.reference_actions(), upcoming)
-    reference = ranged._reference(upcoming)[0][:, 7 + ranged.table.driven]
+    reference = upcoming[:, 7 + ranged.table.driven]
     assert np.allclose(aimed, np.clip(reference, ranged._lower, ranged._upper))
+
+
+def test_diagnostics_off_leaves_rewards_and_episodes_unchanged():
+    def run(diagnostics):
+        env = BobVecEnv(EnvConfig(), 2, seed=4, diagnostics=diagnostics)
+        env.reset()
+        rng = np.random.default_rng(2)
+        steps = [env.step(rng.uniform(-1, 1, (2, 26))) for _ in range(30)]
+        return steps
+
+    full, lean = run(True), run(False)
+    for a, b in zip(full, lean, strict=True):
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+        assert np.array_equal(a[2], b[2]) and np.array_equal(a[3], b[3])
+        assert {"body_error_relative_m", "joint_error_rad", "speed"} <= set(a[4])
+        assert not {"body_error_relative_m", "joint_error_rad", "speed"} & set(b[4])
+
+
+def test_rewards_from_the_look_ahead_blocks_equal_sampling_the_reference_now():
+    config = EnvConfig(motions=("walk", "punch"), commands=CommandConfig(enabled=True))
+    env = BobVecEnv(config, 3, seed=6)
+    env.reset()
+    rng = np.random.default_rng(3)
+    for step in range(40):  # across block boundaries, resets and a clock moved by hand
+        if step == 25:
+            env.state.start_time[1] += 0.1
+        _, _, _, _, info = env.step(rng.uniform(-1, 1, (3, 26)))
+        terms, _ = env._rewards(env.sim, *env.reference_state())
+        rows = env.state.steps > 0  # the rows reset at this step hold their new state
+        for name, value in terms.items():
+            assert np.allclose(value[rows], info[name][rows]), (step, name)

@@ -190,6 +190,7 @@ def test_quaternion_product_and_rotation_vector():
     # The product's matrix is the matrices' product, for batches and for a single quaternion.
     assert np.allclose(quat.to_matrix(quat.mul(a, b)), quat.to_matrix(a) @ quat.to_matrix(b))
     assert np.allclose(quat.mul(a[0], b), quat.mul(np.repeat(a[:1], 50, axis=0), b))
+    assert np.allclose(quat.conj_mul(a, b), quat.mul(quat.conj(a), b))
     axis = quat.normalize(rng.normal(size=(50, 4)))[:, 1:]
     axis /= np.linalg.norm(axis, axis=1, keepdims=True)
     angle = np.r_[rng.uniform(0.0, np.pi, 45), 0.0, 1e-9, 1e-5, np.pi - 1e-6, 0.5]

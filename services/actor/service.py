@@ -113,7 +113,7 @@ class ActorService:
             if self.config.seed is not None
             else int.from_bytes(np.random.bytes(4), "little")
         )
-        self.env = BobVecEnv(env_config, self.config.envs, seed=seed)
+        self.env = BobVecEnv(env_config, self.config.envs, seed=seed, diagnostics=False)
         self.model, self.policy_version = model_from_bytes(weights_msg.payload["blob"])
         self.model.eval()
         self.policy = NumpyPolicy(self.model, seed=seed)

@@ -44,12 +44,13 @@ def bench_env(batch_sizes=(1, 8, 32), seconds: float = 3.0, rounds: int = 3) -> 
     steps spent inside ``mj_step`` (the same contacts, solver iterations and cache state: the
     figure the environment's overhead is judged against), and free-running ``mj_step`` from the
     states it left (no policy driving Bob, fewer contacts: faster, the raw rate of the model).
-    Rounds alternate on the same machine load; the median round is reported.
+    Rounds alternate on the same machine load; the median round is reported. The environment
+    runs as the actors run it, without the evaluation-only diagnostics.
     """
     rng = np.random.default_rng(0)
     results = {}
     for n in batch_sizes:
-        env = BobVecEnv(EnvConfig(), n, seed=0)
+        env = BobVecEnv(EnvConfig(), n, seed=0, diagnostics=False)  # as the actors run it
         env.reset()
         steps = max(10, int(seconds * 3000 / n / rounds))
         env_rates, physics_rates, free_rates = [], [], []

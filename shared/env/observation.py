@@ -70,7 +70,7 @@ def build_observation(
     obs[:, 0:2] = local[:, 0, :2]
     obs[:, 2] = qpos[:, 2]
     if relative_rotation is None:
-        relative_rotation = quat.mul(quat.conj(ref_qpos[:, 3:7]), qpos[:, 3:7])
+        relative_rotation = quat.conj_mul(ref_qpos[:, 3:7], qpos[:, 3:7])
     obs[:, 3:6] = quat.to_rotvec(relative_rotation)
     obs[:, 6:50] = qpos[:, 7:]
     obs[:, 50:56] = local[:, 1:].reshape(n, 6)

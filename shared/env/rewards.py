@@ -16,6 +16,9 @@ from shared.robot.constants import REVOLUTE_JOINTS, SPHERICAL_CHAINS
 from shared.robot.model import joint_table
 
 
+_COS_SIN_SHIFT = np.array([0.5 * np.pi, 0.0])
+
+
 @dataclass(frozen=True)
 class JointGroups:
     """Bob's hinges grouped as the DeepMimic joints they reproduce, for the pose term."""
@@ -67,10 +70,12 @@ def chain_quaternions(groups: JointGroups, hinges: np.ndarray) -> np.ndarray:
     q1 q2 q3 with q_k = c_k + s_k (0, a_k) expands into 8 products c/s x c/s x c/s, each times
     a constant quaternion of the chain: one matmul instead of two quaternion products.
     """
+    # cos(t/2) = sin(t/2 + pi/2): one sine gives both factors of every hinge; the pad
+    # column (index -1 of the padded angles, always 0) gives cos 1, sin 0.
     padded = np.concatenate([hinges, np.zeros((len(hinges), 1))], axis=1)
-    half = 0.5 * padded[:, groups.chain_columns]  # [N, 8, 3]; the pad column gives c 1, s 0
-    f = np.stack([np.cos(half), np.sin(half)], axis=-1)  # [N, 8, 3, 2]
-    terms = f[:, :, 0, :, None, None] * f[:, :, 1, None, :, None] * f[:, :, 2, None, None, :]
+    f = np.sin(0.5 * padded[:, groups.chain_columns, None] + _COS_SIN_SHIFT)  # [N, 8, 3, 2]
+    terms = (f[:, :, 0, :, None] * f[:, :, 1, None, :]).reshape(len(hinges), -1, 4, 1)
+    terms = terms * f[:, :, 2, None, :]  # [N, 8, 4, 2]: in itertools.product order
     return (terms.reshape(len(hinges), -1, 1, 8) @ groups.chain_basis)[:, :, 0]
 
 
@@ -80,8 +85,8 @@ def body_chain_quaternions(groups: JointGroups, body_quat: np.ndarray) -> np.nda
     Bob's bodies have no rest rotation and each chain's hinges are the only joints between its
     two bodies, so this equals `chain_quaternions` of the hinge angles, with no trigonometry.
     """
-    before, last = groups.chain_bodies[:, 0], groups.chain_bodies[:, 1]
-    return quat.mul(quat.conj(body_quat[:, before]), body_quat[:, last])
+    ends = body_quat[:, groups.chain_bodies]  # [N, 8, 2, 4]
+    return quat.conj_mul(ends[:, :, 0], ends[:, :, 1])
 
 
 def joint_rotation_errors(
@@ -92,19 +97,23 @@ def joint_rotation_errors(
     ref_root_quat: np.ndarray,
     include_root: bool = True,
     chains: np.ndarray | None = None,
+    ref_chains: np.ndarray | None = None,
 ) -> np.ndarray:
     """Return the rotation angle of q_ref (-) q per DeepMimic joint (axis-angle magnitude).
 
-    ``chains``: Bob's chain rotations when already known (`body_chain_quaternions`).
+    ``chains``, ``ref_chains``: the chain rotations of each side when already known (from
+    `body_chain_quaternions` or an earlier `chain_quaternions`).
     """
     if chains is None:
         chains = chain_quaternions(groups, hinges)
+    if ref_chains is None:
+        ref_chains = chain_quaternions(groups, ref_hinges)
     # |q_ref . q| is the cosine of half the angle of q_ref (-) q = q_ref q^-1.
-    cos_half = np.abs(np.einsum("ncj,ncj->nc", chains, chain_quaternions(groups, ref_hinges)))
+    cos_half = np.einsum("ncj,ncj->nc", chains, ref_chains)
     if include_root:  # the root orientation as a ninth spherical joint
-        root = np.abs(np.einsum("nj,nj->n", root_quat, ref_root_quat))
+        root = np.einsum("nj,nj->n", root_quat, ref_root_quat)
         cos_half = np.concatenate([cos_half, root[:, None]], axis=1)
-    spherical = 2.0 * np.arccos(np.minimum(cos_half, 1.0))
+    spherical = 2.0 * np.arccos(np.minimum(np.abs(cos_half), 1.0))
     revolute = hinges[:, groups.revolute_columns] - ref_hinges[:, groups.revolute_columns]
     return np.concatenate([spherical, np.abs(revolute)], axis=1)
 

@@ -49,6 +49,47 @@ class SimState:
     geom_height: np.ndarray  # [N, ngeom] world z of every geom's centre
 
 
+class ReferenceBlocks:
+    """Every environment's reference for the next ``length`` control steps, sampled ahead.
+
+    Sampling the reference (interpolation, command frame, the pose term's chain rotations)
+    costs about the same few dozen numpy calls for 8 rows as for 128, so the environments
+    sample ``length`` steps ahead in one call and read one slot per step. Each slot remembers
+    the time and motion it was sampled for; an environment whose clock does not match (a new
+    episode, or a test that moved its clock) is sampled again from that slot on.
+    """
+
+    def __init__(self, sample, num_envs: int, dt: float, length: int = 16):
+        self.sample, self.dt, self.length = sample, dt, length
+        self.slot = 0
+        self.times = np.full((num_envs, length), np.nan)
+        self.motion = np.full(num_envs, -1)
+        self.arrays: tuple[np.ndarray, ...] | None = None
+
+    def next(self, start_time: np.ndarray, steps: np.ndarray, motion: np.ndarray) -> tuple:
+        """Return the reference at each environment's next step (start + (steps + 1) dt)."""
+        j = self.slot
+        times = start_time + (steps + 1) * self.dt
+        stale = (times != self.times[:, j]) | (motion != self.motion)
+        if stale.any():
+            self._fill(np.flatnonzero(stale), j, start_time, steps + 1, motion)
+        self.slot = (j + 1) % self.length
+        return tuple(a[:, j] for a in self.arrays)
+
+    def _fill(self, rows, j, start_time, steps, motion) -> None:
+        """Sample slots j.. of ``rows``, the same expression per slot as `next` will compute."""
+        ahead = steps[rows, None] + np.arange(self.length - j)
+        times = start_time[rows, None] + ahead * self.dt
+        sampled = self.sample(times.ravel(), np.repeat(rows, self.length - j))
+        if self.arrays is None:
+            n = len(self.times)
+            self.arrays = tuple(np.zeros((n, self.length) + a.shape[1:]) for a in sampled)
+        for block, values in zip(self.arrays, sampled, strict=True):
+            block[rows, j:] = values.reshape((len(rows), -1) + values.shape[1:])
+        self.times[rows, j:] = times
+        self.motion[rows] = motion[rows]
+
+
 @dataclass
 class EpisodeState:
     """Per-environment episode variables, one row per environment."""
@@ -67,9 +108,14 @@ class EpisodeState:
 class BobVecEnv:
     """N environments stepping together: ``reset()``, ``step(actions)``, auto-reset on done."""
 
-    def __init__(self, config: EnvConfig, num_envs: int = 1, seed: int = 0):
+    def __init__(
+        self, config: EnvConfig, num_envs: int = 1, seed: int = 0, diagnostics: bool = True
+    ):
+        """``diagnostics``: also report the tracking errors that only evaluation reads
+        (body_error_relative_m, joint_error_rad, speed); actors turn them off (7 % of a step)."""
         self.config = config
         self.num_envs = num_envs
+        self.diagnostics = diagnostics
         self.model = load_model()
         self.model.opt.timestep = config.sim_dt
         self.substeps = config.substeps
@@ -101,8 +147,11 @@ class BobVecEnv:
             self._driven_qvel if config.commands.enabled else np.r_[0:6, self._driven_qvel]
         )
         self._driven_qpos = 7 + self.table.driven
+        self._half_range = 0.5 * (self._upper - self._lower)
+        self._mid_range = 0.5 * (self._upper + self._lower)
         self._min_tilt_cos = float(np.cos(config.termination.max_tilt_rad))
         self._allocate_buffers()
+        self._blocks = ReferenceBlocks(self._sample_with_chains, num_envs, config.control_dt)
         self.physics_seconds = 0.0  # time spent inside mj_step, for the benchmark's ratio
         self._mass_scale = 1.0
         self.set_mass_scale(config.mass_scale)
@@ -136,24 +185,25 @@ class BobVecEnv:
     def reset(self) -> np.ndarray:
         """Reset every environment (random state initialisation) and return observations."""
         rows = np.arange(self.num_envs)
-        self._reset_rows(rows)
-        return self._observe(self.sim, rows=rows)
+        return self._observe(self.sim, self._reset_rows(rows), rows=rows)
 
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
+        st = self.state
+        *ref, ref_chains = self._blocks.next(st.start_time, st.steps, st.motion)
         self._apply_pushes()
-        self._simulate(self._targets(actions, self._times() + self.config.control_dt))
-        self.state.steps += 1
-        sim, ref = self.sim, self._reference(self._times())
-        relative = quat.mul(quat.conj(ref[0][:, 3:7]), sim.qpos[:, 3:7])  # pelvis vs reference
-        terms, errors = self._rewards(sim, *ref)
+        self._simulate(self._targets(actions, ref[0]))  # residual targets: around ref[0]
+        st.steps += 1  # the times ref was sampled at are now the environments' times
+        sim = self.sim
+        relative = quat.conj_mul(ref[0][:, 3:7], sim.qpos[:, 3:7])  # pelvis vs reference
+        terms, errors = self._rewards(sim, *ref, ref_chains)
         reward = self._total(terms)
-        self.state.returns += reward
+        st.returns += reward
         fell = self._fell(sim, relative, errors["body_error_m"])
         terminated = fell | self._clip_ended()
-        truncated = ~terminated & (self.state.steps >= self._max_steps)
+        truncated = ~terminated & (st.steps >= self._max_steps)
         phase = self.phase()
         obs = self._observe(sim, ref[0], phase=phase, relative=relative)
         info = {
@@ -161,26 +211,28 @@ class BobVecEnv:
             **errors,
             "fell": fell,
             "phase": phase,
-            "motion": self.state.motion.copy(),
+            "motion": st.motion.copy(),
             "mass_scale": self._mass_scale,
         }
         done = terminated | truncated
         if done.any():
             info["final_obs"] = obs.copy()
-            info["episode_return"] = self.state.returns.copy()
-            info["episode_length"] = self.state.steps.copy()
+            info["episode_return"] = st.returns.copy()
+            info["episode_length"] = st.steps.copy()
             rows = np.flatnonzero(done)
-            self._reset_rows(rows)
-            obs[rows] = self._observe(self.sim, rows=rows)
+            obs[rows] = self._observe(self.sim, self._reset_rows(rows), rows=rows)
         return obs, reward, terminated, truncated, info
 
     def phase(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         """Return each environment's phase in [0, 1] (eq. 1; `wrap` clips keep the fraction)."""
-        times = self._times()[rows]
-        durations = self._durations[self.state.motion[rows]]
-        looping = self._looping[self.state.motion[rows]]
+        times, motion = self._times()[rows], self.state.motion[rows]
+        durations = self._durations[motion]
+        if self._looping.all():
+            return np.mod(times, durations) / durations
         return np.where(
-            looping, np.mod(times, durations) / durations, np.minimum(times / durations, 1.0)
+            self._looping[motion],
+            np.mod(times, durations) / durations,
+            np.minimum(times / durations, 1.0),
         )
 
     def reference_actions(self) -> np.ndarray:
@@ -188,8 +240,8 @@ class BobVecEnv:
         if self.config.action_mode == "residual":
             return np.zeros((self.num_envs, self.act_dim))
         upcoming = self._reference(self._times() + self.config.control_dt)[0]
-        targets = upcoming[:, 7 + self.table.driven]
-        return np.clip(2.0 * (targets - self._lower) / (self._upper - self._lower) - 1.0, -1, 1)
+        targets = upcoming[:, self._driven_qpos]
+        return np.clip((targets - self._mid_range) / self._half_range, -1.0, 1.0)
 
     def reference_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return the reference (qpos, qvel, body positions) at each environment's time."""
@@ -197,8 +249,11 @@ class BobVecEnv:
 
     # ---- episodes ---------------------------------------------------------------------------
 
-    def _reset_rows(self, rows: np.ndarray) -> None:
-        """Start episodes ``rows``: draw motion, phase and command; place Bob on the reference."""
+    def _reset_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Start episodes ``rows``: draw motion, phase and command; place Bob on the reference.
+
+        Returns the reference qpos of the new states (for their observations).
+        """
         st, cfg = self.state, self.config
         for i in rows:  # draws in a fixed order per row: same seed, same stream
             drawn = self.rng.integers(len(self.references))
@@ -225,8 +280,8 @@ class BobVecEnv:
         for k, i in enumerate(rows):  # setState from a fresh MjData's state: a cheap reset
             data = self.datas[i]
             mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
-            mujoco.mj_forward(self.model, data)
-            self._read(i, data)
+            self._read(i, data)  # kinematics: all a reset state needs (mj_step does the rest)
+        return qpos
 
     def _times(self) -> np.ndarray:
         """Return each environment's reference time."""
@@ -243,20 +298,25 @@ class BobVecEnv:
 
     def _reference(self, times: np.ndarray, rows: np.ndarray | None = None):
         """Sample each row's motion at ``times``, turned and scaled by its command."""
-        rows = np.arange(self.num_envs) if rows is None else rows
+        rows = slice(None) if rows is None else rows
         if len(self.references) == 1:
             qpos, qvel, body = self.references[0].at(times)
         else:
             motions = self.state.motion[rows]
-            qpos = np.empty((len(rows), self.model.nq))
-            qvel = np.empty((len(rows), self.model.nv))
-            body = np.empty((len(rows), self.model.nbody - 1, 3))
+            qpos = np.empty((len(times), self.model.nq))
+            qvel = np.empty((len(times), self.model.nv))
+            body = np.empty((len(times), self.model.nbody - 1, 3))
             for m in np.unique(motions):
                 sel = motions == m
                 qpos[sel], qvel[sel], body[sel] = self.references[m].at(times[sel])
         if self.config.commands.enabled:
             self._command_frame(rows, qpos, qvel, body)
         return qpos, qvel, body
+
+    def _sample_with_chains(self, times: np.ndarray, rows: np.ndarray) -> tuple:
+        """Sample the reference with its chain rotations (what `ReferenceBlocks` keeps)."""
+        qpos, qvel, body = self._reference(times, rows)
+        return qpos, qvel, body, R.chain_quaternions(self.groups, qpos[:, 7:])
 
     def _command_frame(self, rows, qpos, qvel, body) -> None:
         """Turn the reference to the commanded heading and scale its travel to the speed."""
@@ -280,14 +340,13 @@ class BobVecEnv:
 
     # ---- physics helpers --------------------------------------------------------------------
 
-    def _targets(self, actions: np.ndarray, times: np.ndarray) -> np.ndarray:
-        """Map actions in [-1, 1] to PD targets over each joint's range or around the reference."""
-        a = np.clip(np.asarray(actions, dtype=float), -1.0, 1.0)
-        half_range = 0.5 * (self._upper - self._lower)
+    def _targets(self, actions: np.ndarray, ref_qpos: np.ndarray) -> np.ndarray:
+        """Map actions in [-1, 1] to PD targets over each joint's range or around ``ref_qpos``."""
+        a = np.minimum(np.maximum(actions, -1.0), 1.0) * self._half_range
         if self.config.action_mode == "residual":
-            reference = self._reference(times)[0][:, 7 + self.table.driven]
-            return np.clip(reference + a * half_range, self._lower, self._upper)
-        return self._lower + (a + 1.0) * half_range
+            targets = ref_qpos[:, self._driven_qpos] + a
+            return np.minimum(np.maximum(targets, self._lower), self._upper)
+        return self._mid_range + a
 
     def _apply_pushes(self) -> None:
         """Start, continue or end random pushes on the pelvis (off when push_force is 0)."""
@@ -369,7 +428,9 @@ class BobVecEnv:
 
     # ---- rewards and observations -----------------------------------------------------------
 
-    def _rewards(self, sim: SimState, ref_qpos, ref_qvel, ref_body) -> tuple[dict, dict]:
+    def _rewards(
+        self, sim: SimState, ref_qpos, ref_qvel, ref_body, ref_chains=None
+    ) -> tuple[dict, dict]:
         """Compute every reward term and the tracking errors, one value per environment."""
         cfg = self.config.reward
         qpos, qvel, xpos = sim.qpos, sim.qvel, sim.body_pos
@@ -381,6 +442,7 @@ class BobVecEnv:
             ref_qpos[:, 3:7],
             cfg.include_root_rotation,
             chains=R.body_chain_quaternions(self.groups, sim.body_quat),
+            ref_chains=ref_chains,
         )
         cols = self._vel_cols
         terms = {
@@ -401,14 +463,13 @@ class BobVecEnv:
             ref_ee = ref_body[:, self._effectors] - ref_qpos[:, None, :3]
             terms["reward_end_effector"] = R.end_effector_reward(ee, ref_ee, cfg.end_effector_scale)
         offset = xpos - ref_body
-        relative = offset - (qpos[:, None, :3] - ref_qpos[:, None, :3])
-        driven = self._driven_qpos
-        errors = {
-            "body_error_m": _row_norms(offset).mean(axis=1),
-            "body_error_relative_m": _row_norms(relative).mean(axis=1),
-            "joint_error_rad": np.abs(qpos[:, driven] - ref_qpos[:, driven]).mean(axis=1),
-            "speed": np.hypot(qvel[:, 0], qvel[:, 1]),
-        }
+        errors = {"body_error_m": _row_mean(_row_norms(offset))}  # termination reads it
+        if self.diagnostics:
+            relative = offset - (qpos[:, None, :3] - ref_qpos[:, None, :3])
+            driven = self._driven_qpos
+            errors["body_error_relative_m"] = _row_mean(_row_norms(relative))
+            errors["joint_error_rad"] = _row_mean(np.abs(qpos[:, driven] - ref_qpos[:, driven]))
+            errors["speed"] = np.hypot(qvel[:, 0], qvel[:, 1])
         return terms, errors
 
     def _com(self, qpos, xpos, ref_qpos, ref_body) -> tuple[np.ndarray, np.ndarray]:
@@ -454,6 +515,11 @@ class BobVecEnv:
         if noise > 0:
             obs += self.rng.normal(0.0, noise, obs.shape).astype(np.float32)
         return obs
+
+
+def _row_mean(rows: np.ndarray) -> np.ndarray:
+    """Return the mean of each row [N, K] (ndarray.mean's Python wrapper costs more here)."""
+    return np.add.reduce(rows, axis=1) * (1.0 / rows.shape[1])
 
 
 def _row_norms(vectors: np.ndarray) -> np.ndarray:

@@ -10,9 +10,12 @@ def normalize(q: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
 def conj(q: np.ndarray) -> np.ndarray:
     """Return the conjugate (the inverse of a unit quaternion)."""
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    return q * _CONJ
 
 
 # Row r of the Hamilton product a * b is a[_MUL_INDEX[r]] * _MUL_SIGN[r] dotted with b: building
@@ -23,9 +26,17 @@ _MUL_SIGN = np.array(
 )
 
 
+_CONJ_MUL_SIGN = _MUL_SIGN * _CONJ[_MUL_INDEX]  # the same matrix built from conj(a)
+
+
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Return the Hamilton product a * b (leading axes broadcast)."""
     return ((np.asarray(a)[..., _MUL_INDEX] * _MUL_SIGN) @ np.asarray(b)[..., None])[..., 0]
+
+
+def conj_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Return conj(a) * b, a's inverse times b for unit quaternions, in one product."""
+    return ((np.asarray(a)[..., _MUL_INDEX] * _CONJ_MUL_SIGN) @ np.asarray(b)[..., None])[..., 0]
 
 
 def rotate_frame(q: np.ndarray, rotation: np.ndarray) -> np.ndarray:

@@ -128,19 +128,22 @@ class Reference:
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (qpos, qvel, body_pos) of the reference at times ``t`` [B]."""
         cycles, tau = self.phase_time(t)
-        position = tau / self.dt
-        i0 = np.minimum(position.astype(int), len(self.qpos) - 2)  # tau >= 0: int() floors
+        position = tau * (1.0 / self.dt)
+        i0 = np.minimum(position.astype(np.intp), len(self.qpos) - 2)  # tau >= 0: astype floors
         rows, steps = self._packed
-        packed = rows[i0] + (position - i0)[:, None] * steps[i0]  # lerp every column at once
+        packed = rows[i0]
+        packed += (position - i0)[:, None] * steps[i0]  # lerp every column at once
         nq, nv = self.qpos.shape[1], self.qvel.shape[1]
         qpos, qvel = packed[:, :nq], packed[:, nq : nq + nv]
         # Rows are 1/60 s apart and sign-continuous (see build_reference), so normalising the
         # lerped quaternion (nlerp) equals slerp to about 1e-6 rad at a fraction of the cost.
         root = qpos[:, 3:7]
         root /= np.sqrt(np.einsum("ij,ij->i", root, root))[:, None]
-        shift = cycles[:, None] * self.cycle_offset
-        qpos[:, :3] += shift
-        body = packed[:, nq + nv :].reshape(len(t), -1, 3) + shift[:, None, :]
+        body = packed[:, nq + nv :].reshape(len(t), -1, 3)
+        if self.loop == "wrap":
+            shift = cycles[:, None] * self.cycle_offset
+            qpos[:, :3] += shift
+            body += shift[:, None, :]
         return qpos, qvel, body
 
 
