@@ -15,7 +15,6 @@ from shared.motion import quat
 from shared.robot.constants import REVOLUTE_JOINTS, SPHERICAL_CHAINS
 from shared.robot.model import joint_table
 
-
 _COS_SIN_SHIFT = np.array([0.5 * np.pi, 0.0])
 
 
