@@ -175,10 +175,10 @@ class StatusLine:
         steps = float(self.learner.get("env_steps", 0.0))
         now = time.monotonic()
         if self._last_steps is not None and now > self._last_steps[1]:
-            self.rate = 0.7 * self.rate + 0.3 * (steps - self._last_steps[0]) / (
-                now - self._last_steps[1]
-            )
-        self._last_steps = (steps, now)
+            rate = (steps - self._last_steps[0]) / (now - self._last_steps[1])
+            self.rate = rate if self.rate == 0.0 else 0.7 * self.rate + 0.3 * rate
+        if self.learner:  # from the learner's first status on: a resumed run starts at its count
+            self._last_steps = (steps, now)
         if now - self._last_eval > 10.0:
             self._last_eval = now
             self.success = self._success()
