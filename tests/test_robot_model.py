@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from shared.assets import asset_path
+from shared.env.config import EnvConfig
+from shared.env.vec_env import BobVecEnv
 from shared.robot import constants as C
+from shared.robot.actuation import torque_limits
 from shared.robot.mjcf import RBS_ASSET, build_mjcf, mj, mj_inertia, rest_layout
 from shared.robot.model import joint_table, load_model, set_mass_scale
 from shared.robot.rbs import RbsError, parse_rbs
@@ -124,3 +127,27 @@ def test_malformed_rbs_names_the_line(tmp_path):
     bad.write_text("RB\n name a\n mass heavy\n/End_RB\n")
     with pytest.raises(RbsError, match="bad.rbs:3"):
         parse_rbs(bad)
+
+
+def test_torque_limits_paper_and_deepmimic():
+    model = load_model()
+    assert np.array_equal(torque_limits(model, "paper"), np.full(26, 50.0))
+    names = [model.actuator(i).name for i in range(model.nu)]
+    limits = dict(zip(names, torque_limits(model, "deepmimic"), strict=True))
+    ratio = model.body_mass[1:].sum() / 45.0  # DeepMimic's humanoid weighs 45 kg
+    assert limits["lHip_1"] == pytest.approx(200 * ratio) and limits[
+        "rHip_torsion"
+    ] == pytest.approx(200 * ratio)
+    assert limits["rKnee"] == pytest.approx(150 * ratio) and limits["lAnkle_2"] == pytest.approx(
+        90 * ratio
+    )
+    assert limits["rElbow_flexion_extension"] == pytest.approx(60 * ratio)
+    assert limits["lowerneck_y"] == pytest.approx(50 * ratio)
+    with pytest.raises(ValueError, match="torque_limits"):
+        torque_limits(model, "gorilla")
+
+
+def test_environment_applies_its_torque_limits():
+    env = BobVecEnv(EnvConfig(torque_limits="deepmimic"), 1)
+    assert np.allclose(env.model.actuator_forcerange[:, 1], torque_limits(env.model, "deepmimic"))
+    assert np.allclose(BobVecEnv(EnvConfig(), 1).model.actuator_forcerange[:, 1], 50.0)

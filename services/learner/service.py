@@ -44,6 +44,7 @@ from shared.rl import (
     save_checkpoint,
     weights_to_bytes,
 )
+from shared.robot.actuation import MODES
 from shared.robot.constants import NUM_DRIVEN
 from shared.wire import keys
 from shared.wire.bus import Bus
@@ -378,6 +379,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="range",
         help="range: actions span each joint's range (the paper); residual: around the reference",
     )
+    parser.add_argument(
+        "--torque-limits",
+        choices=MODES,
+        default=EnvConfig.torque_limits,
+        help="paper: 50 N m on every servo; deepmimic: DeepMimic's per joint, scaled to Bob's mass",
+    )
     parser.add_argument("--gamma", type=float, default=ppo.gamma, help="discount factor")
     parser.add_argument(
         "--target-kl",
@@ -421,6 +428,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         commands=CommandConfig(enabled=args.commands),
         termination=TerminationConfig(episode_seconds=args.episode_seconds),
         action_mode=args.action_mode,
+        torque_limits=args.torque_limits,
     )
     ppo = PPOConfig(
         surrogate="decoupled",

@@ -94,6 +94,9 @@ class EnvConfig:
     action_mode: str = "range"
     """range: a in [-1, 1] spans each joint's range (the paper); residual: a scales half the
     range around the reference pose of the step being taken."""
+    torque_limits: str = "paper"
+    """paper: 50 N m on every servo; deepmimic: each servo gets the limit of the DeepMimic joint
+    it reproduces (humanoid3d.txt), times Bob's mass over the humanoid's (72.3 / 45 kg)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)

@@ -18,6 +18,7 @@ from shared.env.observation import build_observation, observation_dim
 from shared.motion import quat
 from shared.motion.clip import load_clip
 from shared.motion.retarget import Reference, build_reference
+from shared.robot.actuation import set_torque_limits, torque_limits
 from shared.robot.model import foot_body_ids, joint_table, load_model, set_mass_scale
 
 EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
@@ -111,13 +112,19 @@ class BobVecEnv:
     def __init__(
         self, config: EnvConfig, num_envs: int = 1, seed: int = 0, diagnostics: bool = True
     ):
-        """``diagnostics``: also report the tracking errors that only evaluation reads
-        (body_error_relative_m, joint_error_rad, speed); actors turn them off (7 % of a step)."""
+        """Build ``num_envs`` environments on one model, their draws seeded by ``seed``.
+
+        ``diagnostics`` also reports the tracking errors that only evaluation reads
+        (body_error_relative_m, joint_error_rad, speed); actors turn it off (7 % of a step).
+        """
         self.config = config
         self.num_envs = num_envs
         self.diagnostics = diagnostics
         self.model = load_model()
         self.model.opt.timestep = config.sim_dt
+        set_torque_limits(
+            self.model, torque_limits(self.model, config.torque_limits, config.assets)
+        )
         self.substeps = config.substeps
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.references = [
