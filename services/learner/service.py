@@ -398,6 +398,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--lr", type=float, default=ppo.learning_rate, help="Adam learning rate")
     parser.add_argument(
+        "--init-log-std",
+        type=float,
+        default=ppo.init_log_std,
+        help="initial log standard deviation of the Gaussian policy (exploration noise)",
+    )
+    parser.add_argument(
         "--max-lag",
         type=int,
         default=defaults.max_policy_lag,
@@ -437,6 +443,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         epochs=args.epochs,
         minibatch_size=args.minibatch,
         learning_rate=args.lr,
+        init_log_std=args.init_log_std,
         device=args.device,
     )
     return LearnerConfig(
