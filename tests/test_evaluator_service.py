@@ -247,6 +247,18 @@ def test_plot_history_writes_a_png(tmp_path: Path) -> None:
     assert client.main(args) == 0 and (tmp_path / "b.png").stat().st_size > 10_000
     table = client.format_table({**history[-1], "eval": history[-1]["eval"]})
     assert "walk" in table and "success" in table
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / HISTORY_FILE).write_text("".join(json.dumps(e) + "\n" for e in history[:2]))
+
+    def compare(*argv: str) -> int:
+        return client.main(metrics_args("tcp/127.0.0.1:1", *argv))
+
+    png = str(tmp_path / "c.png")
+    assert compare("--plot", png, "--compare", str(tmp_path), str(other)) == 0
+    assert (tmp_path / "c.png").stat().st_size > 10_000
+    assert compare("--plot", png, "--compare", str(tmp_path), str(tmp_path / "missing")) == 1
+    assert compare("--compare", str(tmp_path)) == 1  # --compare draws: it needs --plot
 
 
 def metrics_args(endpoint: str, *extra: str) -> argparse.Namespace:

@@ -70,6 +70,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--run-dir", type=Path, help="plot from DIR/eval_history.jsonl instead of asking"
     )
+    parser.add_argument(
+        "--compare",
+        type=Path,
+        nargs="+",
+        metavar="RUN_DIR",
+        help="with --plot: draw these runs' histories against env steps on shared axes",
+    )
     parser.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for answers")
 
 
@@ -220,7 +227,44 @@ def plot_training(run_dir: str | Path, out_path: str | Path) -> Path | None:
     return out
 
 
+COMPARE_CURVES = ("episode_length_s", "return", "success_rate", "body_pos_error_mm")
+
+
+def plot_comparison(histories: dict[str, list[dict[str, Any]]], out_path: str | Path) -> Path:
+    """Draw several runs' evaluations (one line per run and motion) against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    titles = {name: title for name, title, _ in CURVES}
+    fig, axes = plt.subplots(1, len(COMPARE_CURVES), figsize=(20, 4.2))
+    for ax, name in zip(axes, COMPARE_CURVES, strict=True):
+        for label, history in histories.items():
+            x = [float(entry.get("env_steps", float("nan"))) / 1e6 for entry in history]
+            for motion in sorted({m for entry in history for m in entry.get("eval", {})}):
+                ax.plot(x, _series(history, motion, name), label=f"{label} ({motion})")
+        ax.set_title(titles[name])
+        ax.set_xlabel("env steps (millions)")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle("evaluation at full mass, runs compared at equal env steps")
+    fig.tight_layout()
+    out = Path(out_path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
 def _plot(args: argparse.Namespace, connect: list[str]) -> int:
+    if args.compare:
+        histories = {path.name: read_history(path) for path in args.compare}
+        empty = [name for name, history in histories.items() if not history]
+        if empty:
+            raise NoAnswer(f"no evaluation yet in {', '.join(empty)}: nothing to compare")
+        out = plot_comparison(histories, args.plot)
+        print(f"wrote {out} ({', '.join(f'{n}: {len(h)}' for n, h in histories.items())})")
+        return 0
     if args.run_dir:
         history = read_history(args.run_dir)
     else:
@@ -242,6 +286,8 @@ def main(args: argparse.Namespace) -> int:
     connect = [args.connect] if isinstance(args.connect, str) else args.connect
     connect = connect or [default_endpoint()]
     try:
+        if args.compare and not args.plot:
+            raise NoAnswer("--compare draws a plot: add --plot FILE.png")
         if args.plot:
             return _plot(args, connect)
         doc = query(connect, args.run, "latest", args.timeout)
