@@ -77,10 +77,45 @@ class Child:
             self.process.wait()
 
 
+@dataclass(frozen=True)
+class Recipe:
+    """A named set of training settings for `bobmimic up --recipe`."""
+
+    learner_args: tuple[str, ...]
+    """Flags given to `bobmimic learner` before the user's own --learner-args."""
+    curriculum: bool
+    """Whether the mass curriculum service runs."""
+    summary: str
+    """One line for --help."""
+
+
+RECIPES = {
+    "paper": Recipe(
+        (), True, "the paper's settings: actions over joint ranges, 50 N m, curriculum"
+    ),
+    "strong": Recipe(
+        (
+            "--action-mode",
+            "residual",
+            "--gamma",
+            "0.99",
+            "--init-log-std",
+            "-2.3",
+            "--torque-limits",
+            "deepmimic",
+        ),
+        False,
+        "residual actions, gamma 0.99, policy std 0.1, DeepMimic's torque limits scaled to "
+        "Bob's mass, full mass from the start (README, Results)",
+    ),
+}
+
+
 def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Child]:
     """Describe the service processes of one local run."""
     base = [sys.executable, "-m", "shared.cli"]
     common = ["--connect", endpoint, "--run", args.run]
+    recipe = RECIPES[args.recipe]
     logs = run_dir / "logs"
     motions = [x for m in args.motion for x in ("--motion", m)]
     port = args.metrics_port
@@ -93,12 +128,13 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
         *motions,
         "--metrics-port",
         str(port),
-        *args.learner_args,
+        *recipe.learner_args,
+        *args.learner_args,  # after the recipe's: the user's flags win
     ]
     if args.commands:
         learner.append("--commands")
     procs = [Child("learner", learner, logs / "learner.log")]
-    if not args.no_curriculum:
+    if recipe.curriculum and not args.no_curriculum:
         procs.append(
             Child(
                 "curriculum",
@@ -240,6 +276,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--commands", action="store_true", help="velocity and heading commands")
     parser.add_argument("--no-curriculum", action="store_true", help="train at full mass")
+    parser.add_argument(
+        "--recipe",
+        choices=sorted(RECIPES),
+        default="paper",
+        help="; ".join(f"{name}: {r.summary}" for name, r in RECIPES.items()),
+    )
     parser.add_argument(
         "--learner-args",
         nargs=argparse.REMAINDER,

@@ -1,0 +1,46 @@
+"""`bobmimic up`: its live status line (on the in-process bus) and its recipes."""
+
+import argparse
+import time
+
+from services.up import StatusLine, add_arguments, children
+from shared.wire import keys
+from shared.wire.bus import InProcBus
+from shared.wire.messages import encode
+
+
+def _learner_status(bus: InProcBus, steps: float) -> None:
+    body = {"env_steps": steps, "weights_version": 7, "policy_lag": 0.5}
+    message = encode("metrics", {"generated_at": time.time(), "body": body})
+    bus.publish(f"{keys.root('r')}/status/learner", message)
+
+
+def test_a_resumed_run_shows_its_own_rate_not_the_resumed_count():
+    bus = InProcBus()
+    line = StatusLine(bus, "r")
+    assert "0 steps/s" in line.refresh()  # nothing from the learner yet
+    _learner_status(bus, 11_000_000.0)  # a resumed run: 11 M steps before this session
+    assert "11.00 M steps" in line.refresh() and line.rate == 0.0
+    time.sleep(0.5)
+    _learner_status(bus, 11_002_000.0)
+    line.refresh()
+    assert 1_000 < line.rate < 10_000  # 2,000 steps in about half a second
+
+
+def _children(tmp_path, *argv):
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(list(argv))
+    args.motion, args.run = ["walk"], "walk"
+    return {child.name: child for child in children(args, "tcp/127.0.0.1:1", tmp_path)}
+
+
+def test_recipes_set_the_learner_flags_and_the_curriculum(tmp_path):
+    paper = _children(tmp_path)
+    assert "curriculum" in paper and "--torque-limits" not in paper["learner"].argv
+    strong = _children(tmp_path, "--recipe", "strong", "--learner-args", "--gamma", "0.95")
+    assert "curriculum" not in strong  # full mass from the start
+    learner = strong["learner"].argv
+    assert learner[learner.index("--torque-limits") + 1] == "deepmimic"
+    gammas = [learner[i + 1] for i, flag in enumerate(learner) if flag == "--gamma"]
+    assert gammas == ["0.99", "0.95"]  # the user's flag comes last, so it wins
