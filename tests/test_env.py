@@ -253,3 +253,24 @@ def test_rewards_from_the_look_ahead_blocks_equal_sampling_the_reference_now():
         rows = env.state.steps > 0  # the rows reset at this step hold their new state
         for name, value in terms.items():
             assert np.allclose(value[rows], info[name][rows]), (step, name)
+
+
+def test_balanced_motions_give_each_motion_an_equal_share_of_the_samples():
+    config = EnvConfig(motions=DEFAULT_MOTIONS, balance_motions=True)
+    env = BobVecEnv(config, 1, seed=0)
+    env.motion_lengths = np.array([600.0, 30.0, 30.0])  # walk episodes last 20 times longer
+    draws = np.bincount([env._draw_motion() for _ in range(3000)], minlength=3) / 3000
+    assert np.allclose(draws, np.array([1, 20, 20]) / 41, atol=0.02)
+    plain = BobVecEnv(EnvConfig(motions=DEFAULT_MOTIONS), 1, seed=0)
+    plain.motion_lengths = env.motion_lengths
+    draws = np.bincount([plain._draw_motion() for _ in range(3000)], minlength=3) / 3000
+    assert np.allclose(draws, 1 / 3, atol=0.03)  # off: uniform, whatever the lengths
+
+
+def test_episode_ends_update_the_mean_length_of_their_motion():
+    env = BobVecEnv(EnvConfig(motions=DEFAULT_MOTIONS, balance_motions=True), 4, seed=1)
+    env.reset()
+    for _ in range(60):
+        _, _, terminated, truncated, info = env.step(np.zeros((4, 26)))
+    assert not np.allclose(env.motion_lengths, 1.0)  # episodes ended and were counted
+    assert np.all(env.motion_lengths > 1.0)

@@ -365,6 +365,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--commands", action="store_true", help="velocity and heading commands (paper 3.5)"
     )
     parser.add_argument(
+        "--balance-motions",
+        action="store_true",
+        help="with several motions: draw them so that each gets an equal share of the samples",
+    )
+    parser.add_argument(
         "--episode-seconds",
         type=float,
         default=TerminationConfig.episode_seconds,
@@ -435,6 +440,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         termination=TerminationConfig(episode_seconds=args.episode_seconds),
         action_mode=args.action_mode,
         torque_limits=args.torque_limits,
+        balance_motions=args.balance_motions,
     )
     ppo = PPOConfig(
         surrogate="decoupled",

@@ -94,6 +94,10 @@ class EnvConfig:
     action_mode: str = "range"
     """range: a in [-1, 1] spans each joint's range (the paper); residual: a scales half the
     range around the reference pose of the step being taken."""
+    balance_motions: bool = False
+    """With several motions: draw each episode's motion with probability inversely proportional
+    to its recent mean episode length, so that every motion gets about the same share of the
+    samples (uniform draws hand most samples to the motion whose episodes last longest)."""
     torque_limits: str = "paper"
     """paper: 50 N m on every servo; deepmimic: each servo gets the limit of the DeepMimic joint
     it reproduces (humanoid3d.txt), times Bob's mass over the humanoid's (72.3 / 45 kg)."""

@@ -175,6 +175,8 @@ class BobVecEnv:
             push_force=np.zeros((num_envs, 2)),
         )
         self._max_steps = int(round(config.termination.episode_seconds / config.control_dt))
+        # Running mean episode length per motion, for balance_motions (equal to start: uniform).
+        self.motion_lengths = np.ones(len(self.references))
         self.pinned_motion: int | None = None  # set to draw every episode's motion as this one
 
     # ---- public API -------------------------------------------------------------------------
@@ -227,6 +229,7 @@ class BobVecEnv:
             info["episode_return"] = st.returns.copy()
             info["episode_length"] = st.steps.copy()
             rows = np.flatnonzero(done)
+            self._record_lengths(rows)
             obs[rows] = self._observe(self.sim, self._reset_rows(rows), rows=rows)
         return obs, reward, terminated, truncated, info
 
@@ -263,7 +266,7 @@ class BobVecEnv:
         """
         st, cfg = self.state, self.config
         for i in rows:  # draws in a fixed order per row: same seed, same stream
-            drawn = self.rng.integers(len(self.references))
+            drawn = self._draw_motion()
             st.motion[i] = drawn if self.pinned_motion is None else self.pinned_motion
             ref = self.references[st.motion[i]]
             top = 1.0 if ref.loop == "wrap" else 0.5
@@ -289,6 +292,19 @@ class BobVecEnv:
             mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
             self._read(i, data)  # kinematics: all a reset state needs (mj_step does the rest)
         return qpos
+
+    def _draw_motion(self) -> int:
+        """Draw an episode's motion: uniformly, or balanced by samples (balance_motions)."""
+        if not self.config.balance_motions or len(self.references) == 1:
+            return int(self.rng.integers(len(self.references)))
+        weights = 1.0 / self.motion_lengths
+        return int(self.rng.choice(len(weights), p=weights / weights.sum()))
+
+    def _record_lengths(self, rows: np.ndarray) -> None:
+        """Fold the lengths of the episodes ending in ``rows`` into the per-motion means."""
+        for i in rows:
+            m = self.state.motion[i]
+            self.motion_lengths[m] += 0.05 * (self.state.steps[i] - self.motion_lengths[m])
 
     def _times(self) -> np.ndarray:
         """Return each environment's reference time."""
