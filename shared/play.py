@@ -63,7 +63,8 @@ def play(
         while env_config.motions[env.state.motion[0]] != motion:
             obs = env.reset()
     poses, steps, total = [], 0, 0.0
-    errors = []
+    errors, saturated, target_steps = [], [], []
+    limits, targets = env.model.actuator_forcerange[:, 1], None
     for _ in range(int(seconds / env_config.control_dt)):
         poses.append(env.datas[0].qpos.copy())
         with torch.no_grad():
@@ -71,8 +72,15 @@ def play(
         obs, reward, terminated, truncated, info = env.step(action)
         steps, total = steps + 1, total + float(reward[0])
         errors.append(float(info["body_error_m"][0]))
+        saturated.append(np.abs(env.datas[0].actuator_force) >= 0.99 * limits)
+        if targets is not None:  # how far the PD targets jump per step (jitter shows here)
+            target_steps.append(np.abs(env.datas[0].ctrl - targets))
+        targets = env.datas[0].ctrl.copy()
         if terminated[0] or truncated[0]:
             break
+    names = [env.model.actuator(i).name for i in range(env.model.nu)]
+    saturation = np.mean(saturated, axis=0)
+    jumps = np.mean(target_steps, axis=0) if target_steps else np.zeros(env.model.nu)
     summary = {
         "version": version,
         "motion": env_config.motions[int(info["motion"][0])],
@@ -81,6 +89,10 @@ def play(
         "return": total,
         "fell": bool(info["fell"][0]),
         "body_pos_error_mm": 1000 * float(np.mean(errors)),
+        # servos at their torque limit: the share of steps, for the most saturated five
+        "saturated": {names[i]: float(saturation[i]) for i in np.argsort(-saturation)[:5]},
+        # mean |PD target change| per step (rad), for the five that jump most
+        "target_step_rad": {names[i]: float(jumps[i]) for i in np.argsort(-jumps)[:5]},
     }
     if out:
         from shared.motion.render import render_frames, write_media
