@@ -3,6 +3,7 @@
 import dataclasses
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 
@@ -11,6 +12,7 @@ from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
 from shared.env.observation import STATE_DIM
 from shared.env.vec_env import BobVecEnv
 from shared.motion import quat
+from shared.robot import constants as C
 
 DEFAULT_MOTIONS = ("walk", "run", "jump")
 
@@ -209,19 +211,55 @@ def test_config_round_trips_through_a_dict():
 def test_residual_actions_aim_at_the_reference_and_range_actions_span_the_range():
     residual = BobVecEnv(EnvConfig(action_mode="residual"), 2, seed=0)
     residual.reset()
-    upcoming = residual._reference(residual._times() + residual.config.control_dt)[0]
-    targets = residual._targets(np.zeros((2, 26)), upcoming)
+    upcoming, velocity, _ = residual._reference(residual._times() + residual.config.control_dt)
+    targets = residual._targets(np.zeros((2, 26)), upcoming, velocity)
     reference = upcoming[:, 7 + residual.table.driven]
     assert np.allclose(targets, np.clip(reference, residual._lower, residual._upper))
     ranged = BobVecEnv(EnvConfig(), 1, seed=0)
-    now = ranged._reference(ranged._times())[0]
-    low = ranged._targets(-np.ones((1, 26)), now)
-    high = ranged._targets(np.ones((1, 26)), now)
+    now, velocity, _ = ranged._reference(ranged._times())
+    low = ranged._targets(-np.ones((1, 26)), now, velocity)
+    high = ranged._targets(np.ones((1, 26)), now, velocity)
     assert np.allclose(low, ranged._lower) and np.allclose(high, ranged._upper)
-    upcoming = ranged._reference(ranged._times() + ranged.config.control_dt)[0]
-    aimed = ranged._targets(ranged.reference_actions(), upcoming)
+    upcoming, velocity, _ = ranged._reference(ranged._times() + ranged.config.control_dt)
+    aimed = ranged._targets(ranged.reference_actions(), upcoming, velocity)
     reference = upcoming[:, 7 + ranged.table.driven]
     assert np.allclose(aimed, np.clip(reference, ranged._lower, ranged._upper))
+
+
+def test_velocity_feedforward_servos_damp_toward_the_reference_velocity():
+    config = EnvConfig(motions=("run",), action_mode="residual", velocity_feedforward=True)
+    env = BobVecEnv(config, 3, seed=2)
+    env.reset()
+    qpos, qvel, _ = env._reference(env._times() + config.control_dt)
+    controls = env._targets(np.zeros((3, 26)), qpos, qvel)
+    driven = env.table.driven
+    target = np.clip(qpos[:, 7 + driven], env._lower, env._upper)
+    for i, data in enumerate(env.datas):
+        data.ctrl[:] = controls[i]
+        mujoco.mj_forward(env.model, data)  # actuator forces of the current state
+        q, qd = data.qpos[7 + driven], data.qvel[6 + driven]
+        # tau = kp (q_target - q) + kd (qdot_ref - qdot), then the torque limit
+        expected = C.KP * (target[i] - q) + C.KD * (qvel[i, 6 + driven] - qd)
+        limit = env.model.actuator_forcerange[:, 1]
+        assert np.allclose(data.actuator_force, np.clip(expected, -limit, limit), atol=1e-6)
+    plain = BobVecEnv(EnvConfig(motions=("run",), action_mode="residual"), 3, seed=2)
+    plain.reset()
+    assert (plain.model.actuator_ctrllimited == 1).all()  # only feedforward lifts the range
+
+
+def test_velocity_feedforward_doubles_the_reward_of_replaying_a_run_open_loop():
+    def mean_reward(feedforward: bool) -> float:
+        config = EnvConfig(
+            motions=("run",),
+            action_mode="residual",
+            torque_limits="deepmimic",
+            velocity_feedforward=feedforward,
+        )
+        env = BobVecEnv(config, 8, seed=0)
+        env.reset()
+        return float(np.mean([env.step(np.zeros((8, 26)))[1] for _ in range(120)]))
+
+    assert mean_reward(True) > 1.5 * mean_reward(False)
 
 
 def test_diagnostics_off_leaves_rewards_and_episodes_unchanged():

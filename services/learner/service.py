@@ -390,6 +390,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=EnvConfig.torque_limits,
         help="paper: 50 N m on every servo; deepmimic: DeepMimic's per joint, scaled to Bob's mass",
     )
+    parser.add_argument(
+        "--velocity-feedforward",
+        action="store_true",
+        help="servos damp toward the reference's joint velocity, not toward rest",
+    )
     parser.add_argument("--gamma", type=float, default=ppo.gamma, help="discount factor")
     parser.add_argument(
         "--target-kl",
@@ -441,6 +446,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         action_mode=args.action_mode,
         torque_limits=args.torque_limits,
         balance_motions=args.balance_motions,
+        velocity_feedforward=args.velocity_feedforward,
     )
     ppo = PPOConfig(
         surrogate="decoupled",

@@ -101,6 +101,10 @@ class EnvConfig:
     torque_limits: str = "paper"
     """paper: 50 N m on every servo; deepmimic: each servo gets the limit of the DeepMimic joint
     it reproduces (humanoid3d.txt), times Bob's mass over the humanoid's (72.3 / 45 kg)."""
+    velocity_feedforward: bool = False
+    """Servos damp toward the reference's joint velocity instead of toward rest:
+    tau = kp (q_target - q) + kd (qdot_ref - qdot). The paper's servos (False) damp every joint
+    toward zero velocity, which costs a run half its torque budget on a third of its steps."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)

@@ -157,6 +157,7 @@ class BobVecEnv:
         self._half_range = 0.5 * (self._upper - self._lower)
         self._mid_range = 0.5 * (self._upper + self._lower)
         self._min_tilt_cos = float(np.cos(config.termination.max_tilt_rad))
+        self._feedforward = self._feedforward_gains() if config.velocity_feedforward else None
         self._allocate_buffers()
         self._blocks = ReferenceBlocks(self._sample_with_chains, num_envs, config.control_dt)
         self.physics_seconds = 0.0  # time spent inside mj_step, for the benchmark's ratio
@@ -203,7 +204,7 @@ class BobVecEnv:
         st = self.state
         *ref, ref_chains = self._blocks.next(st.start_time, st.steps, st.motion)
         self._apply_pushes()
-        self._simulate(self._targets(actions, ref[0]))  # residual targets: around ref[0]
+        self._simulate(self._targets(actions, ref[0], ref[1]))  # residual: around ref[0]
         st.steps += 1  # the times ref was sampled at are now the environments' times
         sim = self.sim
         relative = quat.conj_mul(ref[0][:, 3:7], sim.qpos[:, 3:7])  # pelvis vs reference
@@ -363,13 +364,28 @@ class BobVecEnv:
 
     # ---- physics helpers --------------------------------------------------------------------
 
-    def _targets(self, actions: np.ndarray, ref_qpos: np.ndarray) -> np.ndarray:
-        """Map actions in [-1, 1] to PD targets over each joint's range or around ``ref_qpos``."""
+    def _targets(self, actions: np.ndarray, ref_qpos: np.ndarray, ref_qvel: np.ndarray):
+        """Map actions in [-1, 1] to servo controls: PD targets over each joint's range or
+        around ``ref_qpos``, plus the reference velocity's share under velocity_feedforward."""
         a = np.minimum(np.maximum(actions, -1.0), 1.0) * self._half_range
         if self.config.action_mode == "residual":
             targets = ref_qpos[:, self._driven_qpos] + a
-            return np.minimum(np.maximum(targets, self._lower), self._upper)
-        return self._mid_range + a
+            targets = np.minimum(np.maximum(targets, self._lower), self._upper)
+        else:
+            targets = self._mid_range + a
+        if self._feedforward is not None:
+            # kp (u - q) - kd qdot with u = q_target + (kd / kp) qdot_ref
+            #   = kp (q_target - q) + kd (qdot_ref - qdot)
+            targets = targets + self._feedforward * ref_qvel[:, self._driven_qvel]
+        return targets
+
+    def _feedforward_gains(self) -> np.ndarray:
+        """Return kd / kp of each servo and lift its control range (the target stays clamped
+        to the joint's range; only the velocity share may leave it)."""
+        kp = self.model.actuator_gainprm[:, 0]
+        kd = -self.model.actuator_biasprm[:, 2]
+        self.model.actuator_ctrllimited[:] = 0
+        return kd / kp
 
     def _apply_pushes(self) -> None:
         """Start, continue or end random pushes on the pelvis (off when push_force is 0)."""
