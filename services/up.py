@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.common import stop_on_signals
+from shared.recipes import RECIPES
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import validate
@@ -77,40 +78,6 @@ class Child:
             self.process.wait()
 
 
-@dataclass(frozen=True)
-class Recipe:
-    """A named set of training settings for `bobmimic up --recipe`."""
-
-    learner_args: tuple[str, ...]
-    """Flags given to `bobmimic learner` before the user's own --learner-args."""
-    curriculum: bool
-    """Whether the mass curriculum service runs."""
-    summary: str
-    """One line for --help."""
-
-
-RECIPES = {
-    "paper": Recipe(
-        (), True, "the paper's settings: actions over joint ranges, 50 N m, curriculum"
-    ),
-    "strong": Recipe(
-        (
-            "--action-mode",
-            "residual",
-            "--gamma",
-            "0.99",
-            "--init-log-std",
-            "-2.3",
-            "--torque-limits",
-            "deepmimic",
-        ),
-        False,
-        "residual actions, gamma 0.99, policy std 0.1, DeepMimic's torque limits scaled to "
-        "Bob's mass, full mass from the start (README, Results)",
-    ),
-}
-
-
 def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Child]:
     """Describe the service processes of one local run."""
     base = [sys.executable, "-m", "shared.cli"]
@@ -128,8 +95,9 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
         *motions,
         "--metrics-port",
         str(port),
-        *recipe.learner_args,
-        *args.learner_args,  # after the recipe's: the user's flags win
+        "--recipe",
+        args.recipe,
+        *args.learner_args,  # flags given win over the recipe's values
     ]
     if args.commands:
         learner.append("--commands")

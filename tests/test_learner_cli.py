@@ -1,9 +1,14 @@
-"""`bobmimic learner` flags reach the config the actors are built from."""
+"""`bobmimic learner` flags and recipes reach the config the actors are built from."""
 
 import argparse
+import dataclasses
+
+import pytest
 
 from services.learner.service import add_arguments, config_from_args
 from shared.env.config import EnvConfig
+from shared.recipes import RECIPES, Recipe
+from shared.rl.config import PPOConfig
 
 
 def _config(tmp_path, *argv):
@@ -32,3 +37,27 @@ def test_flags_reach_the_env_and_ppo_configs(tmp_path):
     assert config.ppo.init_log_std == -2.3
     # what the actors receive: the env config survives the trip through a plain dict
     assert EnvConfig.from_dict(config.env.to_dict()) == config.env
+
+
+def test_a_recipe_sets_its_fields_and_a_given_flag_wins(tmp_path):
+    dynamic = _config(tmp_path, "--recipe", "dynamic")
+    assert dynamic.recipe == "dynamic"
+    assert dynamic.env.velocity_feedforward and dynamic.env.action_mode == "residual"
+    assert dynamic.ppo.gamma == 0.99 and dynamic.ppo.init_log_std == -2.3
+    assert _config(tmp_path, "--recipe", "dynamic", "--gamma", "0.95").ppo.gamma == 0.95
+    # a recipe changes nothing it does not name
+    strong, paper = _config(tmp_path, "--recipe", "strong"), _config(tmp_path)
+    assert dataclasses.replace(strong.ppo, gamma=0.95, init_log_std=-1.0) == paper.ppo
+    assert strong.env.commands == paper.env.commands and strong.env.reward == paper.env.reward
+
+
+def test_every_recipe_builds_and_a_misspelt_field_is_refused():
+    for recipe in RECIPES.values():
+        recipe.apply(EnvConfig(), PPOConfig())
+    with pytest.raises(ValueError, match="no field 'gama'"):
+        Recipe("typo", ppo={"gama": 0.9})
+    with pytest.raises(ValueError, match="no field 'weight'"):
+        Recipe("typo", env={"reward": {"weight": 1.0}})
+    nested = Recipe("nested", env={"reward": {"end_effector_weight": 0.15}})
+    env = nested.apply(EnvConfig(), PPOConfig())[0]
+    assert env.reward.end_effector_weight == 0.15 and env.reward.pose_weight == 0.72

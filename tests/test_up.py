@@ -35,12 +35,13 @@ def _children(tmp_path, *argv):
     return {child.name: child for child in children(args, "tcp/127.0.0.1:1", tmp_path)}
 
 
-def test_recipes_set_the_learner_flags_and_the_curriculum(tmp_path):
+def test_recipes_reach_the_learner_and_decide_the_curriculum(tmp_path):
     paper = _children(tmp_path)
-    assert "curriculum" in paper and "--torque-limits" not in paper["learner"].argv
+    assert "curriculum" in paper
+    learner = paper["learner"].argv
+    assert learner[learner.index("--recipe") + 1] == "paper"
     strong = _children(tmp_path, "--recipe", "strong", "--learner-args", "--gamma", "0.95")
     assert "curriculum" not in strong  # full mass from the start
     learner = strong["learner"].argv
-    assert learner[learner.index("--torque-limits") + 1] == "deepmimic"
-    gammas = [learner[i + 1] for i, flag in enumerate(learner) if flag == "--gamma"]
-    assert gammas == ["0.99", "0.95"]  # the user's flag comes last, so it wins
+    assert learner[learner.index("--recipe") + 1] == "strong"
+    assert learner.index("--gamma") > learner.index("--recipe")  # the user's flags are passed

@@ -33,6 +33,7 @@ from services.common import (
 )
 from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
 from shared.env.observation import observation_dim
+from shared.recipes import RECIPES
 from shared.rl import (
     PPO,
     ActorCritic,
@@ -86,6 +87,8 @@ class LearnerConfig:
     """Run name (key prefix)."""
     run_dir: str = "runs/default"
     """Checkpoints, TensorBoard events and the resolved config go here."""
+    recipe: str = "paper"
+    """The named recipe (shared/recipes.py) that env and ppo started from."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The environment every actor and the evaluator run (served as the run config)."""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(surrogate="decoupled"))
@@ -351,11 +354,38 @@ def _histogram_mean(histogram: Histogram) -> float:
     return total / count if count else 0.0
 
 
+# Flags that set one config field: flag destination -> (config part, field). Their defaults are
+# None, so that a recipe's value stands unless the flag is given.
+_ENV_FLAGS = {
+    "action_mode": "action_mode",
+    "torque_limits": "torque_limits",
+    "velocity_feedforward": "velocity_feedforward",
+    "balance_motions": "balance_motions",
+}
+_PPO_FLAGS = {
+    "gamma": "gamma",
+    "target_kl": "target_kl",
+    "kl_mode": "kl_mode",
+    "epochs": "epochs",
+    "minibatch": "minibatch_size",
+    "lr": "learning_rate",
+    "init_log_std": "init_log_std",
+    "device": "device",
+}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the learner's options."""
     add_bus_arguments(parser)
-    defaults, ppo = LearnerConfig(), PPOConfig()
+    defaults, env, ppo = LearnerConfig(), EnvConfig(), LearnerConfig().ppo
     parser.add_argument("--run-dir", type=Path, help="checkpoints and logs (default runs/<run>)")
+    parser.add_argument(
+        "--recipe",
+        choices=sorted(RECIPES),
+        default="paper",
+        help="named settings the flags below start from: "
+        + "; ".join(f"{name}: {r.summary}" for name, r in RECIPES.items()),
+    )
     parser.add_argument(
         "--motion",
         action="append",
@@ -367,6 +397,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--balance-motions",
         action="store_true",
+        default=None,
         help="with several motions: draw them so that each gets an equal share of the samples",
     )
     parser.add_argument(
@@ -381,37 +412,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--action-mode",
         choices=("range", "residual"),
-        default="range",
-        help="range: actions span each joint's range (the paper); residual: around the reference",
+        help="range: actions span each joint's range (the paper); residual: around the "
+        f"reference (default {env.action_mode})",
     )
     parser.add_argument(
         "--torque-limits",
         choices=MODES,
-        default=EnvConfig.torque_limits,
-        help="paper: 50 N m on every servo; deepmimic: DeepMimic's per joint, scaled to Bob's mass",
+        help="paper: 50 N m on every servo; deepmimic: DeepMimic's per joint, scaled to Bob's "
+        f"mass (default {env.torque_limits})",
     )
     parser.add_argument(
         "--velocity-feedforward",
         action="store_true",
+        default=None,
         help="servos damp toward the reference's joint velocity, not toward rest",
     )
-    parser.add_argument("--gamma", type=float, default=ppo.gamma, help="discount factor")
+    parser.add_argument("--gamma", type=float, help=f"discount factor (default {ppo.gamma})")
     parser.add_argument(
         "--target-kl",
         type=float,
-        default=ppo.target_kl,
-        help="stop an update's epochs once the mean KL exceeds this",
+        help=f"the KL to the pre-update policy that --kl-mode acts on (default {ppo.target_kl})",
     )
-    parser.add_argument("--epochs", type=int, default=ppo.epochs, help="PPO epochs per update")
     parser.add_argument(
-        "--minibatch", type=int, default=ppo.minibatch_size, help="PPO minibatch size"
+        "--kl-mode",
+        choices=("early_stop", "adaptive_lr"),
+        help="early_stop: end the update's epochs; adaptive_lr: rescale the learning rate "
+        f"(default {ppo.kl_mode})",
     )
-    parser.add_argument("--lr", type=float, default=ppo.learning_rate, help="Adam learning rate")
+    parser.add_argument("--epochs", type=int, help=f"PPO epochs per update (default {ppo.epochs})")
+    parser.add_argument(
+        "--minibatch", type=int, help=f"PPO minibatch size (default {ppo.minibatch_size})"
+    )
+    parser.add_argument(
+        "--lr", type=float, help=f"Adam learning rate (default {ppo.learning_rate})"
+    )
     parser.add_argument(
         "--init-log-std",
         type=float,
-        default=ppo.init_log_std,
-        help="initial log standard deviation of the Gaussian policy (exploration noise)",
+        help="initial log standard deviation of the Gaussian policy (exploration noise; "
+        f"default {ppo.init_log_std})",
     )
     parser.add_argument(
         "--max-lag",
@@ -420,7 +459,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="drop chunks more than this many versions behind",
     )
     parser.add_argument(
-        "--device", default="cpu", choices=("auto", "cpu", "cuda"), help="where the update runs"
+        "--device", choices=("auto", "cpu", "cuda"), help="where the update runs (default cpu)"
     )
     parser.add_argument("--threads", type=int, default=defaults.threads, help="torch threads")
     parser.add_argument(
@@ -437,30 +476,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
 
 
+def _given(args: argparse.Namespace, flags: dict[str, str]) -> dict:
+    """Return {config field: value} of the flags that were given."""
+    return {
+        name: getattr(args, dest) for dest, name in flags.items() if getattr(args, dest) is not None
+    }
+
+
 def config_from_args(args: argparse.Namespace) -> LearnerConfig:
-    """Build the learner's config from its command line."""
+    """Build the learner's config: the recipe's settings, then the flags given."""
     env = EnvConfig(
         motions=tuple(args.motion or ["walk"]),
         commands=CommandConfig(enabled=args.commands),
         termination=TerminationConfig(episode_seconds=args.episode_seconds),
-        action_mode=args.action_mode,
-        torque_limits=args.torque_limits,
-        balance_motions=args.balance_motions,
-        velocity_feedforward=args.velocity_feedforward,
     )
-    ppo = PPOConfig(
-        surrogate="decoupled",
-        gamma=args.gamma,
-        target_kl=args.target_kl,
-        epochs=args.epochs,
-        minibatch_size=args.minibatch,
-        learning_rate=args.lr,
-        init_log_std=args.init_log_std,
-        device=args.device,
-    )
+    ppo = PPOConfig(surrogate="decoupled", device="cpu")
+    env, ppo = RECIPES[args.recipe].apply(env, ppo)
+    env = dataclasses.replace(env, **_given(args, _ENV_FLAGS))
+    ppo = dataclasses.replace(ppo, **_given(args, _PPO_FLAGS))
     return LearnerConfig(
         run=args.run,
         run_dir=str(run_dir(args)),
+        recipe=args.recipe,
         env=env,
         ppo=ppo,
         batch_samples=args.batch,
