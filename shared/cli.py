@@ -155,6 +155,12 @@ SERVICES = {
         "run the evaluator service",
         "Evaluate each new policy and answer metric queries (Zenoh and Prometheus).",
     ),
+    "evaluate": (
+        "evaluator.offline",
+        "evaluate a trained policy offline",
+        "Run deterministic evaluation episodes of a policy folder or run directory (full "
+        "mass, random start phase, optional pushes) and print the evaluator's figures.",
+    ),
     "metrics": (
         "evaluator.client",
         "ask the evaluator for the latest metrics",

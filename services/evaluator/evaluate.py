@@ -9,6 +9,7 @@ then over episodes, so every episode weighs the same.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -17,7 +18,7 @@ import numpy as np
 import torch
 
 from shared.env import BobVecEnv
-from shared.env.config import EnvConfig
+from shared.env.config import EnvConfig, PerturbationConfig
 from shared.rl import ActorCritic, model_from_bytes
 
 FAIL_BODY_ERROR_M = 0.5
@@ -117,6 +118,26 @@ def _figures(tally: _Tally, full_steps: np.ndarray, dt: float, commands: bool) -
     return out
 
 
+@dataclass(frozen=True)
+class Push:
+    """One horizontal push on the pelvis per evaluation episode (DeepMimic's robustness test)."""
+
+    force: float
+    """Magnitude (N); episode i pushes toward 2 pi i / episodes, so directions cover the circle."""
+    seconds: float = 0.2
+    """Duration of the push."""
+    window: tuple[float, float] = (0.2, 0.6)
+    """The push starts at a seeded uniform fraction of the episode's full length in this range."""
+
+    def schedule(self, full_steps: np.ndarray, dt: float, rng: np.random.Generator):
+        """Return each episode's (first step, last step, force [N, 2]) of its push."""
+        n = len(full_steps)
+        start = (rng.uniform(*self.window, n) * full_steps).astype(int)
+        end = start + max(1, int(round(self.seconds / dt)))
+        angle = 2.0 * np.pi * np.arange(n) / n
+        return start, end, self.force * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+
+
 def evaluate_policy(
     model: ActorCritic,
     env_config: EnvConfig,
@@ -124,10 +145,17 @@ def evaluate_policy(
     mass_scale: float,
     episodes: int,
     seed: int,
+    push: Push | None = None,
+    on_step=None,
 ) -> dict[str, float]:
-    """Run deterministic first episodes of one motion at one mass scale; return its figures."""
+    """Run deterministic first episodes of one motion at one mass scale; return its figures.
+
+    ``push``: one push per episode; ``on_step(done, total)`` follows the episodes' progress.
+    """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
+    # Training's random pushes and observation noise are off: only ``push`` perturbs.
+    env_config = dataclasses.replace(env_config, perturbations=PerturbationConfig())
     env = BobVecEnv(env_config, episodes, seed)
     env.set_mass_scale(mass_scale)
     env.pinned_motion = index
@@ -137,17 +165,32 @@ def evaluate_policy(
     full_steps = max_episode_steps(env)
     commands = env_config.commands.enabled
     speed, heading = env.state.speed.copy(), env.state.heading.copy()
+    pushes = None
+    if push is not None:
+        rng = np.random.default_rng([seed, 1])  # its own stream: the episodes stay the same
+        pushes = push.schedule(full_steps, env_config.control_dt, rng)
     tally = _Tally(episodes)
     while tally.running.any():
+        if pushes is not None:
+            _apply_push(env, tally.steps, *pushes)
         action = model.act(torch.as_tensor(obs, dtype=torch.float32), deterministic=True)[0]
         obs, reward, terminated, truncated, info = env.step(action.numpy())
         done = terminated | truncated
         _record(tally, env, reward, info, done, (speed, heading) if commands else None)
         tally.running &= ~done
-    return {
-        **_figures(tally, full_steps, env_config.control_dt, commands),
-        "mass_scale": mass_scale,
-    }
+        if on_step is not None:
+            on_step(int(np.minimum(tally.steps, full_steps).sum()), int(full_steps.sum()))
+    figures = _figures(tally, full_steps, env_config.control_dt, commands)
+    if push is not None:
+        figures["push_force_n"] = push.force
+    return {**figures, "mass_scale": mass_scale}
+
+
+def _apply_push(env: BobVecEnv, steps, start, end, force) -> None:
+    """Set each environment's pelvis force for the coming step: its push, or nothing."""
+    active = (steps >= start) & (steps < end)
+    for i, data in enumerate(env.datas):
+        data.xfrc_applied[1, :2] = force[i] if active[i] else 0.0
 
 
 def evaluate_weights(

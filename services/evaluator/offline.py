@@ -1,0 +1,105 @@
+"""`bobmimic evaluate`: the evaluator's figures for a policy folder or run directory, offline.
+
+The same deterministic episodes as the evaluator service (`evaluate_policy`), at full mass by
+default, optionally with one horizontal push on the pelvis per episode, directions spread over
+the circle. The README's results table is made with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from tqdm import tqdm
+
+from services.evaluator.evaluate import Push, evaluate_policy
+from shared.play import PolicyError, load_policy
+
+_COLUMNS = (
+    ("success_rate", "success", "{:.2f}"),
+    ("episode_length_s", "length s", "{:.2f}"),
+    ("body_pos_error_mm", "body mm", "{:.0f}"),
+    ("body_pos_error_relative_mm", "rel. mm", "{:.0f}"),
+    ("joint_angle_error_rad", "joint rad", "{:.3f}"),
+    ("speed_error_mps", "speed m/s", "{:.3f}"),
+    ("heading_error_deg", "heading deg", "{:.1f}"),
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of `bobmimic evaluate`."""
+    parser.add_argument("policy", help="policy folder (policies/*), run directory or ckpt-*.json")
+    parser.add_argument(
+        "--motion", action="append", help="motion to evaluate (repeatable; default: all of them)"
+    )
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per motion")
+    parser.add_argument(
+        "--push",
+        type=float,
+        default=0.0,
+        metavar="NEWTONS",
+        help="one 0.2 s horizontal push on the pelvis per episode, of this force",
+    )
+    parser.add_argument("--mass-scale", type=float, default=1.0, help="mass scale to run at")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the start phases")
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+
+
+def evaluate(args: argparse.Namespace) -> dict:
+    """Evaluate the policy on each asked motion; return {motion: figures} with its version."""
+    model, version, env = load_policy(args.policy)
+    motions = args.motion or list(env.motions)
+    unknown = [m for m in motions if m not in env.motions]
+    if unknown:
+        raise PolicyError(f"the policy was trained on {list(env.motions)}, not {unknown}")
+    if args.episodes < 1:
+        raise PolicyError("--episodes must be at least 1")
+    push = Push(args.push) if args.push > 0 else None
+    results = {}
+    for motion in motions:
+        with tqdm(desc=motion, unit="step", leave=False, disable=None) as bar:
+
+            def follow(done: int, total: int, bar=bar) -> None:
+                bar.total = total
+                bar.update(done - bar.n)
+
+            figures = evaluate_policy(
+                model, env, motion, args.mass_scale, args.episodes, args.seed, push, follow
+            )
+        if "heading_error_rad" in figures:
+            figures["heading_error_deg"] = figures["heading_error_rad"] * 180.0 / 3.141592653589793
+        results[motion] = figures
+    return {"policy": str(args.policy), "version": version, "seed": args.seed, "eval": results}
+
+
+def table(report: dict) -> str:
+    """Format a report as one row per motion."""
+    rows = report["eval"]
+    columns = [c for c in _COLUMNS if any(c[0] in f for f in rows.values())]
+    header = ["motion", *(title for _, title, _ in columns)]
+    lines = [header]
+    for motion, figures in rows.items():
+        lines.append([motion, *(fmt.format(figures[key]) for key, _, fmt in columns)])
+    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    first = next(iter(rows.values()))
+    push = f", push {first['push_force_n']:.0f} N" if "push_force_n" in first else ""
+    title = (
+        f"{report['policy']} v{report['version']}: {first['episodes']} episodes per motion, "
+        f"mass {first['mass_scale']:.2f}{push}, seed {report['seed']}"
+    )
+    body = [
+        "  ".join(cell.rjust(w) for cell, w in zip(line, widths, strict=True)) for line in lines
+    ]
+    return "\n".join([title, *body])
+
+
+def main(args: argparse.Namespace) -> int:
+    """Print the figures as a table or JSON; 2 on a policy that cannot be loaded."""
+    try:
+        report = evaluate(args)
+    except PolicyError as error:
+        print(f"bobmimic evaluate: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps(report, indent=2) if args.json else table(report))
+    return 0

@@ -1,0 +1,43 @@
+"""`bobmimic evaluate`: offline figures of a committed policy, with and without pushes."""
+
+import json
+
+import numpy as np
+
+from services.evaluator.evaluate import Push
+from shared.cli import main
+
+WALK = "policies/walk"
+
+
+def test_pushes_cover_the_circle_inside_their_window():
+    full = np.full(8, 600)
+    start, end, force = Push(300.0).schedule(full, 1 / 60, np.random.default_rng(0))
+    assert np.allclose(np.hypot(force[:, 0], force[:, 1]), 300.0)
+    angles = np.sort(np.mod(np.arctan2(force[:, 1], force[:, 0]), 2 * np.pi))
+    assert np.allclose(np.diff(angles), 2 * np.pi / 8)  # evenly spread directions
+    assert (start >= 0.2 * 600).all() and (start < 0.6 * 600).all()
+    assert (end - start == 12).all()  # 0.2 s at 60 Hz
+
+
+def test_the_committed_walk_succeeds_and_a_hard_push_topples_it(capsys):
+    assert main(["evaluate", WALK, "--episodes", "4", "--json"]) == 0
+    calm = json.loads(capsys.readouterr().out)["eval"]["walk"]
+    assert calm["success_rate"] == 1.0 and calm["episode_length_s"] == 10.0
+    assert main(["evaluate", WALK, "--episodes", "4", "--push", "2000", "--json"]) == 0
+    pushed = json.loads(capsys.readouterr().out)["eval"]["walk"]
+    assert pushed["push_force_n"] == 2000.0
+    assert pushed["success_rate"] < 1.0 and pushed["episode_length_s"] < 10.0
+
+
+def test_the_table_names_the_policy_and_its_motion(capsys):
+    assert main(["evaluate", WALK, "--episodes", "2", "--motion", "walk"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"{WALK} v") and "\n  walk " in out and "success" in out
+
+
+def test_a_missing_policy_or_motion_is_a_clear_error(tmp_path, capsys):
+    assert main(["evaluate", str(tmp_path), "--episodes", "2"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert main(["evaluate", WALK, "--motion", "backflip"]) == 2
+    assert "not ['backflip']" in capsys.readouterr().err
