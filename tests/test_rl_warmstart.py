@@ -1,0 +1,70 @@
+"""A trained policy seeds one whose observation appends inputs (commands, skill one-hot)."""
+
+import dataclasses
+import gc
+
+import pytest
+import torch
+
+from services.learner.service import LearnerConfig, LearnerService
+from shared.env.config import CommandConfig
+from shared.env.observation import COMMAND_DIM
+from shared.env.vec_env import BobVecEnv
+from shared.play import load_policy
+from shared.rl.model import ActorCritic
+from shared.rl.warmstart import WarmStartError, warm_start
+from shared.wire.bus import InProcBus
+
+
+def _trained(obs_dim: int) -> ActorCritic:
+    torch.manual_seed(0)
+    model = ActorCritic(obs_dim, 4, (16, 16), init_log_std=-2.0)
+    model.normalizer.update(3.0 + 2.0 * torch.randn(256, obs_dim))
+    return model
+
+
+def test_the_seeded_policy_acts_as_its_source_whatever_the_new_inputs():
+    source = _trained(6)
+    target = ActorCritic(9, 4, (16, 16))
+    warm_start(target, source)
+    obs = 3.0 + 2.0 * torch.randn(32, 6)
+    extra = torch.randn(32, 3)  # commands, one-hot: anything
+    wide = torch.cat([obs, extra], dim=1)
+    assert torch.allclose(target.mean_action(wide), source.mean_action(obs), atol=1e-6)
+    assert torch.allclose(target.value(wide), source.value(obs), atol=1e-6)
+    assert torch.equal(target.log_std, source.log_std)
+    assert torch.equal(target.normalizer.mean[6:], torch.zeros(3, dtype=torch.float64))
+    assert torch.equal(target.normalizer.var[6:], torch.ones(3, dtype=torch.float64))
+    # the new inputs' columns start at zero but are trainable, and gradients reach them
+    target.mean_action(wide).sum().backward()
+    assert target.actor[0].weight.grad[:, 6:].abs().sum() > 0
+
+
+def test_a_source_of_another_shape_is_refused():
+    with pytest.raises(WarmStartError, match="hidden sizes"):
+        warm_start(ActorCritic(9, 4, (32, 32)), _trained(6))
+    with pytest.raises(WarmStartError, match="more than"):
+        warm_start(ActorCritic(5, 4, (16, 16)), _trained(6))
+    with pytest.raises(WarmStartError, match="actions"):
+        warm_start(ActorCritic(9, 3, (16, 16)), _trained(6))
+
+
+def test_a_fresh_learner_under_commands_starts_from_the_committed_walk(tmp_path):
+    walk, _version, walk_env = load_policy("policies/walk")
+    env = dataclasses.replace(walk_env, commands=CommandConfig(enabled=True))
+    config = LearnerConfig(run="warm", run_dir=str(tmp_path), env=env, init_from="policies/walk")
+    learner = LearnerService(InProcBus(), config)
+    learner.start()
+    assert learner.model.obs_dim == walk.obs_dim + COMMAND_DIM
+    obs = BobVecEnv(env, 4, seed=1).reset()
+    ours = learner.model.mean_action(torch.from_numpy(obs))
+    theirs = walk.mean_action(torch.from_numpy(obs[:, : walk.obs_dim]))
+    assert torch.allclose(ours, theirs, atol=1e-5)
+    with torch.no_grad():
+        learner.model.log_std.fill_(-1.5)  # stands for training since the seed
+    learner.checkpoint()  # a restart resumes its own checkpoint, not the seed again
+    del learner  # its run-directory lock goes with it
+    gc.collect()
+    again = LearnerService(InProcBus(), config)
+    again.start()
+    assert torch.all(again.model.log_std == -1.5)
