@@ -61,3 +61,31 @@ def test_every_recipe_builds_and_a_misspelt_field_is_refused():
     nested = Recipe("nested", env={"reward": {"end_effector_weight": 0.15}})
     env = nested.apply(EnvConfig(), PPOConfig())[0]
     assert env.reward.end_effector_weight == 0.15 and env.reward.pose_weight == 0.72
+
+
+def test_set_reaches_any_field_and_wins_over_recipe_and_flags(tmp_path):
+    config = _config(
+        tmp_path,
+        "--recipe",
+        "strong",
+        "--gamma",
+        "0.9",
+        "--set",
+        "env.reward.end_effector_weight=0.15",
+        "--set",
+        "env.reward.pose_weight=0.65",
+        "--set",
+        "ppo.gamma=0.97",
+        "--set",
+        "ppo.hidden_sizes=[512, 256]",
+        "--set",
+        "batch_samples=4096",
+    )
+    assert config.env.reward.end_effector_weight == 0.15 and config.env.reward.pose_weight == 0.65
+    assert config.env.reward.com_weight == 0.11  # its neighbours stay
+    assert config.ppo.gamma == 0.97 and config.ppo.hidden_sizes == (512, 256)
+    assert config.batch_samples == 4096 and config.env.action_mode == "residual"
+    with pytest.raises(ValueError, match="no field 'rewards'"):
+        _config(tmp_path, "--set", "env.rewards.pose_weight=1")
+    with pytest.raises(ValueError, match="FIELD.PATH=VALUE"):
+        _config(tmp_path, "--set", "env.reward.pose_weight")
