@@ -1,0 +1,72 @@
+"""DAgger distillation: each row is labelled by its motion's teacher; the student learns them."""
+
+import numpy as np
+import pytest
+import torch
+
+from services.distill import student_env
+from shared.cli import main
+from shared.env.config import EnvConfig
+from shared.env.vec_env import BobVecEnv
+from shared.play import load_policy
+from shared.rl.distill import DistillConfig, DistillError, check_teachers, distill, teacher_labels
+from shared.rl.model import ActorCritic
+
+
+def _net(obs_dim: int, seed: int) -> ActorCritic:
+    torch.manual_seed(seed)
+    return ActorCritic(obs_dim, 26, (32, 32))
+
+
+def test_each_row_gets_the_label_of_its_own_motions_teacher():
+    teachers = [_net(102, 0), _net(102, 1)]
+    obs = torch.randn(6, 104)  # the student's observation: the teachers' plus a 2-skill one-hot
+    motion = np.array([0, 1, 1, 0, 1, 0])
+    mean, value = teacher_labels(teachers, obs, motion)
+    for i, m in enumerate(motion):
+        assert torch.allclose(mean[i], teachers[m].mean_action(obs[i, :102]))
+        assert torch.allclose(value[i], teachers[m].value(obs[i, :102]))
+    with pytest.raises(DistillError):
+        check_teachers(_net(100, 0), teachers)  # the student would not see all they see
+
+
+def test_the_student_learns_the_committed_walk():
+    walk, _version, env_config = load_policy("policies/walk")
+    student = ActorCritic(walk.obs_dim, walk.act_dim, (64, 64))
+    env = BobVecEnv(env_config, 8, seed=3, diagnostics=False)
+    held_out = torch.from_numpy(BobVecEnv(env_config, 64, seed=11).reset())  # start states
+
+    def error() -> float:
+        with torch.no_grad():
+            gap = student.mean_action(held_out) - walk.mean_action(held_out)
+        return float(gap.square().sum(-1).mean())
+
+    before = error()
+    config = DistillConfig(iterations=4, envs=8, steps_per_iteration=32, minibatch_size=64)
+    distill(student, [walk], env, config)
+    assert error() < 0.3 * before
+    assert torch.equal(student.log_std, walk.log_std)  # the teachers' exploration noise
+
+
+def test_teachers_must_share_their_environment_and_know_one_motion_each():
+    walk = (None, EnvConfig(motions=("walk",), action_mode="residual"))
+    run = (None, EnvConfig(motions=("run",), action_mode="residual"))
+    assert student_env([walk, run]).motions == ("walk", "run")
+    assert student_env([walk, run]).balance_motions
+    with pytest.raises(DistillError, match="action_mode"):
+        student_env([walk, (None, EnvConfig(motions=("run",)))])
+    with pytest.raises(DistillError, match="one teacher per motion"):
+        student_env([walk, walk])
+    with pytest.raises(DistillError, match="one motion"):
+        student_env([(None, EnvConfig(motions=("walk", "run")))])
+
+
+def test_distill_writes_a_policy_folder_that_play_reads(tmp_path, capsys):
+    out = tmp_path / "student"
+    argv = ["distill", "--teacher", "policies/walk", "--out", str(out), "--hidden", "32,32"]
+    argv += ["--iterations", "2", "--envs", "4", "--steps-per-iteration", "8"]
+    assert main(argv) == 0
+    model, version, env = load_policy(out)
+    assert version == 2 and env.motions == ("walk",) and model.hidden_sizes == (32, 32)
+    assert main(["distill", "--teacher", str(tmp_path / "nothing"), "--out", str(out)]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
