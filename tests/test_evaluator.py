@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from services.evaluator.evaluate import evaluate_policy, evaluate_weights, max_episode_steps
+from services.evaluator.evaluate import (
+    _Tally,
+    _Travel,
+    evaluate_policy,
+    evaluate_weights,
+    max_episode_steps,
+)
 from shared.env import BobVecEnv
 from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
 from shared.rl import ActorCritic, weights_to_bytes
@@ -104,3 +110,29 @@ def test_evaluate_weights_runs_every_motion_at_every_scale(model: ActorCritic) -
     assert [list(by_motion) for by_motion in out] == [["walk"], ["walk"]]
     assert [by_motion["walk"]["mass_scale"] for by_motion in out] == [1.0, 0.3]
     assert out[0]["walk"] == evaluate_policy(model, config, "walk", 1.0, 2, seed=0)
+
+
+def test_travel_is_measured_over_whole_gait_cycles() -> None:
+    config = EnvConfig(motions=("walk",), commands=CommandConfig(enabled=True))
+    env = BobVecEnv(config, 2, seed=0)
+    env.reset()
+    goal_speed, goal_heading = np.array([1.0, 1.5]), np.array([0.0, np.pi / 2])
+    travel = _Travel(env, goal_speed, goal_heading)
+    tally = _Tally(2)
+    dt, cycle = config.control_dt, travel.window[0]
+    position = env.sim.qpos[:, :2].copy()
+    # env 0 travels at 1.2 m/s toward +x (0.2 m/s too fast, on heading), surging within the
+    # stride; env 1 at 1.5 m/s, 10 degrees off its heading, swaying sideways
+    angle = np.array([0.0, np.pi / 2 + np.radians(10)])
+    speed = np.array([1.2, 1.5])
+    for step in range(3 * cycle):
+        surge = 1.0 + 0.5 * np.sin(2 * np.pi * step / cycle)  # averages out over a cycle
+        before = position.copy()
+        position += (speed * surge * dt)[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1)
+        tally.steps += 1
+        travel.record(tally, before, position, np.zeros(2, dtype=bool))
+    assert (tally.windows == 3).all()
+    speed_error = tally.sums["speed"] / tally.windows
+    heading_error = tally.sums["heading"] / tally.windows
+    np.testing.assert_allclose(speed_error, [0.2, 0.0], atol=0.02)
+    np.testing.assert_allclose(np.degrees(heading_error), [0.0, 10.0], atol=0.5)

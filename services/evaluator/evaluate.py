@@ -34,7 +34,7 @@ class _Tally:
     failed: np.ndarray = field(init=False)
     steps: np.ndarray = field(init=False)
     sums: dict[str, np.ndarray] = field(init=False)
-    heading_steps: np.ndarray = field(init=False)
+    windows: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.running = np.ones(self.n, dtype=bool)
@@ -42,7 +42,7 @@ class _Tally:
         self.steps = np.zeros(self.n, dtype=int)
         names = ("return", "body", "relative", "joint", "speed", "heading")
         self.sums = {name: np.zeros(self.n) for name in names}
-        self.heading_steps = np.zeros(self.n, dtype=int)
+        self.windows = np.zeros(self.n, dtype=int)  # travel windows counted (commands)
 
     def add(self, name: str, values: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Add values to the sums of the running environments (and rows, when given)."""
@@ -67,34 +67,56 @@ def max_episode_steps(env: BobVecEnv) -> np.ndarray:
     return out
 
 
-def _heading_errors(env: BobVecEnv, heading: np.ndarray) -> np.ndarray:
-    """Return the angle between each env's horizontal velocity and its commanded heading."""
-    velocity = np.stack([data.qvel[:2] for data in env.datas])
-    diff = np.arctan2(velocity[:, 1], velocity[:, 0]) - heading
-    return np.abs(np.angle(np.exp(1j * diff)))  # wrapped to [0, pi]
+class _Travel:
+    """Speed and heading of travel under commands, over windows of one gait cycle.
+
+    Within a stride the pelvis speeds up, slows down and sways (a good walker's instantaneous
+    speed is 0.14 m/s off its mean and its direction 9 degrees off), so travel is measured by
+    the pelvis' displacement over each whole cycle of the clip; an episode that ends before its
+    first full cycle is measured over what it had.
+    """
+
+    def __init__(self, env: BobVecEnv, speed: np.ndarray, heading: np.ndarray) -> None:
+        self.speed, self.heading, self.dt = speed, heading, env.config.control_dt
+        durations = np.array([env.references[m].duration for m in env.state.motion])
+        self.window = np.maximum(1, np.round(durations / self.dt)).astype(int)
+        self.start = env.sim.qpos[:, :2].copy()
+        self.start_step = np.zeros(env.num_envs, dtype=int)
+
+    def record(self, tally: _Tally, before: np.ndarray, after: np.ndarray, done) -> None:
+        """Count the windows that this step closes (``before``: positions before the step)."""
+        end = np.where(done[:, None], before, after)  # a finished env was reset: use its last
+        reached = np.where(done, tally.steps - 1, tally.steps)
+        span = reached - self.start_step
+        closes = tally.running & (
+            (span >= self.window) | (done & (tally.windows == 0) & (span > 0))
+        )
+        if not closes.any():
+            return
+        travel = end - self.start
+        velocity = travel / (np.maximum(span, 1) * self.dt)[:, None]
+        speed_error = np.abs(np.hypot(velocity[:, 0], velocity[:, 1]) - self.speed)
+        diff = np.arctan2(travel[:, 1], travel[:, 0]) - self.heading
+        heading_error = np.abs(np.angle(np.exp(1j * diff)))  # wrapped to [0, pi]
+        tally.sums["speed"] += np.where(closes, speed_error, 0.0)
+        tally.sums["heading"] += np.where(closes, heading_error, 0.0)
+        tally.windows += closes
+        self.start = np.where(closes[:, None], end, self.start)
+        self.start_step = np.where(closes, reached, self.start_step)
 
 
 def _record(
     tally: _Tally,
-    env: BobVecEnv,
     reward: np.ndarray,
     info: dict,
-    done: np.ndarray,
-    command: tuple[np.ndarray, np.ndarray] | None,
 ) -> None:
-    """Add one step of every running environment to the tally (command: speed, heading)."""
+    """Add one step of every running environment to the tally."""
     tally.steps += tally.running
     tally.failed |= tally.running & (info["fell"] | (info["body_error_m"] > FAIL_BODY_ERROR_M))
     tally.add("return", reward)
     tally.add("body", info["body_error_m"])
     tally.add("relative", info["body_error_relative_m"])
     tally.add("joint", info["joint_error_rad"])
-    if command is not None:
-        speed, heading = command
-        tally.add("speed", np.abs(info["speed"] - speed))
-        live = ~done  # a finished env was reset: its velocity is the next episode's
-        tally.add("heading", _heading_errors(env, heading), rows=live)
-        tally.heading_steps += tally.running & live
 
 
 def _figures(tally: _Tally, full_steps: np.ndarray, dt: float, commands: bool) -> dict:
@@ -109,12 +131,11 @@ def _figures(tally: _Tally, full_steps: np.ndarray, dt: float, commands: bool) -
         "joint_angle_error_rad": float(tally.per_episode("joint").mean()),
         "return": float(tally.sums["return"].mean()),
     }
-    if commands:
-        out["speed_error_mps"] = float(tally.per_episode("speed").mean())
-        seen = tally.heading_steps > 0
-        if seen.any():
-            heading = tally.sums["heading"][seen] / tally.heading_steps[seen]
-            out["heading_error_rad"] = float(heading.mean())
+    seen = tally.windows > 0
+    if commands and seen.any():
+        out["speed_error_mps"] = float((tally.sums["speed"][seen] / tally.windows[seen]).mean())
+        heading = tally.sums["heading"][seen] / tally.windows[seen]
+        out["heading_error_rad"] = float(heading.mean())
     return out
 
 
@@ -164,7 +185,7 @@ def evaluate_policy(
         raise RuntimeError(f"could not pin the environments to motion {motion!r}")
     full_steps = max_episode_steps(env)
     commands = env_config.commands.enabled
-    speed, heading = env.state.speed.copy(), env.state.heading.copy()
+    travel = _Travel(env, env.state.speed.copy(), env.state.heading.copy()) if commands else None
     pushes = None
     if push is not None:
         rng = np.random.default_rng([seed, 1])  # its own stream: the episodes stay the same
@@ -174,9 +195,12 @@ def evaluate_policy(
         if pushes is not None:
             _apply_push(env, tally.steps, *pushes)
         action = model.act(torch.as_tensor(obs, dtype=torch.float32), deterministic=True)[0]
+        before = env.sim.qpos[:, :2].copy()
         obs, reward, terminated, truncated, info = env.step(action.numpy())
         done = terminated | truncated
-        _record(tally, env, reward, info, done, (speed, heading) if commands else None)
+        _record(tally, reward, info)
+        if travel is not None:
+            travel.record(tally, before, env.sim.qpos[:, :2], done)
         tally.running &= ~done
         if on_step is not None:
             on_step(int(np.minimum(tally.steps, full_steps).sum()), int(full_steps.sum()))
