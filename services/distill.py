@@ -42,7 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", type=Path, required=True, help="policy folder to write")
     parser.add_argument(
-        "--hidden", default="512,512", help="the student's hidden layer widths (default 512,512)"
+        "--hidden",
+        default="256,256",
+        help="the student's hidden layer widths (default 256,256, the learner's)",
     )
     defaults, docs = DistillConfig(), field_docs(DistillConfig)
     for field in dataclasses.fields(DistillConfig):
