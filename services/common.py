@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import logging
 import os
@@ -10,8 +11,9 @@ import signal
 import socket
 import tempfile
 import threading
+import time
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from shared.wire.bus import ZenohBus, default_endpoint
 
@@ -33,6 +35,47 @@ def write_json_atomic(path: Path, obj: Any) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+class RunDirLocked(RuntimeError):
+    """Another process already holds this service's lock on the run directory."""
+
+
+def lock_run_dir(path: Path) -> IO[str]:
+    """Take an exclusive, non-blocking flock on path; return the open file that holds it.
+
+    The kernel releases the lock when the holder dies, even by kill -9; keep the file open for
+    the process's lifetime. Raise RunDirLocked when another process holds it.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle = open(path, "a+")  # noqa: SIM115 (held open on purpose: the lock lives with it)
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise RunDirLocked(f"{path} is held by {holder}: one per run directory") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+    handle.flush()
+    return handle
+
+
+def next_epoch(path: Path) -> int:
+    """Return a new incarnation id, above the one saved in path and above any earlier one.
+
+    The id is the wall clock in milliseconds, or the saved id + 1 if the clock went back; it is
+    saved atomically before it is returned, so that no two starts ever share one.
+    """
+    try:
+        saved = int(json.loads(path.read_text())["epoch"])
+    except (OSError, ValueError, KeyError, TypeError):
+        saved = 0
+    epoch = max(saved + 1, time.time_ns() // 1_000_000)
+    write_json_atomic(path, {"epoch": epoch})
+    return epoch
 
 
 def free_port() -> int:

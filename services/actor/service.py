@@ -35,7 +35,7 @@ from shared.rl.model import ActorCritic
 from shared.rl.serialize import WeightsError, load_weights, model_from_bytes
 from shared.wire import keys
 from shared.wire.bus import Bus
-from shared.wire.messages import Message, encode, reject, validate
+from shared.wire.messages import Message, encode, reject, validate, weights_rank
 from shared.wire.metrics import REGISTRY
 
 SERVICE = "actor"
@@ -89,6 +89,7 @@ class ActorService:
         self.bus, self.config = bus, config
         self.instance = config.instance or default_instance_id()
         self.policy_version = -1
+        self.policy_epoch = -1
         self.curriculum_version = -1
         self.env_steps = 0
         self.episodes = 0
@@ -115,6 +116,7 @@ class ActorService:
         )
         self.env = BobVecEnv(env_config, self.config.envs, seed=seed, diagnostics=False)
         self.model, self.policy_version = model_from_bytes(weights_msg.payload["blob"])
+        self.policy_epoch = weights_rank(weights_msg.payload)[0]
         self.model.eval()
         self.policy = NumpyPolicy(self.model, seed=seed)
         curriculum = self._fetch(
@@ -140,7 +142,7 @@ class ActorService:
             answers = [validate(kind, data) for data in self.bus.get(key, timeout=1.0)]
             valid = [m for m in answers if m is not None]
             if valid:
-                return max(valid, key=lambda m: m.payload.get("version", 0))
+                return max(valid, key=lambda m: _rank(kind, m.payload))
             time.sleep(0.2)
         if required:
             raise TimeoutError(
@@ -188,6 +190,7 @@ class ActorService:
             "actor_id": self.instance,
             "chunk_id": self.chunks,
             "policy_version": self.policy_version,
+            "policy_epoch": self.policy_epoch,
             "env_steps": self.env_steps,
             "mass_scale": self.env.mass_scale,
             "curriculum_version": max(self.curriculum_version, 0),
@@ -220,15 +223,16 @@ class ActorService:
 
     def _apply_updates(self) -> None:
         """Apply the newest valid weights and every newer curriculum update received."""
-        newest = _drain(self._weights, "weights", self.policy_version)
+        newest = _drain(self._weights, "weights", (self.policy_epoch, self.policy_version))
         if newest is not None:
             try:
                 self.policy_version = load_weights(self.model, newest.payload["blob"])
+                self.policy_epoch = weights_rank(newest.payload)[0]
                 self.policy.load(self.model)
                 BROADCAST_LATENCY.observe(max(0.0, time.time() - newest.payload["published_at"]))
             except WeightsError as error:
                 reject("weights", "decode", f"v{newest.payload['version']}: {error}")
-        update = _drain(self._curriculum, "curriculum", self.curriculum_version)
+        update = _drain(self._curriculum, "curriculum", (0, self.curriculum_version))
         if update is not None:
             self._apply_curriculum(update)
         POLICY_VERSION.set(self.policy_version)
@@ -245,6 +249,7 @@ class ActorService:
         body = {
             "instance": self.instance,
             "policy_version": self.policy_version,
+            "policy_epoch": self.policy_epoch,
             "curriculum_version": self.curriculum_version,
             "mass_scale": self.env.mass_scale,
             "env_steps": self.env_steps,
@@ -256,8 +261,17 @@ class ActorService:
         self.bus.set_latest(keys.status(self.config.run, SERVICE, self.instance), data)
 
 
-def _drain(sink: queue.Queue, kind: str, current: int) -> Message | None:
-    """Empty a subscription queue; return its newest valid message newer than ``current``."""
+def _rank(kind: str, payload: dict) -> tuple[int, int]:
+    """Return the order of a weights (epoch, version) or curriculum (0, version) payload."""
+    return weights_rank(payload) if kind == "weights" else (0, int(payload.get("version", 0)))
+
+
+def _drain(sink: queue.Queue, kind: str, current: tuple[int, int]) -> Message | None:
+    """Empty a subscription queue; return its newest valid message ranked above ``current``.
+
+    Weights rank by (learner epoch, version): a restarted learner's weights win over those of
+    an older incarnation even when their version is lower (it resumed from an older checkpoint).
+    """
     newest = None
     while True:
         try:
@@ -265,9 +279,9 @@ def _drain(sink: queue.Queue, kind: str, current: int) -> Message | None:
         except queue.Empty:
             return newest
         message = validate(kind, delivery.data)
-        if message is None or message.payload["version"] <= current:
+        if message is None or _rank(kind, message.payload) <= current:
             continue  # invalid (counted by validate) or already applied (a repeat: fine)
-        if newest is None or message.payload["version"] > newest.payload["version"]:
+        if newest is None or _rank(kind, message.payload) > _rank(kind, newest.payload):
             newest = message
 
 

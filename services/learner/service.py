@@ -10,7 +10,9 @@ the newest valid checkpoint in the run directory.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
+import errno
 import logging
 import queue
 import threading
@@ -18,22 +20,33 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 import torch
 from prometheus_client import Counter, Gauge, Histogram
 
 from services.common import (
+    RunDirLocked,
     add_bus_arguments,
     connect,
     default_instance_id,
+    lock_run_dir,
+    next_epoch,
     run_dir,
     start_service,
     write_json_atomic,
 )
+from services.learner.guard import (
+    BoundedTally,
+    ChunkBounds,
+    chunk_problem,
+    finite_stats,
+    weights_finite,
+)
 from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
 from shared.env.observation import observation_dim
-from shared.recipes import RECIPES
+from shared.recipes import RECIPES, merge, parse_setting, replace_fields
 from shared.rl import (
     PPO,
     ActorCritic,
@@ -45,14 +58,18 @@ from shared.rl import (
     save_checkpoint,
     weights_to_bytes,
 )
+from shared.rl.checkpoint import remove_stale_temporaries
+from shared.rl.warmstart import warm_start
 from shared.robot.actuation import MODES
 from shared.robot.constants import NUM_DRIVEN
 from shared.wire import keys
 from shared.wire.bus import Bus
-from shared.wire.messages import encode, reject, validate
+from shared.wire.messages import WireError, encode, reject, validate
 from shared.wire.metrics import REGISTRY, value
 
 SERVICE = "learner"
+LOCK_FILE = "learner.lock"
+EPOCH_FILE = "learner_epoch.json"
 CHUNK_FIELDS = tuple(f.name for f in dataclasses.fields(TrajectoryChunk))
 _log = logging.getLogger(__name__)
 
@@ -111,6 +128,15 @@ class LearnerConfig:
     """Torch threads for the update."""
     seed: int = 0
     """Seed of the initial weights and the minibatch order."""
+    init_from: str | None = None
+    """A fresh run starts from this policy's weights (policy folder or run directory), its
+    observation a prefix of this run's (e.g. walk seeding walk under commands)."""
+    bounds: ChunkBounds = field(default_factory=ChunkBounds)
+    """Largest magnitudes accepted in a chunk; chunks beyond them are dropped and counted."""
+    queue_bytes: int = 256 << 20
+    """Byte bound of the incoming chunk queue (besides queue_chunks)."""
+    max_actors: int = 256
+    """Most actor ids whose consumed samples are tallied (the stalest are forgotten)."""
 
 
 class LearnerService:
@@ -127,29 +153,45 @@ class LearnerService:
         self.ppo = PPO(self.model, config.ppo, seed=config.seed)
         self.storage = RolloutStorage(4 * config.batch_samples, self.obs_dim, self.act_dim)
         self.version = 0
+        self.epoch = 0
         self.counters = {"samples_consumed": 0.0, "updates": 0.0, "env_steps_base": 0.0}
-        self.actor_steps: dict[str, int] = {}
-        self.consumed_by_actor: dict[str, int] = {}
-        self.dropped_lag = 0
+        self.steps_received = 0
+        self.consumed_by_actor = BoundedTally(config.max_actors)
+        self.dropped_by_cause = {"policy_lag": 0, "old_epoch": 0, "out_of_bounds": 0}
+        self._lock: IO[str] | None = None
         self.episodes: deque[tuple[int, float]] = deque(maxlen=200)
         self.last_stats: dict[str, float] = {}
         self.tb = UpdateLogger(self.run_dir / "tb")
-        self._traj = bus.subscribe(keys.traj_all(config.run), maxsize=config.queue_chunks)
+        self._traj = bus.subscribe(
+            keys.traj_all(config.run), maxsize=config.queue_chunks, max_bytes=config.queue_bytes
+        )
         self._episodes = bus.subscribe(keys.episodes_all(config.run), maxsize=4096)
         self._last_status = 0.0
 
     # ---- start-up ---------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Resume if asked, then serve the run config and the current weights."""
+        """Lock the run directory, resume if asked, then serve the run config and the weights.
+
+        Raise RunDirLocked if another learner holds the run directory. Each start is a new
+        epoch: its weights supersede all that earlier learners published (`weights_rank`).
+        """
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._lock = lock_run_dir(self.run_dir / LOCK_FILE)
+        self.epoch = next_epoch(self.run_dir / EPOCH_FILE)
+        if removed := remove_stale_temporaries(self.run_dir / "checkpoints"):
+            _log.warning("removed %d temporary file(s) of interrupted checkpoint saves", removed)
         write_json_atomic(self.run_dir / "learner_config.json", dataclasses.asdict(self.config))
+        checkpoint = None
         if self.config.resume:
             checkpoint = load_latest(self.run_dir / "checkpoints", self.model, self.ppo.optimizer)
             if checkpoint is not None:
                 self.version = checkpoint.version
                 self.counters.update(checkpoint.counters)
                 _log.info("resumed from %s: version %d", checkpoint.path.name, self.version)
+        if checkpoint is None and self.config.init_from:
+            self._warm_start(self.config.init_from)
+        _log.info("learner epoch %d", self.epoch)
         run = self.config.run
         run_config = {
             "env": self.config.env.to_dict(),
@@ -165,6 +207,14 @@ class LearnerService:
         self._publish_weights()
         self._publish_status()
 
+    def _warm_start(self, policy: str) -> None:
+        """Seed a fresh run's weights from a trained policy (its observation a prefix of ours)."""
+        from shared.play import load_policy  # a policy folder or run directory
+
+        source, version, _env = load_policy(policy)
+        warm_start(self.model, source)
+        _log.info("warm start from %s (version %d)", policy, version)
+
     # ---- the loop ---------------------------------------------------------------------------
 
     def run(self, stop: threading.Event) -> None:
@@ -175,12 +225,19 @@ class LearnerService:
                 self.poll(timeout=0.2)
         finally:
             self.checkpoint()
+            self.close()
+
+    def close(self) -> None:
+        """Release the run directory for the next learner (the bus belongs to the caller)."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
 
     def poll(self, timeout: float) -> None:
-        """Take what arrived, train when a batch is full, publish status when due."""
+        """Take what arrived (one queue's worth at most), train when a batch is full, report."""
         try:
             self.consume(self._traj.get(timeout=timeout).data)
-            while True:
+            for _ in range(self.config.queue_chunks - 1):  # bounded: a flood cannot starve updates
                 self.consume(self._traj.get_nowait().data)
         except queue.Empty:
             pass
@@ -202,31 +259,46 @@ class LearnerService:
         if message is None:
             return False
         p = message.payload
-        self.actor_steps[p["actor_id"]] = max(
-            self.actor_steps.get(p["actor_id"], 0), p["env_steps"]
-        )
         transitions = int(np.prod(p["rewards"].shape))
+        problem = chunk_problem(p, self.config.bounds)
+        if problem is not None:
+            reject("traj_chunk", "range", problem)
+            return self._drop("out_of_bounds", transitions)
+        self.steps_received += transitions  # counted here, never taken from the payload
+        if p.get("policy_epoch", 0) != self.epoch:
+            detail = f"policy epoch {p.get('policy_epoch', 0)}, the learner's is {self.epoch}"
+            reject("traj_chunk", "stale", detail)
+            return self._drop("old_epoch", transitions)
         lag = self.version - p["policy_version"]
         LAG.observe(max(lag, 0))
         if lag > self.config.max_policy_lag or lag < 0:
             reject("traj_chunk", "stale", f"policy lag {lag} beyond {self.config.max_policy_lag}")
-            DROPPED.labels("policy_lag").inc(transitions)
-            self.dropped_lag += transitions
-            return False
+            return self._drop("policy_lag", transitions)
         chunk = TrajectoryChunk(**{name: np.array(p[name]) for name in CHUNK_FIELDS})
         if transitions > self.storage.free:  # cannot happen below 4 batches; never raise
             DROPPED.labels("storage_full").inc(transitions)
             return False
         self.storage.add_chunk(chunk)
-        actor = p["actor_id"]
-        self.consumed_by_actor[actor] = self.consumed_by_actor.get(actor, 0) + transitions
+        self.consumed_by_actor.add(p["actor_id"], transitions)
         return True
+
+    def _drop(self, cause: str, transitions: int) -> bool:
+        """Count a valid chunk's transitions as dropped for cause; return False."""
+        DROPPED.labels(cause).inc(transitions)
+        self.dropped_by_cause[cause] += transitions
+        return False
 
     def update(self) -> dict[str, float]:
         """Run one PPO update on the stored chunks and broadcast the new weights."""
         started = time.perf_counter()
         samples = len(self.storage)
+        saved = self._snapshot()
         stats = self.ppo.learn(self.storage)
+        if not weights_finite(self.model):  # never publish or checkpoint non-finite weights
+            self._restore(saved)
+            DROPPED.labels("nonfinite_update").inc(samples)
+            _log.error("update gave non-finite weights: %d samples discarded, rolled back", samples)
+            return {}
         self.version += 1
         self.counters["samples_consumed"] += samples
         self.counters["updates"] += 1
@@ -250,18 +322,41 @@ class LearnerService:
         )
         return stats
 
-    def checkpoint(self) -> None:
-        """Write a checkpoint of everything needed to resume."""
+    def _snapshot(self) -> tuple[dict, dict]:
+        """Return copies of the model's and the optimiser's state, to roll an update back."""
+        model = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        return model, copy.deepcopy(self.ppo.optimizer.state_dict())
+
+    def _restore(self, saved: tuple[dict, dict]) -> None:
+        """Put back a snapshot taken by _snapshot."""
+        self.model.load_state_dict(saved[0])
+        self.ppo.optimizer.load_state_dict(saved[1])
+
+    def checkpoint(self) -> bool:
+        """Write a checkpoint of everything needed to resume; return whether one was written.
+
+        Non-finite weights are never saved; a full disk (or any OS error) is logged and the
+        learner trains on, keeping the older checkpoints.
+        """
+        if not weights_finite(self.model):
+            _log.error("weights v%d are not finite: no checkpoint written", self.version)
+            return False
         counters = {**self.counters, "env_steps_base": self.env_steps()}
-        save_checkpoint(
-            self.run_dir / "checkpoints", self.model, self.ppo.optimizer, self.version, counters
-        )
+        try:
+            save_checkpoint(
+                self.run_dir / "checkpoints", self.model, self.ppo.optimizer, self.version, counters
+            )
+        except OSError as err:
+            level = "disk full" if err.errno == errno.ENOSPC else "OS error"
+            _log.error("checkpoint v%d not written (%s): %s", self.version, level, err)
+            return False
+        return True
 
     # ---- figures ----------------------------------------------------------------------------
 
     def env_steps(self) -> float:
-        """Return env steps of all actors: before the last resume plus since."""
-        return self.counters["env_steps_base"] + sum(self.actor_steps.values())
+        """Return env steps received from all actors: before the last resume plus since."""
+        return self.counters["env_steps_base"] + self.steps_received
 
     def _read_episodes(self) -> None:
         """Collect training episode summaries for the learning curves."""
@@ -289,7 +384,7 @@ class LearnerService:
         """Return dropped transitions (lag) and dropped or rejected chunks, by cause."""
         expr = keys.traj_all(self.config.run)
         return {
-            "policy_lag": float(self.dropped_lag),
+            **{cause: float(n) for cause, n in self.dropped_by_cause.items()},
             "queue_overflow_chunks": value("bobmimic_bus_dropped_total", key=expr),
             "invalid_chunks": sum(
                 value("bobmimic_messages_rejected_total", kind="traj_chunk", cause=c)
@@ -311,6 +406,7 @@ class LearnerService:
         """Broadcast the current weights (BLOCK) and keep them as the queryable's answer."""
         payload = {
             "version": self.version,
+            "epoch": self.epoch,
             "blob": weights_to_bytes(self.model, self.version),
             "published_at": time.time(),
         }
@@ -326,17 +422,22 @@ class LearnerService:
         ENV_STEPS.set(self.env_steps())
         body = {
             "instance": self.instance,
-            "consumed_by_actor": dict(self.consumed_by_actor),
+            "consumed_by_actor": self.consumed_by_actor.as_dict(),
             "weights_version": self.version,
+            "epoch": self.epoch,
             "env_steps": self.env_steps(),
             "samples_consumed": self.counters["samples_consumed"],
             "updates": self.counters["updates"],
             "dropped": self.dropped(),
             "policy_lag": _histogram_mean(LAG),
             "stored": len(self.storage),
-            "update": {k: v for k, v in self.last_stats.items() if isinstance(v, float)},
+            "update": finite_stats(self.last_stats),
         }
-        data = encode("metrics", {"generated_at": time.time(), "body": body})
+        try:
+            data = encode("metrics", {"generated_at": time.time(), "body": body})
+        except WireError as err:  # a figure we did not foresee: skip this status, train on
+            _log.error("learner status not published: %s", err)
+            return
         key = keys.status(self.config.run, SERVICE, self.instance)
         self.bus.set_latest(key, data)
         self.bus.publish(f"{keys.root(self.config.run)}/status/learner", data, block=False)
@@ -474,6 +575,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="start fresh even if the run directory has a checkpoint",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="set any config field by its dotted path, the value as JSON (repeatable), e.g. "
+        "env.reward.end_effector_weight=0.15 or ppo.hidden_sizes=[512,512]",
+    )
+    parser.add_argument(
+        "--init-from",
+        metavar="POLICY",
+        help="start a fresh run from this policy's weights (policy folder or run directory); "
+        "inputs the policy lacks (commands, skill one-hot) start with zero weights",
+    )
 
 
 def _given(args: argparse.Namespace, flags: dict[str, str]) -> dict:
@@ -494,7 +608,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
     env, ppo = RECIPES[args.recipe].apply(env, ppo)
     env = dataclasses.replace(env, **_given(args, _ENV_FLAGS))
     ppo = dataclasses.replace(ppo, **_given(args, _PPO_FLAGS))
-    return LearnerConfig(
+    config = LearnerConfig(
         run=args.run,
         run_dir=str(run_dir(args)),
         recipe=args.recipe,
@@ -506,7 +620,12 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         resume=not args.no_resume,
         threads=args.threads,
         seed=args.seed,
+        init_from=args.init_from,
     )
+    settings: dict = {}
+    for text in args.set or []:
+        settings = merge(settings, parse_setting(text))
+    return replace_fields(config, settings)  # last: --set wins over every flag
 
 
 def main(args: argparse.Namespace) -> int:
@@ -514,6 +633,10 @@ def main(args: argparse.Namespace) -> int:
     stop = start_service(args)
     with connect(args) as bus:
         learner = LearnerService(bus, config_from_args(args), args.id)
-        learner.start()
+        try:
+            learner.start()
+        except RunDirLocked as err:
+            _log.error("not starting: %s", err)
+            return 3
         learner.run(stop)
     return 0

@@ -95,6 +95,20 @@ def save_checkpoint(
     return path
 
 
+def remove_stale_temporaries(directory: str | Path) -> int:
+    """Delete the temporary files that saves killed mid-write left in directory; return how many.
+
+    Call it only while no save runs there (the learner holds its run-directory lock).
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        return 0
+    stale = [p for p in directory.glob(".ckpt-*.tmp") if p.is_file()]
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return len(stale)
+
+
 def list_checkpoints(directory: str | Path) -> list[Path]:
     """Return the checkpoint JSON files in directory, newest version first."""
     directory = Path(directory)

@@ -2,9 +2,13 @@
 
 Receiving is always through bounded `queue.Queue`s of `Delivery(key, data)`: Zenoh callbacks only
 hand bytes to a queue (never block, never call Zenoh); a full queue drops the message and counts
-it in ``bobmimic_bus_dropped_total{key=<subscribed expression>}``. Queryables answer from a
-handler run on a bus worker thread (Zenoh) or the caller's thread (in-process), so handlers must
-be thread-safe; the simplest handler is the built-in "latest value" slot filled by `set_latest`.
+it in ``bobmimic_bus_dropped_total{key=<subscribed expression>}``. A queue is bounded by count
+and, given ``max_bytes``, by the bytes it holds (`ByteBoundedQueue`). A delivery's key is always
+concrete: a put on a wildcard expression (Zenoh allows ``put("bobmimic/run/*")``) is dropped and
+counted in ``bobmimic_messages_rejected_total{kind="any", cause="wildcard_key"}``.
+Queryables answer from a handler run on a bus worker thread (Zenoh) or the caller's thread
+(in-process), so handlers must be thread-safe; the simplest handler is the built-in "latest
+value" slot filled by `set_latest`.
 Key expressions follow Zenoh: ``*`` is one chunk, ``**`` any number of chunks; the in-process bus
 matches with Zenoh's own `KeyExpr.intersects`, so both buses route identically.
 
@@ -28,7 +32,12 @@ from typing import Any, NamedTuple
 
 import zenoh
 
-from shared.wire.metrics import BUS_DROPPED, BUS_PUBLISH_FAILED, RateLimitedLog
+from shared.wire.metrics import (
+    BUS_DROPPED,
+    BUS_PUBLISH_FAILED,
+    MESSAGES_REJECTED,
+    RateLimitedLog,
+)
 
 DEFAULT_PORT = 7447
 QUEUE_SIZE = 1024
@@ -50,6 +59,42 @@ class Delivery(NamedTuple):
 
     key: str
     data: bytes
+
+
+class ByteBoundedQueue(queue.Queue):
+    """A queue of Deliveries bounded by count (maxsize) and by the bytes of their data."""
+
+    def __init__(self, maxsize: int, max_bytes: int) -> None:
+        super().__init__(maxsize)
+        self.max_bytes = max_bytes
+        self.bytes = 0
+
+    def put_nowait(self, item: Delivery) -> None:
+        """Enqueue item, or raise queue.Full if it would take the queue past max_bytes."""
+        with self.mutex:
+            over = self.bytes + len(item.data) > self.max_bytes and self._qsize() > 0
+        if over:
+            raise queue.Full
+        super().put_nowait(item)
+
+    def _put(self, item: Delivery) -> None:
+        self.bytes += len(item.data)
+        super()._put(item)
+
+    def _get(self) -> Delivery:
+        item = super()._get()
+        self.bytes -= len(item.data)
+        return item
+
+
+def new_sink(maxsize: int, max_bytes: int | None) -> queue.Queue[Delivery]:
+    """Return a subscription queue bounded by count, and by bytes when max_bytes is given."""
+    return queue.Queue(maxsize) if max_bytes is None else ByteBoundedQueue(maxsize, max_bytes)
+
+
+def is_concrete(key: str) -> bool:
+    """Return whether a delivered key names one key (no wildcard chunk or $* inside)."""
+    return "*" not in key
 
 
 def _key_expr(expr: str) -> zenoh.KeyExpr:
@@ -79,7 +124,11 @@ class Bus(ABC):
 
     @abstractmethod
     def subscribe(
-        self, key_expr: str, sink: queue.Queue[Delivery] | None = None, maxsize: int = QUEUE_SIZE
+        self,
+        key_expr: str,
+        sink: queue.Queue[Delivery] | None = None,
+        maxsize: int = QUEUE_SIZE,
+        max_bytes: int | None = None,
     ) -> queue.Queue[Delivery]:
         """Deliver messages matching key_expr into sink (a new bounded queue if None); return it."""
 
@@ -120,6 +169,12 @@ class Bus(ABC):
 
     @staticmethod
     def _offer(sink: queue.Queue[Delivery], key_expr: str, item: Delivery) -> None:
+        if not is_concrete(item.key):
+            MESSAGES_REJECTED.labels(kind="any", cause="wildcard_key").inc()
+            _rate_log.warning(
+                ("wildcard", key_expr), "dropped a put on the wildcard key %s", item.key
+            )
+            return
         try:
             sink.put_nowait(item)
         except queue.Full:
@@ -174,10 +229,14 @@ class InProcBus(Bus):
         return True
 
     def subscribe(
-        self, key_expr: str, sink: queue.Queue[Delivery] | None = None, maxsize: int = QUEUE_SIZE
+        self,
+        key_expr: str,
+        sink: queue.Queue[Delivery] | None = None,
+        maxsize: int = QUEUE_SIZE,
+        max_bytes: int | None = None,
     ) -> queue.Queue[Delivery]:
         """Deliver messages matching key_expr into sink (a new bounded queue if None); return it."""
-        sink = sink if sink is not None else queue.Queue(maxsize)
+        sink = sink if sink is not None else new_sink(maxsize, max_bytes)
         expr = _key_expr(key_expr)
         with self.hub.lock:
             self._subs.append((expr, key_expr, sink))
@@ -341,10 +400,14 @@ class ZenohBus(Bus):
         return True
 
     def subscribe(
-        self, key_expr: str, sink: queue.Queue[Delivery] | None = None, maxsize: int = QUEUE_SIZE
+        self,
+        key_expr: str,
+        sink: queue.Queue[Delivery] | None = None,
+        maxsize: int = QUEUE_SIZE,
+        max_bytes: int | None = None,
     ) -> queue.Queue[Delivery]:
         """Deliver messages matching key_expr into sink (a new bounded queue if None); return it."""
-        sink = sink if sink is not None else queue.Queue(maxsize)
+        sink = sink if sink is not None else new_sink(maxsize, max_bytes)
 
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.PUT:

@@ -22,6 +22,7 @@ traj_chunk (actor -> learner, ``traj/<actor>``)
     actor_id            str
     chunk_id            int    per-actor counter, rises by one per chunk
     policy_version      int    version of the weights that produced the actions
+    policy_epoch        int    optional (default 0): the learner incarnation of those weights
     env_steps           int    the actor's cumulative env steps after this chunk
     mass_scale          float  in (0, 1], the mass scale the chunk was simulated at
     curriculum_version  int
@@ -42,7 +43,10 @@ episode (actor -> curriculum, evaluator, ``episodes/<actor>``)
     terminated bool (fell, versus time limit); policy_version int
 
 weights (learner -> actors, evaluator, ``weights``)
-    version int; blob bytes (opaque safetensors from shared.rl); published_at float (unix time)
+    version int; blob bytes (opaque safetensors from shared.rl); published_at float (unix time);
+    epoch int, optional (default 0): the learner's incarnation, higher after every learner start.
+    Weights are ordered by (epoch, version) (`weights_rank`): a restarted learner's weights
+    supersede everything an older incarnation published, whatever checkpoint it resumed from.
 
 curriculum (curriculum -> actors, ``curriculum``)
     version int; mass_scale float in (0, 1]; stage int; max_episode_steps int >= 1 or nil (optional)
@@ -263,6 +267,8 @@ def check_traj_chunk(
     _str(p, "actor_id")
     for name in ("chunk_id", "policy_version", "env_steps", "curriculum_version"):
         _int(p, name)
+    if "policy_epoch" in p:
+        _int(p, "policy_epoch")
     _scale(p, "mass_scale")
     obs = _array(p, "obs", FLOAT32, 3)
     t1, b, od = obs.shape
@@ -302,6 +308,13 @@ def check_weights(p: Mapping[str, Any]) -> None:
     _int(p, "version")
     _bytes(p, "blob")
     _float(p, "published_at")
+    if "epoch" in p:
+        _int(p, "epoch")
+
+
+def weights_rank(p: Mapping[str, Any]) -> tuple[int, int]:
+    """Return the order of a valid weights payload: (learner epoch, version)."""
+    return int(p.get("epoch", 0)), int(p["version"])
 
 
 def check_curriculum(p: Mapping[str, Any]) -> None:
