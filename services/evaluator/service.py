@@ -38,7 +38,9 @@ from services.common import (
 from services.evaluator.history import (
     HISTORY_FILE,
     append_history,
+    entry_problem,
     fit_history,
+    learner_figures,
     load_history,
     number,
 )
@@ -48,7 +50,7 @@ from shared.rl import model_from_bytes
 from shared.rl.tblog import UpdateLogger
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery
-from shared.wire.messages import Message, WireError, encode, reject, validate
+from shared.wire.messages import Message, WireError, encode, reject, validate, weights_rank
 from shared.wire.metrics import REGISTRY
 
 SERVICE = "evaluator"
@@ -92,8 +94,9 @@ class EvaluatorConfig:
 
     episodes: int = 8
     """Evaluation episodes per motion and mass scale (one batched env)."""
-    every_versions: int = 5
-    """Evaluate after this many new weight versions ..."""
+    every_versions: int = 20
+    """Evaluate after this many new weight versions (20: about every 160 k env steps; at 5 a
+    run of 10 s episodes kept the evaluator busy on one of two cores) ..."""
     every_seconds: float = 60.0
     """... or after this many seconds, whichever comes first."""
     seed: int = 0
@@ -132,11 +135,12 @@ class EvaluatorService:
         self.history = load_history(self.run_dir / HISTORY_FILE)[-self.config.history_limit :]
         self.run_config: dict[str, Any] | None = None
         self.weights: tuple[int, bytes] | None = None
+        self.weights_rank: tuple[int, int] | None = None
         self.curriculum: dict[str, Any] | None = None
         self.learner: dict[str, Any] = {}
         self.live_actors: int | None = None
         self.worker = EvalWorker()
-        self._last_submitted = self.history[-1]["evaluated_version"] if self.history else None
+        self._last_submitted = _evaluated_rank(self.history[-1]) if self.history else None
         self._last_eval_at = self.history[-1]["generated_at"] if self.history else 0.0
         self._pending: dict[str, Any] | None = None
         self._sink: queue.Queue[Delivery] | None = None
@@ -218,7 +222,11 @@ class EvaluatorService:
                 delivery = self._sink.get(timeout=timeout if handled == 0 else 0.0)
             except queue.Empty:
                 break
-            self._handlers[delivery.key](delivery.data)
+            handler = self._handlers.get(delivery.key)
+            if handler is None:  # a key the subscriptions match but no input is (e.g. a typo)
+                reject("metrics", "unknown_key", f"nothing handles {delivery.key!r}")
+            else:
+                handler(delivery.data)
             handled += 1
         return handled
 
@@ -244,8 +252,8 @@ class EvaluatorService:
     def on_weights(self, data: bytes) -> None:
         """Keep the weights if they are newer than those held and load into a sane model."""
         msg = validate("weights", data)
-        if msg is None or (self.weights and msg.payload["version"] <= self.weights[0]):
-            return
+        if msg is None or (self.weights_rank and weights_rank(msg.payload) <= self.weights_rank):
+            return  # invalid, or not newer in (learner epoch, version) order
         blob = msg.payload["blob"]
         try:
             model, _ = model_from_bytes(blob)
@@ -257,6 +265,7 @@ class EvaluatorService:
             reject("weights", "shape", f"model {model.obs_dim}x{model.act_dim} misfits the run")
             return
         self.weights = (msg.payload["version"], blob)
+        self.weights_rank = weights_rank(msg.payload)
         WEIGHTS_VERSION.set(self.weights[0])
         self._dirty = True
 
@@ -269,11 +278,11 @@ class EvaluatorService:
         self._dirty = True
 
     def on_learner_status(self, data: bytes) -> None:
-        """Keep the learner's latest status body and mirror its counters."""
+        """Keep the learner's latest figures (only known fields, bounded) and mirror counters."""
         msg = validate("metrics", data)
         if msg is None:
             return
-        self.learner = msg.payload["body"]
+        self.learner = learner_figures(msg.payload["body"])
         for gauge, name in ((ENV_STEPS, "env_steps"), (SAMPLES_CONSUMED, "samples_consumed")):
             if (v := number(self.learner.get(name))) is not None:
                 gauge.set(v)
@@ -299,13 +308,14 @@ class EvaluatorService:
         """Return whether a newer version waits and enough versions or seconds have passed."""
         if self.worker.busy or self.weights is None or self.run_config is None:
             return False
-        version, last = self.weights[0], self._last_submitted
+        rank, last = self.weights_rank, self._last_submitted
         if last is None:
             return True
-        if version <= last:
+        if rank <= last:
             return False
         elapsed = time.time() - self._last_eval_at
-        return version - last >= self.config.every_versions or elapsed >= self.config.every_seconds
+        versions = rank[1] - last[1] if rank[0] == last[0] else 0  # a new epoch: by time alone
+        return versions >= self.config.every_versions or elapsed >= self.config.every_seconds
 
     def _submit(self) -> None:
         version, blob = self.weights
@@ -313,8 +323,13 @@ class EvaluatorService:
         scales = (1.0, scale) if scale is not None and 0.0 < scale < 1.0 else (1.0,)
         cfg = self.config
         self.worker.submit(Job(blob, self.run_config["env"], scales, cfg.episodes, cfg.seed))
-        self._pending = {**self.system(), "evaluated_version": version, "started_at": time.time()}
-        self._last_submitted, self._last_eval_at = version, time.time()
+        self._pending = {
+            **self.system(),
+            "evaluated_version": version,
+            "evaluated_epoch": self.weights_rank[0],
+            "started_at": time.time(),
+        }
+        self._last_submitted, self._last_eval_at = self.weights_rank, time.time()
         _log.info("evaluating weights v%d at mass scales %s", version, scales)
 
     def _collect(self, outcome: Outcome | None) -> None:
@@ -333,6 +348,10 @@ class EvaluatorService:
             "eval_seconds": outcome.seconds,
             "generated_at": time.time(),
         }
+        problem = entry_problem(entry)
+        if problem is not None:  # never persist what would fail every later start
+            _log.warning("evaluation of v%d not kept: %s", entry["evaluated_version"], problem)
+            return
         append_history(self.run_dir / HISTORY_FILE, entry)
         self.history = [*self.history, entry][-self.config.history_limit :]
         self._gauge_eval(entry["eval"])
@@ -364,16 +383,19 @@ class EvaluatorService:
     def system(self) -> dict[str, Any]:
         """Return the system figures: learner counters, versions, actors, curriculum."""
         body = self.learner
-        held = self.weights[0] if self.weights else None
-        known = [int(v) for v in (held, body.get("weights_version")) if number(v) is not None]
         return {
-            "weights_version": max(known) if known else None,
+            "weights_version": self._newest_version(),
             **{name: body.get(name) for name in SYSTEM_FIELDS},
             "dropped": body.get("dropped", {}),
             "live_actors": self.live_actors,
             "mass_scale": self.mass_scale(),
             "curriculum_stage": self.curriculum["stage"] if self.curriculum else None,
         }
+
+    def _newest_version(self) -> int | None:
+        """Return the newest weights version, held or reported, in (epoch, version) order."""
+        known = [rank for rank in (self.weights_rank, _reported_rank(self.learner)) if rank]
+        return max(known)[1] if known else None
 
     def document(self) -> dict[str, Any]:
         """Return the latest metrics document: system figures and the last evaluation."""
@@ -400,6 +422,18 @@ class EvaluatorService:
 
     def _publish_history(self) -> None:
         self.bus.set_latest(keys.metrics(self.run_name, "history"), fit_history(self.history))
+
+
+def _evaluated_rank(entry: dict[str, Any]) -> tuple[int, int]:
+    """Return the (epoch, version) an evaluation history entry evaluated."""
+    epoch = entry.get("evaluated_epoch", 0)
+    return (epoch if isinstance(epoch, int) else 0), entry["evaluated_version"]
+
+
+def _reported_rank(body: dict[str, Any]) -> tuple[int, int] | None:
+    """Return the (epoch, version) of the weights a learner status reports, if it has one."""
+    version, epoch = number(body.get("weights_version")), number(body.get("epoch"))
+    return None if version is None else (int(epoch or 0), int(version))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
