@@ -89,17 +89,17 @@ def test_episodes_in_updates_out(hub: InProcHub, tmp_path: Path) -> None:
 
 def test_episodes_at_an_old_scale_are_counted_and_ignored(hub: InProcHub, tmp_path: Path) -> None:
     service = started(hub, tmp_path)
-    service.handle(Delivery("k", episode(40, 0.01)))
+    service.handle(Delivery(keys.episodes(RUN, "a1"), episode(40, 0.01)))
     before = value("bobmimic_curriculum_episodes_total", outcome="other_scale")
-    assert service.handle(Delivery("k", episode(1000, 0.01))) is None
+    assert service.handle(Delivery(keys.episodes(RUN, "a1"), episode(500, 0.01))) is None
     assert value("bobmimic_curriculum_episodes_total", outcome="other_scale") == before + 1
     assert service.curriculum.state.stage == 1
 
 
 def test_restart_resumes_the_persisted_stage(hub: InProcHub, tmp_path: Path) -> None:
     first = started(hub, tmp_path)
-    first.handle(Delivery("k", episode(40, 0.01)))
-    first.handle(Delivery("k", episode(30, 0.26)))
+    first.handle(Delivery(keys.episodes(RUN, "a1"), episode(40, 0.01)))
+    first.handle(Delivery(keys.episodes(RUN, "a1"), episode(30, 0.26)))
     first.bus.close()
     saved = json.loads((tmp_path / STATE_FILE).read_text())
     assert saved == {"version": 2, "stage": 1, "mass_scale": 0.26, "best_length": 30}

@@ -7,6 +7,8 @@ at stage k reach first_threshold + k * threshold_step (40, 50, 60, 70 steps). Tw
 where a high percentile of the last `window` episode lengths at the stage must reach it, so that
 one lucky episode does not set the whole stage. Episodes simulated at another mass scale than the
 current one are ignored, and the scale never goes down, not even when resuming a saved state.
+One sender cannot end a stage alone: episodes from at least `required_senders` distinct actors
+(the service sets it to min(min_senders, live actors)) must reach the threshold at the stage.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ class CurriculumConfig:
     """How many recent episodes at the current stage the percentile is taken over."""
     min_episodes: int = 20
     """Fewest episodes at the current stage before the percentile rule may fire."""
+    min_senders: int = 2
+    """Distinct actors whose episodes must reach the threshold (fewer if fewer are live)."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -118,6 +122,9 @@ class Curriculum:
         first = CurriculumState(version=1, stage=0, mass_scale=self._scales[0])
         self._state = first if state is None else self._resume(state)
         self._window: deque[int] = deque(maxlen=config.window)
+        self._reached_by: set[str] = set()
+        self.required_senders = 1
+        """Distinct senders that must reach the threshold; the service updates it."""
 
     def _resume(self, saved: CurriculumState) -> CurriculumState:
         """Map a saved state onto this schedule without lowering the announced scale."""
@@ -143,14 +150,20 @@ class Curriculum:
         """Return whether an episode at mass_scale counts for the current stage."""
         return abs(mass_scale - self._state.mass_scale) <= SCALE_TOL
 
-    def observe(self, length_steps: int, mass_scale: float) -> CurriculumState | None:
-        """Record one episode; return the new state if the stage rose, else None."""
+    def observe(
+        self, length_steps: int, mass_scale: float, sender: str = ""
+    ) -> CurriculumState | None:
+        """Record one episode of sender; return the new state if the stage rose, else None."""
         if not self.is_current(mass_scale):
             return None
         best = max(self._state.best_length, length_steps)
         self._state = replace(self._state, best_length=best)
         self._window.append(length_steps)
-        if self.threshold is None or not self._reached(self.threshold):
+        if self.threshold is None:
+            return None
+        if length_steps >= self.threshold and len(self._reached_by) < 1024:
+            self._reached_by.add(sender)
+        if len(self._reached_by) < self.required_senders or not self._reached(self.threshold):
             return None
         return self._advance()
 
@@ -165,4 +178,5 @@ class Curriculum:
         stage = self._state.stage + 1
         self._state = CurriculumState(self._state.version + 1, stage, self._scales[stage])
         self._window.clear()
+        self._reached_by.clear()
         return self._state

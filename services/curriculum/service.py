@@ -5,8 +5,11 @@ rules of `services.curriculum.rules`, and announces the state as a ``curriculum`
 rising version: published with BLOCK congestion control and kept as the answer of the
 ``curriculum`` queryable for actors that join later. The state is written atomically to
 ``<run_dir>/curriculum.json`` before it is announced, and resumed on start, so a restarted service
-never lowers the scale it had announced. Metrics: bobmimic_mass_scale,
-bobmimic_curriculum_stage, bobmimic_curriculum_episodes_total{outcome}.
+never lowers the scale it had announced. An episode longer than the run's episode limit (from
+the learner's run config, the default limit until it answers) or whose actor id is not its key's
+is rejected; one actor alone cannot end a stage while others are live (`rules.Curriculum`).
+Metrics: bobmimic_mass_scale, bobmimic_curriculum_stage,
+bobmimic_curriculum_episodes_total{outcome}.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import json
 import logging
 import queue
 import threading
+import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -30,14 +34,17 @@ from services.common import (
     write_json_atomic,
 )
 from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
+from shared.env.config import EnvConfig
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery
-from shared.wire.messages import encode, validate
+from shared.wire.messages import encode, reject, validate
 from shared.wire.metrics import REGISTRY
 
 STATE_FILE = "curriculum.json"
 CONFIG_FILE = "curriculum_config.json"
 SERVICE = "curriculum"
+REFRESH_S = 5.0
+"""How often the service asks for the run config (until known) and counts live actors."""
 
 MASS_SCALE = Gauge("bobmimic_mass_scale", "Announced body mass scale.", registry=REGISTRY)
 STAGE = Gauge("bobmimic_curriculum_stage", "Announced curriculum stage.", registry=REGISTRY)
@@ -82,6 +89,9 @@ class CurriculumService:
         self.curriculum = Curriculum(self.config, load_state(self.run_dir / STATE_FILE))
         self._saved: CurriculumState | None = None
         self._episodes: queue.Queue[Delivery] | None = None
+        self.episode_limit = episode_limit(EnvConfig())
+        self._limit_known = False
+        self._refreshed_at = -REFRESH_S
 
     def start(self) -> None:
         """Subscribe, serve the queryable, announce the current state, declare liveliness."""
@@ -99,12 +109,22 @@ class CurriculumService:
         msg = validate("episode", delivery.data)
         if msg is None:
             return None
-        length, scale = msg.payload["length"], msg.payload["mass_scale"]
+        length, scale, actor = (
+            msg.payload["length"],
+            msg.payload["mass_scale"],
+            msg.payload["actor_id"],
+        )
+        if actor != keys.last_chunk(delivery.key):
+            reject("episode", "unknown_actor", f"actor {actor!r} sent on {delivery.key!r}")
+            return None
+        if length > self.episode_limit:
+            reject("episode", "range", f"length {length} beyond the limit {self.episode_limit}")
+            return None
         if not self.curriculum.is_current(scale):
             EPISODES.labels(outcome="other_scale").inc()
             return None
         EPISODES.labels(outcome="used").inc()
-        update = self.curriculum.observe(length, scale)
+        update = self.curriculum.observe(length, scale, actor)
         if update is not None:
             self._announce()
         else:
@@ -114,6 +134,8 @@ class CurriculumService:
     def poll(self, timeout: float) -> int:
         """Handle the episodes waiting or arriving within timeout s (one queue's worth at most)."""
         assert self._episodes is not None, "start() first"
+        if time.monotonic() - self._refreshed_at >= REFRESH_S:
+            self.refresh()
         handled = 0
         while handled < self.queue_size:
             try:
@@ -123,6 +145,22 @@ class CurriculumService:
             self.handle(delivery)
             handled += 1
         return handled
+
+    def refresh(self) -> None:
+        """Learn the episode limit from the run config (once) and count the live actors."""
+        self._refreshed_at = time.monotonic()
+        if not self._limit_known:
+            for data in self.bus.get(keys.config(self.run_name), timeout=1.0):
+                msg = validate("run_config", data)
+                try:
+                    limit = episode_limit(EnvConfig.from_dict(msg.payload["env"])) if msg else None
+                except Exception as err:  # from_dict raises several types on a foreign config
+                    reject("run_config", "field", f"env is not an EnvConfig: {err!r}")
+                    limit = None
+                if limit is not None:
+                    self.episode_limit, self._limit_known = limit, True
+        live = len(self.bus.alive(keys.alive_all(self.run_name, "actor")))
+        self.curriculum.required_senders = max(1, min(self.config.min_senders, live))
 
     def run(self, stop: threading.Event, poll_s: float = 0.2) -> None:
         """Start and handle episodes until stop is set."""
@@ -156,6 +194,11 @@ class CurriculumService:
             state.mass_scale,
             self.curriculum.threshold,
         )
+
+
+def episode_limit(env: EnvConfig) -> int:
+    """Return the longest episode (control steps) an actor of this env config can report."""
+    return int(round(env.termination.episode_seconds / env.control_dt))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
