@@ -2,80 +2,33 @@
 
 Starts a Zenoh router in this process (or joins ``--connect``), then the learner, the curriculum
 service, the evaluator and N actors as child processes with their logs in the run directory.
-A child that dies is restarted (with a back-off); a live status line shows how training goes.
+A child that dies is restarted (with a back-off, `services.supervise`); one that keeps failing
+fast stops the whole run with a message and exit status 1. Children die with `up`, even when it
+is killed with SIGKILL. A live status line (`services.statusline`) shows how training goes.
 Ctrl-C or SIGTERM stops the children cleanly (the learner writes a resumable checkpoint).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import logging
 import os
-import queue
-import signal
-import subprocess
 import sys
+import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.common import stop_on_signals
+from services.statusline import StatusLine
+from services.supervise import Child, GaveUp, RestartPolicy
 from shared.recipes import RECIPES
-from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
-from shared.wire.messages import validate
+from shared.wire.metrics import RateLimitedLog
 
 METRICS_BASE_PORT = 9100
-
-
-@dataclass
-class Child:
-    """One service process that `up` keeps alive."""
-
-    name: str
-    argv: list[str]
-    log: Path
-    process: subprocess.Popen | None = None
-    restarts: int = 0
-    next_start: float = 0.0
-    started: list[float] = field(default_factory=list)
-
-    def start(self) -> None:
-        """Start (or restart) the process, appending to its log."""
-        self.log.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.log, "ab") as log:
-            self.process = subprocess.Popen(
-                self.argv,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-                env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
-            )
-        self.started.append(time.monotonic())
-
-    def check(self) -> str | None:
-        """Restart the process if it died (back-off up to a minute); return a note if it did."""
-        if self.process is None or self.process.poll() is None:
-            return None
-        now = time.monotonic()
-        if self.next_start == 0.0:
-            self.restarts += 1
-            self.next_start = now + min(60.0, 2.0**self.restarts)
-            return f"{self.name} exited with {self.process.returncode}; restarting (see {self.log})"
-        if now >= self.next_start:
-            self.next_start = 0.0
-            self.start()
-        return None
-
-    def stop(self, timeout: float = 30.0) -> None:
-        """Send SIGTERM, wait, then SIGKILL."""
-        if self.process is None or self.process.poll() is not None:
-            return
-        self.process.send_signal(signal.SIGTERM)
-        try:
-            self.process.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
+_log = logging.getLogger(__name__)
+_rate_log = RateLimitedLog(_log)
 
 
 def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Child]:
@@ -156,67 +109,6 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
     return procs
 
 
-class StatusLine:
-    """Follow the learner's status and the evaluator's figures; print one line."""
-
-    def __init__(self, bus: ZenohBus, run: str):
-        self.bus, self.run = bus, run
-        self.status = bus.subscribe(f"{keys.root(run)}/status/learner", maxsize=16)
-        self.curriculum = bus.subscribe(keys.curriculum(run), maxsize=16)
-        self.learner: dict = {}
-        self.mass = (1.0, 0)
-        self.success = ""
-        self._last_steps: tuple[float, float] | None = None
-        self.rate = 0.0
-        self._last_eval = 0.0
-
-    def refresh(self) -> str:
-        """Read what arrived and return the status text."""
-        self.learner = _newest(self.status, "metrics", self.learner, lambda p: p["body"])
-        update = _newest(self.curriculum, "curriculum", None, lambda p: p)
-        if update is not None:
-            self.mass = (update["mass_scale"], update["stage"])
-        steps = float(self.learner.get("env_steps", 0.0))
-        now = time.monotonic()
-        if self._last_steps is not None and now > self._last_steps[1]:
-            rate = (steps - self._last_steps[0]) / (now - self._last_steps[1])
-            self.rate = rate if self.rate == 0.0 else 0.7 * self.rate + 0.3 * rate
-        if self.learner:  # from the learner's first status on: a resumed run starts at its count
-            self._last_steps = (steps, now)
-        if now - self._last_eval > 10.0:
-            self._last_eval = now
-            self.success = self._success()
-        return (
-            f"v{self.learner.get('weights_version', 0)} | {self.rate:,.0f} steps/s | "
-            f"{steps / 1e6:.2f} M steps | lag {self.learner.get('policy_lag', 0.0):.1f} | "
-            f"mass {self.mass[0]:.2f} (stage {self.mass[1]})"
-            + (f" | {self.success}" if self.success else "")
-        )
-
-    def _success(self) -> str:
-        """Ask the evaluator for the latest success rates."""
-        for data in self.bus.get(keys.metrics(self.run, "latest"), timeout=0.5):
-            message = validate("metrics", data)
-            if message is not None:
-                evals = message.payload["body"].get("eval", {})
-                return " ".join(
-                    f"{m} success {f.get('success_rate', 0):.2f}" for m, f in evals.items()
-                )
-        return ""
-
-
-def _newest(sink: queue.Queue, kind: str, default, pick):
-    """Drain a subscription; return pick(payload) of its newest valid message, or default."""
-    result = default
-    while True:
-        try:
-            message = validate(kind, sink.get_nowait().data)
-        except queue.Empty:
-            return result
-        if message is not None:
-            result = pick(message.payload)
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of `bobmimic up`."""
     parser.add_argument(
@@ -251,6 +143,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="; ".join(f"{name}: {r.summary}" for name, r in RECIPES.items()),
     )
     parser.add_argument(
+        "--give-up-after",
+        type=int,
+        default=RestartPolicy.max_fast_failures,
+        help="stop the run (exit 1) once a service failed this many times in a row, each "
+        f"within {RestartPolicy.healthy_s:.0f} s of its start",
+    )
+    parser.add_argument(
         "--learner-args",
         nargs=argparse.REMAINDER,
         default=[],
@@ -259,7 +158,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run the local system until Ctrl-C, SIGTERM or --duration."""
+    """Run the local system until Ctrl-C, SIGTERM or --duration; return 1 if a service gave out."""
     args.motion = args.motion or ["walk"]
     args.run = args.run or "-".join(args.motion)
     run_dir = Path(args.run_dir or Path("runs") / args.run)
@@ -270,7 +169,8 @@ def main(args: argparse.Namespace) -> int:
     else:
         router = start_router([f"tcp/127.0.0.1:{args.port}"])
         endpoint = f"tcp/127.0.0.1:{args.port}"
-    procs = children(args, endpoint, run_dir)
+    policy = RestartPolicy(max_fast_failures=args.give_up_after)
+    procs = [dataclasses.replace(c, policy=policy) for c in children(args, endpoint, run_dir)]
     print(
         f"bobmimic up: router {endpoint}, run '{args.run}' in {run_dir}, "
         f"{args.actors} actor(s) x {args.envs} envs; logs in {run_dir / 'logs'}",
@@ -278,26 +178,12 @@ def main(args: argparse.Namespace) -> int:
     )
     for child in procs:
         child.start()
-    started = time.monotonic()
-    tty = sys.stderr.isatty()
     try:
         with ZenohBus(connect=[endpoint]) as bus:
-            status = StatusLine(bus, args.run)
-            last_print = 0.0
-            while not stop.wait(1.0):
-                elapsed = time.monotonic() - started
-                for child in procs:
-                    note = child.check()
-                    if note:
-                        print(("\n" if tty else "") + f"bobmimic up: {note}", file=sys.stderr)
-                line = f"[{elapsed:6.0f} s] {status.refresh()}"
-                if tty:
-                    print("\r" + line.ljust(110), end="", file=sys.stderr, flush=True)
-                elif elapsed - last_print >= 10.0:
-                    print(line, file=sys.stderr, flush=True)
-                    last_print = elapsed
-                if args.duration and elapsed >= args.duration:
-                    break
+            supervise(procs, StatusLine(bus, args.run), stop, args.duration)
+    except GaveUp as err:
+        print(f"\nbobmimic up: {err}", file=sys.stderr)
+        return 1
     finally:
         print("\nbobmimic up: stopping (the learner writes a checkpoint)", file=sys.stderr)
         for child in reversed(procs):  # actors first, the learner last
@@ -305,3 +191,35 @@ def main(args: argparse.Namespace) -> int:
         if router is not None:
             router.close()
     return 0
+
+
+def supervise(
+    procs: list[Child], status: StatusLine, stop: threading.Event, duration: float | None
+) -> None:
+    """Keep the children alive and print the status line until stop or the duration."""
+    started = time.monotonic()
+    tty = sys.stderr.isatty()
+    last_print = 0.0
+    while not stop.wait(1.0):
+        elapsed = time.monotonic() - started
+        for child in procs:
+            note = child.check()  # raises GaveUp
+            if note:
+                print(("\n" if tty else "") + f"bobmimic up: {note}", file=sys.stderr)
+        line = f"[{elapsed:6.0f} s] {_status_text(status)}"
+        if tty:
+            print("\r" + line.ljust(140), end="", file=sys.stderr, flush=True)
+        elif elapsed - last_print >= 10.0:
+            print(line, file=sys.stderr, flush=True)
+            last_print = elapsed
+        if duration and elapsed >= duration:
+            return
+
+
+def _status_text(status: StatusLine) -> str:
+    """Return the status line; whatever arrived over the bus, never raise."""
+    try:
+        return status.refresh()
+    except Exception as err:  # a case the status line did not foresee must not stop `up`
+        _rate_log.warning("status", "status line failed: %r", err)
+        return f"status unavailable ({type(err).__name__})"

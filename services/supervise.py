@@ -1,0 +1,127 @@
+"""Child processes that `bobmimic up` keeps alive, and that never outlive it.
+
+Each child gets a parent-death signal (Linux ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` set between fork
+and exec), so a ``kill -9`` of `up` stops every service instead of orphaning it. A child that
+dies is restarted after a back-off that doubles with each consecutive fast failure and resets
+once a run lasted `RestartPolicy.healthy_s`; after `max_fast_failures` fast failures in a row
+`check` raises `GaveUp`, and `up` stops everything and exits non-zero.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+PR_SET_PDEATHSIG = 1
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    """When a dead child is started again, and when `up` gives up on it."""
+
+    backoff_s: float = 2.0
+    """Delay before the first restart; it doubles with each further consecutive fast failure."""
+    max_backoff_s: float = 60.0
+    """Longest delay between two restarts."""
+    healthy_s: float = 120.0
+    """A run at least this long was healthy: its death resets the back-off and the count."""
+    max_fast_failures: int = 5
+    """Give up after this many consecutive deaths, each within healthy_s of its start."""
+
+
+class GaveUp(RuntimeError):
+    """A child kept failing fast; the message says which, how often and where its log is."""
+
+
+def die_with_parent() -> Callable[[], None] | None:
+    """Return a preexec_fn that makes the child get SIGTERM when this process dies (Linux)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    libc = ctypes.CDLL(None, use_errno=True)  # loaded before the fork: the child only calls it
+    parent = os.getpid()
+
+    def preexec() -> None:
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # the parent died before the prctl: do not run orphaned
+            os._exit(1)
+
+    return preexec
+
+
+@dataclass
+class Child:
+    """One service process that `up` keeps alive."""
+
+    name: str
+    argv: list[str]
+    log: Path
+    policy: RestartPolicy = field(default_factory=RestartPolicy)
+    process: subprocess.Popen | None = None
+    restarts: int = 0
+    fast_failures: int = 0
+    next_start: float = 0.0
+    started: list[float] = field(default_factory=list)
+
+    def start(self) -> None:
+        """Start (or restart) the process, appending to its log; it dies with this process."""
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log, "ab") as log:
+            self.process = subprocess.Popen(
+                self.argv,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,  # Ctrl-C reaches `up` only, which stops children in order
+                preexec_fn=die_with_parent(),
+                env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
+            )
+        self.started = [*self.started[-9:], time.monotonic()]
+
+    def check(self) -> str | None:
+        """Restart the process if it died, after its back-off; return a note when it died.
+
+        Raise GaveUp after policy.max_fast_failures consecutive fast failures.
+        """
+        if self.process is None or self.process.poll() is None:
+            return None
+        now = time.monotonic()
+        if self.next_start == 0.0:
+            return self._died(now)
+        if now >= self.next_start:
+            self.next_start = 0.0
+            self.start()
+        return None
+
+    def _died(self, now: float) -> str:
+        """Count a death, schedule the restart and return the note; raise GaveUp if hopeless."""
+        policy, code = self.policy, self.process.returncode
+        ran = now - (self.started[-1] if self.started else now)
+        self.fast_failures = 0 if ran >= policy.healthy_s else self.fast_failures
+        self.fast_failures += ran < policy.healthy_s
+        if self.fast_failures >= policy.max_fast_failures:
+            raise GaveUp(
+                f"{self.name} failed {self.fast_failures} times in a row, each within "
+                f"{policy.healthy_s:.0f} s of its start (last exit code {code}); giving up: "
+                f"see {self.log}"
+            )
+        self.restarts += 1
+        delay = policy.backoff_s * 2.0 ** max(self.fast_failures - 1, 0)
+        self.next_start = now + min(policy.max_backoff_s, delay)
+        return f"{self.name} exited with {code} after {ran:.0f} s; restarting (see {self.log})"
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Send SIGTERM, wait, then SIGKILL."""
+        if self.process is None or self.process.poll() is not None:
+            return
+        self.process.send_signal(signal.SIGTERM)
+        try:
+            self.process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
