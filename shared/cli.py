@@ -72,11 +72,32 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
-    """Run a trained policy and render it."""
-    from shared.play import PolicyError, play
+    """Run a trained policy and render it, or show it live in MuJoCo's viewer."""
+    from shared.play import GHOST_PLACES, PolicyError, display_problem, play, render_policy, view
 
     try:
-        summary = play(args.checkpoint, args.motion, args.seconds, args.out, args.mass_scale)
+        if args.viewer:
+            problem = display_problem()
+            if problem:
+                print(f"bobmimic play --viewer: {problem}; render a video with --out FILE.mp4")
+                return 2
+            view(args.checkpoint, args.motion, args.mass_scale, ghost_offset=args.ghost_offset)
+            return 0
+        if args.out:
+            summary = render_policy(
+                args.checkpoint,
+                args.motion,
+                args.out,
+                args.seconds,
+                ghost=args.ghost != "none",
+                width=args.width,
+                height=args.height,
+                ghost_offset=GHOST_PLACES.get(args.ghost, 0.0),
+                mass_scale=args.mass_scale,
+                progress=None if args.json else "render",
+            )
+        else:
+            summary = play(args.checkpoint, args.motion, args.seconds, None, args.mass_scale)
     except PolicyError as error:
         print(f"bobmimic play: {error}", file=sys.stderr)
         return 2
@@ -86,6 +107,29 @@ def cmd_play(args: argparse.Namespace) -> int:
         else f"{summary['motion']}: {summary['seconds']:.1f} s "
         f"({'fell' if summary['fell'] else 'did not fall'}), return {summary['return']:.1f}, "
         f"body error {summary['body_pos_error_mm']:.0f} mm, policy v{summary['version']}"
+        + (f"; wrote {summary['out']} and {summary['summary_file']}" if args.out else "")
+    )
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Export a policy as ONNX (normaliser inside) and check it against torch."""
+    from shared.export import export
+    from shared.play import PolicyError
+
+    try:
+        summary = export(args.policy, args.onnx, args.motion, args.steps)
+    except PolicyError as error:
+        print(f"bobmimic export: {error}", file=sys.stderr)
+        return 2
+    print(
+        json.dumps(summary, indent=2)
+        if args.json
+        else f"wrote {summary['onnx']} ({summary['bytes']} bytes, policy v{summary['version']}): "
+        f"obs [batch, {summary['obs'][1]}] -> action [batch, {summary['action'][1]}]; "
+        f"onnxruntime vs torch on {summary['checked_observations']} observations of "
+        f"{', '.join(summary['checked_motions'])}: max |difference| "
+        f"{summary['max_abs_difference']:.1e}"
     )
     return 0
 
@@ -161,6 +205,12 @@ SERVICES = {
         "Run deterministic evaluation episodes of a policy folder or run directory (full "
         "mass, random start phase, optional pushes) and print the evaluator's figures.",
     ),
+    "distill": (
+        "distill",
+        "one skill-selector policy from single-skill teachers",
+        "Train a policy over several motions (the skill one-hot in its state) by DAgger from "
+        "one trained policy per motion; write it as a policy folder that PPO can go on from.",
+    ),
     "metrics": (
         "evaluator.client",
         "ask the evaluator for the latest metrics",
@@ -214,16 +264,49 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     play = sub.add_parser(
         "play",
         help="run a trained policy and render it",
-        description="Run a checkpoint (a run directory or its checkpoints/ folder) "
-        "deterministically; print how long Bob lasted and render a video.",
+        description="Run a policy (a run directory, its checkpoints/ folder or an exported "
+        ".onnx file) deterministically; print how long Bob lasted and render a video with the "
+        "reference pose as a ghost and the figures on the frames (and in FILE.json beside it).",
     )
-    play.add_argument("checkpoint", help="run directory, checkpoints folder or ckpt-*.json")
+    play.add_argument(
+        "checkpoint", help="run directory, checkpoints folder, ckpt-*.json or exported .onnx"
+    )
     play.add_argument("--motion", help="which of the policy's motions (default: drawn)")
     play.add_argument("--out", metavar="FILE", help="render to .mp4/.gif or a .png sheet")
     play.add_argument("--seconds", type=float, default=10.0, help="longest episode to run")
     play.add_argument("--mass-scale", type=float, default=1.0, help="mass scale to run at")
     play.add_argument("--json", action="store_true", help="print the summary as JSON")
+    play.add_argument(
+        "--ghost",
+        choices=("over", "beside", "none"),
+        default="over",
+        help="draw the reference pose as a translucent ghost over Bob, beside him, or not",
+    )
+    play.add_argument("--width", type=int, default=640, help="frame width in pixels")
+    play.add_argument("--height", type=int, default=360, help="frame height in pixels")
+    play.add_argument(
+        "--viewer", action="store_true", help="run live in MuJoCo's viewer (needs a display)"
+    )
     play.set_defaults(handler=cmd_play)
+
+    export = sub.add_parser(
+        "export",
+        help="export a policy as ONNX, normaliser inside",
+        description="Write the actor's deterministic mean action as an ONNX graph (input obs "
+        "[batch, obs_dim] float32, output action [batch, act_dim]) with the running observation "
+        "normaliser and clip baked in and the observation table in its metadata; then check it "
+        "in onnxruntime against torch on observations of the policy driving the environment.",
+    )
+    export.add_argument("policy", help="run directory, checkpoints folder or ckpt-*.json")
+    export.add_argument("--onnx", required=True, metavar="FILE", help="the .onnx file to write")
+    export.add_argument(
+        "--motion",
+        action="append",
+        help="motion whose observations the check uses (repeatable; default: all the policy's)",
+    )
+    export.add_argument("--steps", type=int, default=100, help="control steps checked per motion")
+    export.add_argument("--json", action="store_true", help="print the summary as JSON")
+    export.set_defaults(handler=cmd_export)
 
     model = sub.add_parser("model", help="regenerate Bob's MJCF from bob.rbs")
     model.add_argument("--out", default=None, help="output file (default: the committed model)")

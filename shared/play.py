@@ -1,8 +1,18 @@
-"""`bobmimic play`: run a trained policy deterministically, report it, and render it."""
+"""`bobmimic play`: run a trained policy deterministically, report it, render it or view it live.
+
+A policy is a run directory, its checkpoints folder, a ``ckpt-*.json`` or an exported ``.onnx``
+file (`shared.export`); all of them drive the environment through one episode loop,
+`run_episode`. `render_policy` renders that episode with the reference pose as a translucent
+ghost and the episode's figures on the frames and in a JSON file beside the video.
+"""
 
 from __future__ import annotations
 
 import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +21,14 @@ import torch
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
 from shared.rl.checkpoint import list_checkpoints, load_latest
+from shared.rl.model import ActorCritic
 from shared.rl.serialize import model_from_metadata
+
+Actor = Callable[[np.ndarray], np.ndarray]
+"""A deterministic policy: observations [N, obs_dim] -> actions [N, act_dim]."""
+
+GHOST_PLACES = {"over": 0.0, "beside": 1.0}
+"""Where the reference ghost stands: its offset to Bob's left (+Y, metres)."""
 
 
 class PolicyError(RuntimeError):
@@ -44,16 +61,48 @@ def load_policy(path: str | Path):
     return model, checkpoint.version, env
 
 
-def play(
-    path: str | Path,
-    motion: str | None,
-    seconds: float,
-    out: str | None,
-    mass_scale: float = 1.0,
-    seed: int = 0,
-) -> dict:
-    """Run one deterministic episode per motion and optionally render the first one."""
+def torch_actor(model: ActorCritic) -> Actor:
+    """Return the model's deterministic mean action as an `Actor`."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return model.act(torch.from_numpy(obs), deterministic=True)[0].numpy()
+
+    return act
+
+
+def load_actor(path: str | Path) -> tuple[Actor, int, EnvConfig]:
+    """Return (actor, version, env config) from a policy folder or an exported .onnx file."""
+    if Path(path).suffix == ".onnx":
+        from shared.export import OnnxPolicy
+
+        if not Path(path).is_file():
+            raise PolicyError(f"no ONNX file at {path}")
+        policy = OnnxPolicy(path)
+        return policy, policy.version, policy.env_config
     model, version, env_config = load_policy(path)
+    return torch_actor(model), version, env_config
+
+
+@dataclass
+class Episode:
+    """One played episode: its summary and, per control step, Bob's and the reference's pose."""
+
+    summary: dict
+    poses: list[np.ndarray] = field(default_factory=list)
+    """Bob's qpos before each step."""
+    reference: list[np.ndarray] = field(default_factory=list)
+    """The reference qpos at the same times."""
+    body_error_m: list[float] = field(default_factory=list)
+    """Mean body distance to the reference after each step (m)."""
+    rewards: list[float] = field(default_factory=list)
+    """Reward of each step."""
+
+
+def start_env(
+    env_config: EnvConfig, motion: str | None, mass_scale: float = 1.0, seed: int = 0
+) -> tuple[BobVecEnv, np.ndarray]:
+    """Return one environment reset to an episode of ``motion`` (or a drawn one), and its obs."""
     if motion is not None and motion not in env_config.motions:
         raise PolicyError(f"the policy was trained on {list(env_config.motions)}, not {motion!r}")
     env = BobVecEnv(env_config, 1, seed=seed)
@@ -62,16 +111,29 @@ def play(
     if motion is not None:  # restart until the drawn episode is the asked motion
         while env_config.motions[env.state.motion[0]] != motion:
             obs = env.reset()
-    poses, steps, total = [], 0, 0.0
-    errors, saturated, target_steps = [], [], []
+    return env, obs
+
+
+def run_episode(
+    act: Actor,
+    version: int,
+    env_config: EnvConfig,
+    motion: str | None,
+    seconds: float,
+    mass_scale: float = 1.0,
+    seed: int = 0,
+) -> Episode:
+    """Run one deterministic episode (at most ``seconds``) and return its record and summary."""
+    env, obs = start_env(env_config, motion, mass_scale, seed)
+    episode = Episode(summary={})
+    saturated, target_steps = [], []
     limits, targets = env.model.actuator_forcerange[:, 1], None
     for _ in range(int(seconds / env_config.control_dt)):
-        poses.append(env.datas[0].qpos.copy())
-        with torch.no_grad():
-            action = model.act(torch.from_numpy(obs), deterministic=True)[0].numpy()
-        obs, reward, terminated, truncated, info = env.step(action)
-        steps, total = steps + 1, total + float(reward[0])
-        errors.append(float(info["body_error_m"][0]))
+        episode.poses.append(env.datas[0].qpos.copy())
+        episode.reference.append(env.reference_state()[0][0].copy())
+        obs, reward, terminated, truncated, info = env.step(act(obs))
+        episode.rewards.append(float(reward[0]))
+        episode.body_error_m.append(float(info["body_error_m"][0]))
         saturated.append(np.abs(env.datas[0].actuator_force) >= 0.99 * limits)
         if targets is not None:  # how far the PD targets jump per step (jitter shows here)
             target_steps.append(np.abs(env.datas[0].ctrl - targets))
@@ -81,23 +143,153 @@ def play(
     names = [env.model.actuator(i).name for i in range(env.model.nu)]
     saturation = np.mean(saturated, axis=0)
     jumps = np.mean(target_steps, axis=0) if target_steps else np.zeros(env.model.nu)
-    summary = {
+    steps = len(episode.rewards)
+    episode.summary = {
         "version": version,
         "motion": env_config.motions[int(info["motion"][0])],
         "steps": steps,
         "seconds": steps * env_config.control_dt,
-        "return": total,
+        "return": float(np.sum(episode.rewards)),
         "fell": bool(info["fell"][0]),
-        "body_pos_error_mm": 1000 * float(np.mean(errors)),
+        "body_pos_error_mm": 1000 * float(np.mean(episode.body_error_m)),
         # servos at their torque limit: the share of steps, for the most saturated five
         "saturated": {names[i]: float(saturation[i]) for i in np.argsort(-saturation)[:5]},
         # mean |PD target change| per step (rad), for the five that jump most
         "target_step_rad": {names[i]: float(jumps[i]) for i in np.argsort(-jumps)[:5]},
     }
-    if out:
-        from shared.motion.render import render_frames, write_media
+    return episode
 
-        images = render_frames(env.model, poses[::2], lambda d: d.xpos[1], progress="render")
-        write_media(images, out, fps=1.0 / (2 * env_config.control_dt))
-        summary["out"] = out
-    return summary
+
+def frame_lines(episode: Episode, step: int, dt: float) -> list[str]:
+    """Return the figures written on the frame of ``step``: time, error so far, return so far."""
+    summary = episode.summary
+    done = episode.body_error_m[:step]
+    error = f"{1000 * done[-1]:.0f} mm (mean {1000 * np.mean(done):.0f})" if done else "-"
+    return [
+        f"{summary['motion']}  policy v{summary['version']}",
+        f"t {step * dt:5.2f} s  return {sum(episode.rewards[:step]):6.1f}",
+        f"body error {error}",
+    ]
+
+
+def render_episode(
+    episode: Episode,
+    env_config: EnvConfig,
+    out: str | Path,
+    ghost: bool = True,
+    ghost_offset: float = 0.0,
+    width: int = 640,
+    height: int = 360,
+    stride: int = 2,
+    progress: str | None = "render",
+) -> Path:
+    """Render an episode (every ``stride``-th step) with the reference ghost and the figures."""
+    from shared.motion.render import annotate, follow, ghost_model, render_frames, write_media
+
+    model = ghost_model()
+    bob_nq = len(episode.poses[0])
+    offset = np.zeros(model.nq - bob_nq)
+    offset[1] = ghost_offset  # the ghost's root y
+    steps = range(0, len(episode.poses), stride)
+    poses = [
+        np.r_[episode.poses[k], episode.reference[k] + offset if ghost else hidden_ghost(offset)]
+        for k in steps
+    ]
+    bodies = ["pelvis", "ghost_pelvis"] if ghost and ghost_offset else ["pelvis"]
+    images = render_frames(model, poses, follow(model, bodies), width, height, progress=progress)
+    images = [
+        annotate(image, frame_lines(episode, k, env_config.control_dt))
+        for image, k in zip(images, steps, strict=True)
+    ]
+    return write_media(images, out, fps=1.0 / (stride * env_config.control_dt))
+
+
+def hidden_ghost(like: np.ndarray) -> np.ndarray:
+    """Return a ghost qpos far below the floor, out of every view."""
+    qpos = np.zeros_like(like)
+    qpos[2], qpos[3] = -100.0, 1.0
+    return qpos
+
+
+def render_policy(
+    policy_path: str | Path,
+    motion: str | None,
+    out: str | Path,
+    seconds: float = 10.0,
+    ghost: bool = True,
+    width: int = 640,
+    height: int = 360,
+    ghost_offset: float = 0.0,
+    mass_scale: float = 1.0,
+    seed: int = 0,
+    progress: str | None = "render",
+) -> dict:
+    """Play one episode, render it to ``out`` (.mp4/.gif/.png) and write its summary beside it."""
+    act, version, env_config = load_actor(policy_path)
+    episode = run_episode(act, version, env_config, motion, seconds, mass_scale, seed)
+    path = render_episode(
+        episode, env_config, out, ghost, ghost_offset, width, height, progress=progress
+    )
+    summary = {**episode.summary, "out": str(path), "policy": str(policy_path)}
+    summary_path = path.with_name(path.name + ".json")
+    summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    return {**summary, "summary_file": str(summary_path)}
+
+
+def play(
+    path: str | Path,
+    motion: str | None,
+    seconds: float,
+    out: str | None,
+    mass_scale: float = 1.0,
+    seed: int = 0,
+) -> dict:
+    """Run one deterministic episode and optionally render it with the reference ghost."""
+    if out:
+        return render_policy(path, motion, out, seconds, mass_scale=mass_scale, seed=seed)
+    act, version, env_config = load_actor(path)
+    return run_episode(act, version, env_config, motion, seconds, mass_scale, seed).summary
+
+
+def display_problem() -> str | None:
+    """Return why no interactive window can open here, or None where a display exists."""
+    if os.name == "posix" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return "no display (DISPLAY and WAYLAND_DISPLAY are unset)"
+    return None
+
+
+def view(
+    path: str | Path,
+    motion: str | None,
+    mass_scale: float = 1.0,
+    seed: int = 0,
+    ghost_offset: float = 0.0,
+) -> None:
+    """Run the policy live in MuJoCo's viewer, episode after episode, until the window closes."""
+    import mujoco
+    import mujoco.viewer
+
+    from shared.motion.render import ghost_model
+
+    act, _, env_config = load_actor(path)
+    model = ghost_model()
+    data = mujoco.MjData(model)
+    with mujoco.viewer.launch_passive(model, data) as viewer:
+        viewer.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING  # the camera follows Bob
+        viewer.cam.trackbodyid = model.body("pelvis").id
+        viewer.cam.distance, viewer.cam.azimuth, viewer.cam.elevation = 3.5, 150.0, -12.0
+        while viewer.is_running():
+            env, obs = start_env(env_config, motion, mass_scale, seed)
+            seed += 1
+            done = False
+            while viewer.is_running() and not done:
+                started = time.perf_counter()
+                bob, reference = env.datas[0].qpos, env.reference_state()[0][0]
+                data.qpos[: len(bob)] = bob
+                data.qpos[len(bob) :] = reference
+                data.qpos[len(bob) + 1] += ghost_offset
+                mujoco.mj_kinematics(model, data)
+                viewer.sync()
+                obs, _, terminated, truncated, _ = env.step(act(obs))
+                done = bool(terminated[0] or truncated[0])
+                time.sleep(max(0.0, env_config.control_dt - (time.perf_counter() - started)))

@@ -1,8 +1,12 @@
 """Shared fixtures: the real assets directory and Bob's model."""
 
-import pytest
+import os
 
-from shared.robot.model import load_model
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen renders without a screen (DESIGN 9)
+
+import pytest  # noqa: E402
+
+from shared.robot.model import load_model  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -1,17 +1,26 @@
-"""Offscreen renders (EGL) of Bob, alone or beside the DeepMimic humanoid: videos and sheets."""
+"""Offscreen renders (EGL) of Bob, alone, with his reference as a ghost, or beside the DeepMimic
+humanoid: videos, GIFs and contact sheets, with figures written on the frames."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+import copy
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import imageio.v2 as imageio
 import mujoco
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 from tqdm import tqdm
+
+from shared.robot.mjcf import MODEL_PATH
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 IMAGE_SUFFIXES = (".png",)
+GHOST_PREFIX = "ghost_"
+GHOST_RGBA = "0.3 0.85 0.4 0.35"
+COLLISION_GROUP = "3"
 
 
 class Camera:
@@ -26,6 +35,55 @@ class Camera:
         """Aim at ``point`` and return the MuJoCo camera."""
         self.cam.lookat[:] = point
         return self.cam
+
+
+def ghost_model() -> mujoco.MjModel:
+    """Build Bob's model with a second, kinematic Bob (the reference pose) for renders.
+
+    The ghost's bodies, joints and geoms are Bob's, renamed ``ghost_*``, drawn translucent green,
+    without collision spheres and colliding with nothing. Its qpos follows Bob's in the model
+    (``qpos[:nq_bob]`` is Bob, the rest the ghost); only kinematics are ever computed on it.
+    """
+    tree = ET.parse(MODEL_PATH)
+    world = tree.getroot().find("worldbody")
+    ghost = copy.deepcopy(world.find("body"))
+    for element in ghost.iter():
+        if "name" in element.attrib:
+            element.set("name", GHOST_PREFIX + element.get("name"))
+        for geom in [g for g in element.findall("geom") if g.get("group") == COLLISION_GROUP]:
+            element.remove(geom)
+        if element.tag == "geom":
+            element.attrib.update(rgba=GHOST_RGBA, contype="0", conaffinity="0")
+    world.append(ghost)
+    return mujoco.MjModel.from_xml_string(ET.tostring(tree.getroot(), encoding="unicode"))
+
+
+def follow(model: mujoco.MjModel, bodies: Sequence[str], height: float = 0.8):
+    """Return a camera target: the mean position of ``bodies``, at a fixed ``height``."""
+    ids = [model.body(name).id for name in bodies]
+
+    def target(data: mujoco.MjData) -> np.ndarray:
+        point = data.xpos[ids].mean(axis=0)
+        point[2] = height
+        return point
+
+    return target
+
+
+def annotate(image: np.ndarray, lines: Sequence[str], size: int = 0) -> np.ndarray:
+    """Write ``lines`` in the top-left corner of an RGB image (size 0: scaled to its height)."""
+    picture = Image.fromarray(image)
+    draw = ImageDraw.Draw(picture)
+    font = ImageFont.load_default(size=size or max(12, image.shape[0] // 24))
+    draw.multiline_text(
+        (10, 8),
+        "\n".join(lines),
+        fill=(255, 255, 255),
+        font=font,
+        stroke_width=2,
+        stroke_fill=(0, 0, 0),
+    )
+    return np.asarray(picture)
 
 
 def render_frames(

@@ -1,0 +1,79 @@
+"""`bobmimic export`: the ONNX file acts as the torch policy, on real observations and in play."""
+
+import contextlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("onnxruntime", reason="onnxruntime is in the [onnx] extra")
+import onnx  # noqa: E402
+
+from shared.cli import main  # noqa: E402
+from shared.env import observation  # noqa: E402
+from shared.env.vec_env import BobVecEnv  # noqa: E402
+from shared.export import INPUT, OUTPUT, OnnxPolicy  # noqa: E402
+from shared.play import load_policy, play  # noqa: E402
+
+POLICIES = Path(__file__).resolve().parents[1] / "policies"
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> tuple[Path, dict]:
+    """Export the skill selector (three motions, one-hot) through the command line, once."""
+    out = tmp_path_factory.mktemp("onnx") / "skills.onnx"
+    printed = io.StringIO()
+    argv = ["export", str(POLICIES / "skills"), "--onnx", str(out), "--steps", "20", "--json"]
+    with contextlib.redirect_stdout(printed):
+        assert main(argv) == 0
+    return out, json.loads(printed.getvalue())
+
+
+def test_onnx_matches_torch_on_observations_of_the_onnx_policy_driving_the_env(exported):
+    path, summary = exported
+    model, _, env_config = load_policy(POLICIES / "skills")
+    policy = OnnxPolicy(path)
+    env = BobVecEnv(env_config, 6, seed=3)  # each episode's motion drawn from the three
+    obs, rows = env.reset(), []
+    for _ in range(40):
+        rows.append(obs)
+        obs = env.step(policy(obs))[0]
+    obs = np.concatenate(rows)
+    with torch.no_grad():
+        expected = model.mean_action(torch.from_numpy(obs)).numpy()
+        unnormalised = model.actor(torch.from_numpy(obs)).numpy()
+    got = policy(obs)
+    assert got.shape == (240, 26) and got.dtype == np.float32
+    assert np.abs(got - expected).max() < 1e-5
+    assert np.abs(got - unnormalised).max() > 0.1  # the normaliser is in the graph, and matters
+    assert summary["max_abs_difference"] < 1e-5 and summary["checked_motions"] == list(
+        env_config.motions
+    )
+
+
+def test_the_file_documents_its_input_output_and_observation_table(exported):
+    path, _ = exported
+    proto = onnx.load(path)
+    (inp,), (out,) = proto.graph.input, proto.graph.output
+    assert inp.name == INPUT and out.name == OUTPUT
+    assert [d.dim_param or d.dim_value for d in inp.type.tensor_type.shape.dim] == ["batch", 105]
+    assert [d.dim_param or d.dim_value for d in out.type.tensor_type.shape.dim] == ["batch", 26]
+    meta = {p.key: p.value for p in proto.metadata_props}
+    table = [line for line in observation.__doc__.splitlines() if line.startswith("| 56:100")]
+    assert table and table[0] in meta["observation"]
+    assert json.loads(meta["motions"]) == ["walk", "run", "jump"]
+    assert len(json.loads(meta["action_joints"])) == 26 == int(meta["act_dim"])
+    assert len(json.loads(meta["observation_joints"])) == 44
+
+
+def test_the_onnx_policy_plays_a_whole_episode_as_the_checkpoint_does(exported):
+    path, _ = exported
+    from_onnx = play(path, "walk", seconds=10.0, out=None, seed=1)
+    from_torch = play(POLICIES / "skills", "walk", seconds=10.0, out=None, seed=1)
+    assert from_onnx["steps"] == from_torch["steps"] == 600 and not from_onnx["fell"]
+    assert from_onnx["return"] == pytest.approx(from_torch["return"], rel=1e-4)
+    assert from_onnx["body_pos_error_mm"] == pytest.approx(from_torch["body_pos_error_mm"], 1e-3)
+    assert from_onnx["version"] == from_torch["version"] == 2880
