@@ -1,0 +1,121 @@
+"""Issue 11 with real processes: a learner back from an older checkpoint, a killed `up`.
+
+The learner and actor are `bobmimic` service processes on an in-process router (tests.cluster);
+`up` runs as `python -m shared.cli up` with its own router on a free port.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.cluster import FAST_ACTOR, FAST_LEARNER, Cluster
+from tests.support import free_port, wait_for
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture()
+def cluster(tmp_path):
+    c = Cluster(tmp_path / "run", run="restart")
+    yield c
+    c.close()
+
+
+def test_a_learner_back_from_an_older_checkpoint_resumes_training(cluster):
+    """Issue 11, item 1: actors hold v(N), the learner comes back at v(N-2); updates go on."""
+    cluster.start("learner", "learner", *FAST_LEARNER)
+    cluster.start("actor-0", "actor", *FAST_ACTOR)
+    wait_for(lambda: cluster.version() >= 4, 240, "four PPO updates", interval=0.5)
+    cluster.kill("learner")
+    held = wait_for(
+        lambda: cluster.status("actor").get("actor-0", {}).get("policy_version"), 30, "the actor"
+    )
+    checkpoints = sorted((cluster.run_dir / "checkpoints").glob("ckpt-*.json"))
+    for newer in checkpoints[1:]:  # fall back to the oldest one kept (as if the newer were lost)
+        newer.unlink()
+    cluster.start("learner-2", "learner", *FAST_LEARNER)
+    # Start-up (imports, resume) takes up to two minutes on a loaded 2-core machine.
+    resumed = wait_for(lambda: cluster.version() + 1, 240, "the restarted learner", 0.5) - 1
+    assert resumed < held, (resumed, held)
+    wait_for(lambda: cluster.version() >= resumed + 2, 90, "updates after the restart", 0.5)
+    actor = cluster.status("actor")["actor-0"]
+    assert actor["policy_version"] >= resumed + 1  # the actor follows the new learner
+
+
+def up_argv(run_dir: Path, *extra: str) -> list[str]:
+    """Return the command line of a small `bobmimic up` on free ports."""
+    return [
+        sys.executable,
+        "-m",
+        "shared.cli",
+        "up",
+        "--actors",
+        "1",
+        "--envs",
+        "2",
+        "--run",
+        "uptest",
+        "--run-dir",
+        str(run_dir),
+        "--port",
+        str(free_port()),
+        "--metrics-port",
+        str(free_port()),
+        *extra,
+    ]
+
+
+def children_of(pid: int) -> list[int]:
+    """Return the pids of the live children of pid (from /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat.rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                found.append(int(entry.name))
+    return found
+
+
+def alive(pid: int) -> bool:
+    """Return whether pid runs (a zombie does not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_children_die_with_a_killed_up(tmp_path):
+    """Issue 11, item 12: kill -9 of `up` leaves no orphan."""
+    up = subprocess.Popen(
+        up_argv(tmp_path / "up"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        kids = wait_for(lambda: len(children_of(up.pid)) >= 4 and children_of(up.pid), 60, "kids")
+        time.sleep(1.0)
+        up.send_signal(signal.SIGKILL)
+        up.wait()
+        wait_for(lambda: not any(alive(pid) for pid in kids), 60, "every child to die")
+    finally:
+        for pid in children_of(up.pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_up_gives_up_on_a_service_that_keeps_failing(tmp_path):
+    """Issue 11, item 13: N fast failures stop `up` with a clear message and exit status 1."""
+    argv = up_argv(tmp_path / "up", "--give-up-after", "2", "--learner-args", "--batch", "x")
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 1, result.stderr[-2000:]
+    assert "learner failed 2 times in a row" in result.stderr
+    assert "giving up" in result.stderr
