@@ -13,6 +13,7 @@ from shared.env.observation import STATE_DIM
 from shared.env.vec_env import BobVecEnv
 from shared.motion import quat
 from shared.robot import constants as C
+from shared.robot.model import ankle_sphere_geoms
 
 DEFAULT_MOTIONS = ("walk", "run", "jump")
 
@@ -53,11 +54,18 @@ def test_reset_places_bob_on_the_reference():
     env = BobVecEnv(EnvConfig(), 3, seed=1)
     env.reset()
     ref_qpos, ref_qvel, ref_body = env.reference_state()
+    spheres = env._spheres
     for i, data in enumerate(env.datas):
-        assert np.allclose(data.qpos, ref_qpos[i])
+        lift = data.qpos[2] - ref_qpos[i, 2]  # only where the clip's feet dip into the floor
+        assert np.allclose(np.delete(data.qpos, 2), np.delete(ref_qpos[i], 2))
+        assert 0.0 <= lift < 0.01
+        if lift > 0.0:  # then just enough to stand on it
+            bottom = data.geom_xpos[spheres, 2] - env.model.geom_size[spheres, 0]
+            assert abs(bottom.min()) < 1e-9
         assert np.allclose(data.qvel, ref_qvel[i])
         # Body positions are interpolated between table rows: FK of the lerped pose is close.
-        assert np.abs(data.xpos[1:] - ref_body[i]).max() < 1e-3
+        lifted = ref_body[i] + np.array([0.0, 0.0, lift])
+        assert np.abs(data.xpos[1:] - lifted).max() < 1e-3
 
 
 def test_batch_buffers_hold_each_simulation_and_resets_are_fresh():
@@ -312,3 +320,28 @@ def test_episode_ends_update_the_mean_length_of_their_motion():
         _, _, terminated, truncated, info = env.step(np.zeros((4, 26)))
     assert not np.allclose(env.motion_lengths, 1.0)  # episodes ended and were counted
     assert np.all(env.motion_lengths > 1.0)
+
+
+def test_no_start_sinks_into_the_floor_and_an_ankle_on_it_is_not_a_fall():
+    config = EnvConfig(motions=("run",))
+    env = BobVecEnv(config, 64, seed=3)
+    env.reset()
+    spheres = env._spheres
+    bottoms = env.sim.geom_height[:, spheres] - env.model.geom_size[spheres, 0]
+    assert bottoms.min() >= -1e-9  # the run clip dips 27 mm below the floor at some phases
+    lifted = env.sim.qpos[:, 2] - env.reference_state()[0][:, 2]
+    assert lifted.min() >= 0.0 and 0.0 < lifted.max() < 0.1
+    # an ankle sphere on the floor is a fall only when asked (it is stepping, as the clips do)
+    strict = dataclasses.replace(config, termination=TerminationConfig(ankle_contact_falls=True))
+    upright = np.tile([1.0, 0.0, 0.0, 0.0], (64, 1))
+    for case, falls in ((env, False), (BobVecEnv(strict, 64, seed=3), True)):
+        case.reset()
+        assert not case._fell(case.sim, upright, np.zeros(64)).any()
+        case.sim.geom_height[:5, ankle_sphere_geoms(case.model)[0]] = 0.0
+        fell = case._fell(case.sim, upright, np.zeros(64))
+        assert (fell[:5] == falls).all() and not fell[5:].any()
+
+
+def test_the_ankle_spheres_are_the_lower_legs_one_sphere_each(bob_model):
+    names = sorted(bob_model.geom(int(g)).name for g in ankle_sphere_geoms(bob_model))
+    assert names == ["lLowerLeg_sphere0", "rLowerLeg_sphere0"]

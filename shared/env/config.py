@@ -45,6 +45,10 @@ class TerminationConfig:
     """Time limit of an episode (truncation)."""
     fall_contact: bool = True
     """End the episode when any body but the feet and toes touches the ground."""
+    ankle_contact_falls: bool = False
+    """Count the ankle spheres (one per lower leg, centred on the ankle) among the bodies that
+    fall on touching the ground. Off: they count as the feet, since the run and jump clips
+    themselves put an ankle on the ground in 15 % and 12 % of their frames."""
     min_root_height: float = 0.4
     """End the episode when the pelvis drops below this height (m)."""
     max_tilt_rad: float = 1.0

@@ -19,7 +19,13 @@ from shared.motion import quat
 from shared.motion.clip import load_clip
 from shared.motion.retarget import Reference, build_reference
 from shared.robot.actuation import set_torque_limits, torque_limits
-from shared.robot.model import foot_body_ids, joint_table, load_model, set_mass_scale
+from shared.robot.model import (
+    ankle_sphere_geoms,
+    foot_body_ids,
+    joint_table,
+    load_model,
+    set_mass_scale,
+)
 
 EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
 _QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
@@ -139,6 +145,9 @@ class BobVecEnv:
         feet[foot_body_ids(self.model)] = True
         spheres = np.flatnonzero(self.model.geom_group == 3)  # the .rbs collision spheres
         fall_spheres = spheres[~feet[self.model.geom_bodyid[spheres]]]
+        if not config.termination.ankle_contact_falls:
+            fall_spheres = np.setdiff1d(fall_spheres, ankle_sphere_geoms(self.model))
+        self._spheres = spheres
         self._fall_height = np.full(self.model.ngeom, -np.inf)  # per geom: fall when this low
         self._fall_height[fall_spheres] = self.model.geom_size[fall_spheres, 0]
         self._effectors = np.array([self.model.body(n).id - 1 for n in EFFECTORS])
@@ -292,7 +301,17 @@ class BobVecEnv:
             data = self.datas[i]
             mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
             self._read(i, data)  # kinematics: all a reset state needs (mj_step does the rest)
+            sink = self._sink(i)
+            if sink > 0.0:  # the clip's pose dips below the floor: start on it, not in it
+                state[k, self._state_qpos + 2] += sink
+                mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
+                self._read(i, data)
         return qpos
+
+    def _sink(self, i: int) -> float:
+        """Return how far simulation ``i``'s lowest collision sphere reaches below the floor."""
+        bottoms = self._geom_height[i, self._spheres] - self.model.geom_size[self._spheres, 0]
+        return float(max(0.0, -bottoms.min()))
 
     def _draw_motion(self) -> int:
         """Draw an episode's motion: uniformly, or balanced by samples (balance_motions)."""

@@ -81,3 +81,22 @@ def foot_sphere_geoms(model: mujoco.MjModel) -> np.ndarray:
     return np.array(
         [g for g in range(model.ngeom) if model.geom_bodyid[g] in feet and model.geom_group[g] == 3]
     )
+
+
+def ankle_sphere_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """Return the collision spheres centred on an ankle: on a foot's parent, at the foot's joint.
+
+    The `.rbs` gives each lower leg one sphere, centred where the foot hangs; it touches the
+    ground when the foot rolls onto its heel or toes, which is stepping, not falling.
+    """
+    feet = foot_body_ids(model)
+    found = []
+    for foot in feet:
+        parent = model.body_parentid[foot]
+        if parent in feet:
+            continue
+        for g in range(model.ngeom):
+            at_ankle = np.allclose(model.geom_pos[g], model.body_pos[foot], atol=1e-9)
+            if model.geom_bodyid[g] == parent and model.geom_group[g] == 3 and at_ankle:
+                found.append(g)
+    return np.array(sorted(set(found)), dtype=int)
