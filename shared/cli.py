@@ -79,7 +79,10 @@ def cmd_play(args: argparse.Namespace) -> int:
         if args.viewer:
             problem = display_problem()
             if problem:
-                print(f"bobmimic play --viewer: {problem}; render a video with --out FILE.mp4")
+                print(
+                    f"bobmimic play --viewer: {problem}; render a video with --out FILE.mp4",
+                    file=sys.stderr,
+                )
                 return 2
             view(args.checkpoint, args.motion, args.mass_scale, ghost_offset=args.ghost_offset)
             return 0

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import json
 import os
+import sys
+import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -252,9 +255,20 @@ def play(
 
 
 def display_problem() -> str | None:
-    """Return why no interactive window can open here, or None where a display exists."""
-    if os.name == "posix" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    """Return why MuJoCo's viewer cannot open a window here, or None where it can."""
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
         return "no display (DISPLAY and WAYLAND_DISPLAY are unset)"
+    import glfw  # what mujoco.viewer opens its window with; a failed init there exits Python
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        opened = glfw.init()
+    if not opened:
+        reason = "; ".join(str(w.message) for w in caught) or "glfw.init() failed"
+        return f"cannot open a window ({reason})"
+    glfw.terminate()
     return None
 
 
@@ -264,8 +278,12 @@ def view(
     mass_scale: float = 1.0,
     seed: int = 0,
     ghost_offset: float = 0.0,
-) -> None:
-    """Run the policy live in MuJoCo's viewer, episode after episode, until the window closes."""
+    duration: float | None = None,
+) -> int:
+    """Run the policy live in MuJoCo's viewer, episode after episode, until the window closes.
+
+    Returns the number of control steps shown; ``duration`` (s of wall time) ends it earlier.
+    """
     import mujoco
     import mujoco.viewer
 
@@ -274,22 +292,32 @@ def view(
     act, _, env_config = load_actor(path)
     model = ghost_model()
     data = mujoco.MjData(model)
+    end, shown = float("inf"), 0
+    before = set(threading.enumerate())
     with mujoco.viewer.launch_passive(model, data) as viewer:
+        window = set(threading.enumerate()) - before  # the viewer's own thread
         viewer.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING  # the camera follows Bob
         viewer.cam.trackbodyid = model.body("pelvis").id
         viewer.cam.distance, viewer.cam.azimuth, viewer.cam.elevation = 3.5, 150.0, -12.0
-        while viewer.is_running():
+        while viewer.is_running() and time.monotonic() < end:
             env, obs = start_env(env_config, motion, mass_scale, seed)
             seed += 1
             done = False
-            while viewer.is_running() and not done:
+            while viewer.is_running() and not done and time.monotonic() < end:
                 started = time.perf_counter()
                 bob, reference = env.datas[0].qpos, env.reference_state()[0][0]
-                data.qpos[: len(bob)] = bob
-                data.qpos[len(bob) :] = reference
-                data.qpos[len(bob) + 1] += ghost_offset
-                mujoco.mj_kinematics(model, data)
+                with viewer.lock():
+                    data.qpos[: len(bob)] = bob
+                    data.qpos[len(bob) :] = reference
+                    data.qpos[len(bob) + 1] += ghost_offset
+                    mujoco.mj_kinematics(model, data)
                 viewer.sync()
+                if shown == 0 and duration is not None:  # the clock starts with the window
+                    end = time.monotonic() + duration
                 obs, _, terminated, truncated, _ = env.step(act(obs))
                 done = bool(terminated[0] or truncated[0])
+                shown += 1
                 time.sleep(max(0.0, env_config.control_dt - (time.perf_counter() - started)))
+    for thread in window:  # let the window close before Python may exit (else it can crash)
+        thread.join(timeout=10.0)
+    return shown
