@@ -24,23 +24,13 @@ def _assets_flag(parser: argparse.ArgumentParser) -> None:
 
 def cmd_retarget(args: argparse.Namespace) -> int:
     """Retarget a clip onto Bob; render it beside the humanoid, save it, print its figures."""
-    import numpy as np
-
     from shared.motion.clip import load_clip
     from shared.motion.retarget import build_reference
 
     clip = load_clip(args.motion, args.assets)
     reference = build_reference(clip)
     if args.save:
-        np.savez(
-            args.save,
-            qpos=reference.qpos,
-            qvel=reference.qvel,
-            body_pos=reference.body_pos,
-            dt=reference.dt,
-            loop=reference.loop,
-            joint_names=np.array(reference.joint_names),
-        )
+        reference.save(args.save)
     if args.out:
         from shared.motion.render import write_media
         from shared.motion.replay import midpoint_target, render_replay, replay_poses

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cache, cached_property
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -108,6 +109,24 @@ class Reference:
     cycle_offset: np.ndarray  # [3] root displacement per cycle (zero for `none` clips)
     joint_names: tuple[str, ...]
     stats: dict = field(default_factory=dict)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the trajectory as a numpy ``.npz`` (the format of docs/retargeted_clips.md)."""
+        model = load_model()
+        np.savez(
+            path,
+            motion=np.array(self.motion),
+            loop=np.array(self.loop),
+            dt=np.array(self.dt),
+            duration=np.array(self.duration),
+            qpos=self.qpos,
+            qvel=self.qvel,
+            body_pos=self.body_pos,
+            cycle_offset=self.cycle_offset,
+            joint_names=np.array(self.joint_names),
+            body_names=np.array([model.body(b).name for b in range(1, model.nbody)]),
+        )
+        return Path(path)
 
     def phase_time(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Split times into (completed cycles, time within the cycle); `none` clips clamp."""
