@@ -5,8 +5,10 @@ changes here (the dictionary file's path, the edge's uplink and password). Route
 the way `bobmimic router --config FILE` starts them (each top-level key is a config path), and
 clients are ZenohBus sessions, as the services open them, with a user name and a password.
 What must hold: no session without valid credentials; only the learner's weights and only the
-curriculum service's updates reach an actor, directly or through an edge router; the ordinary
-traffic of every role still flows.
+curriculum service's updates reach an actor, directly or through an edge router; a put on a
+wildcard key passes neither router; the ordinary traffic of every role still flows. The edge
+router knows its link to the main router by the main router's zid (fixed in router.json): that
+link carries no user name on the edge's side.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from shared.wire.bus import Bus, Delivery, ZenohBus, start_router
 
@@ -59,6 +62,20 @@ def login(endpoint: str, role: str, secret: str | None = None, timeout: float = 
         "transport/auth/usrpwd/password": secret if secret is not None else password(role),
     }
     return ZenohBus(connect=[endpoint], connect_timeout_s=timeout, extra=extra)
+
+
+def raw_login(endpoint: str, role: str) -> zenoh.Session:
+    """Open a plain Zenoh client session as role: it may put on wildcard keys, as the bus won't."""
+    config = zenoh.Config()
+    for path, value in {
+        "mode": "client",
+        "connect/endpoints": [endpoint],
+        "scouting/multicast/enabled": False,
+        "transport/auth/usrpwd/user": role,
+        "transport/auth/usrpwd/password": password(role),
+    }.items():
+        config.insert_json5(path, json.dumps(value))
+    return zenoh.open(config)
 
 
 def drain(sink: queue.Queue[Delivery], wait_s: float = SETTLE_S) -> list[bytes]:
@@ -208,3 +225,31 @@ def test_operator_reads_metrics_and_no_one_else_can_answer_them(mesh: dict[str, 
         assert operator.alive(f"bobmimic/{RUN}/alive/evaluator/*") == [
             f"bobmimic/{RUN}/alive/evaluator/e1"
         ]
+
+
+@pytest.mark.parametrize("where", ["main", "edge"])
+def test_a_put_on_a_wildcard_key_reaches_no_subscriber(mesh: dict[str, str], where: str):
+    """Puts on bobmimic/<run>/* and /** match no allow rule, so default-deny stops them."""
+    heard: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    listeners = [raw_login(mesh[w], "actor") for w in ("main", "edge")]
+    senders = [raw_login(mesh[where], role) for role in ("actor", "operator")]
+    with login(mesh["main"], "learner") as learner:
+        try:
+            for session in listeners:
+                session.declare_subscriber(
+                    f"bobmimic/{RUN}/**",
+                    lambda s: heard.put((str(s.key_expr), s.payload.to_bytes())),
+                )
+            time.sleep(SETTLE_S)
+            for session in senders:
+                for key in (f"bobmimic/{RUN}/*", f"bobmimic/{RUN}/**", "bobmimic/**"):
+                    session.put(key, b"forged-weights")
+            learner.publish(f"bobmimic/{RUN}/weights", b"weights-from-learner")
+            time.sleep(SETTLE_S)
+            got = []
+            while not heard.empty():
+                got.append(heard.get_nowait())
+            assert got == [(f"bobmimic/{RUN}/weights", b"weights-from-learner")] * 2
+        finally:
+            for session in listeners + senders:
+                session.close()

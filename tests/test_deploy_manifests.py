@@ -200,6 +200,10 @@ def test_router_configs_authenticate_and_deny_by_default():
     edge = json.loads((DEPLOY / "zenoh" / "edge-router.json").read_text())
     assert edge["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/run/secrets/edge-users"
     assert edge["access_control"]["enabled"] is True
+    assert edge["access_control"]["default_permission"] == "deny"
+    # The edge knows its link to the main router by the main router's zid alone.
+    (uplink,) = [s for s in edge["access_control"]["subjects"] if "zids" in s]
+    assert uplink["zids"] == [main["id"]]
 
 
 # --- Kubernetes ------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ data:
   # A copy of deploy/zenoh/router.json (tests/test_deploy_manifests.py checks they agree).
   router.json: |
     {
+      "id": "b0b0b0b0b0b0b0b0",
       "mode": "router",
       "scouting": { "multicast": { "enabled": false } },
       "transport": { "auth": { "usrpwd": { "dictionary_file": "/run/secrets/zenoh-users" } } },
