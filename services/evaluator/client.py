@@ -19,6 +19,7 @@ from services.evaluator.history import HISTORY_FILE, load_history
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, default_endpoint
 from shared.wire.messages import validate
+from shared.wire.runs import RunChoiceError, choose_run, live_runs
 
 SYSTEM_ROWS = (
     ("weights version", "weights_version"),
@@ -64,7 +65,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         help=f"router endpoint (default {default_endpoint()}, the router of `bobmimic up`)",
     )
-    parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")
+    parser.add_argument(
+        "--run",
+        help="run name (key prefix bobmimic/<run>); default: the one run on the router whose "
+        "evaluator is up (the runs are listed when there are several)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     parser.add_argument("--plot", metavar="FILE.png", help="draw learning curves into FILE.png")
     parser.add_argument(
@@ -80,20 +85,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for answers")
 
 
-def query(connect: Sequence[str], run: str, name: str, timeout: float) -> dict[str, Any]:
-    """Return the body of the metrics document `name` the evaluator serves; raise NoAnswer."""
-    key = keys.metrics(run, name)
+def query(
+    connect: Sequence[str], run: str | None, name: str, timeout: float
+) -> tuple[str, dict[str, Any]]:
+    """Return (run, body of the metrics document `name` its evaluator serves); raise NoAnswer.
+
+    Without a run name, the run is the only one on the router with a live evaluator.
+    """
     try:
         with ZenohBus(connect=list(connect), connect_timeout_s=timeout) as bus:
+            run = run or find_run(bus, timeout)
+            key = keys.metrics(run, name)
             answers = bus.get(key, timeout=timeout)
+    except NoAnswer:
+        raise
     except Exception as err:  # zenoh raises its ZError when no router is reachable
         where = ", ".join(connect)
         raise NoAnswer(f"no router reachable at {where} ({type(err).__name__})") from None
     for data in answers:
         msg = validate("metrics", data)
         if msg is not None:
-            return msg.payload["body"]
+            return run, msg.payload["body"]
     raise NoAnswer(f"no evaluator answered on {key} within {timeout:g} s")
+
+
+def find_run(bus: ZenohBus, timeout: float) -> str:
+    """Return the one run on the bus with a live evaluator; raise NoAnswer listing the runs."""
+    try:
+        return choose_run(live_runs(bus, timeout=min(timeout, 2.0)), needs="evaluator")
+    except RunChoiceError as err:
+        raise NoAnswer(str(err)) from None
 
 
 def _cell(v: Any) -> str:
@@ -268,7 +289,7 @@ def _plot(args: argparse.Namespace, connect: list[str]) -> int:
     if args.run_dir:
         history = read_history(args.run_dir)
     else:
-        history = query(connect, args.run, "history", args.timeout).get("history", [])
+        history = query(connect, args.run, "history", args.timeout)[1].get("history", [])
     if not history:
         raise NoAnswer("the history holds no evaluation yet: nothing to plot")
     out = plot_history(history, args.plot)
@@ -290,9 +311,13 @@ def main(args: argparse.Namespace) -> int:
             raise NoAnswer("--compare draws a plot: add --plot FILE.png")
         if args.plot:
             return _plot(args, connect)
-        doc = query(connect, args.run, "latest", args.timeout)
+        run, doc = query(connect, args.run, "latest", args.timeout)
     except (NoAnswer, FileNotFoundError) as err:
         print(f"bobmimic metrics: {err}", file=sys.stderr)
         return 1
-    print(json.dumps(doc, indent=2, sort_keys=True) if args.json else format_table(doc))
+    print(
+        json.dumps(doc, indent=2, sort_keys=True)
+        if args.json
+        else f"{'run':<18} {run}\n{format_table(doc)}"
+    )
     return 0

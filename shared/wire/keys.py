@@ -91,3 +91,16 @@ def status(run: str, service: str, instance: str) -> str:
 def status_all(run: str, service: str) -> str:
     """Return the expression matching the status of every instance of a service."""
     return f"{root(run)}/status/{chunk(service)}/*"
+
+
+def alive_every_run() -> str:
+    """Return the expression matching the liveliness tokens of every run on the router."""
+    return f"{PREFIX}/*/alive/**"
+
+
+def run_and_service(alive_key: str) -> tuple[str, str]:
+    """Return (run, service) of a liveliness token key ``bobmimic/<run>/alive/<service>/<id>``."""
+    parts = alive_key.split("/")
+    if len(parts) != 5 or parts[0] != PREFIX or parts[2] != "alive":
+        raise ValueError(f"{alive_key!r} is not a liveliness token key")
+    return parts[1], parts[3]
