@@ -209,6 +209,13 @@ SERVICES = {
         "ask the evaluator for the latest metrics",
         "Print the evaluator's latest figures, as a table or JSON, or plot the history.",
     ),
+    "gallery": (
+        "gallery",
+        "regenerate the README's gallery of shipped policies",
+        "For every policies/* folder and motion: a GIF with the reference ghost, the "
+        "evaluator's figures and the training command, written to docs/gallery.md and between "
+        "the README's gallery markers.",
+    ),
 }
 
 

@@ -226,12 +226,16 @@ def render_policy(
     mass_scale: float = 1.0,
     seed: int = 0,
     progress: str | None = "render",
+    stride: int = 2,
 ) -> dict:
-    """Play one episode, render it to ``out`` (.mp4/.gif/.png) and write its summary beside it."""
+    """Play one episode, render it to ``out`` (.mp4/.gif/.png) and write its summary beside it.
+
+    Every ``stride``-th control step becomes a frame (2: 30 frames per second of the episode).
+    """
     act, version, env_config = load_actor(policy_path)
     episode = run_episode(act, version, env_config, motion, seconds, mass_scale, seed)
     path = render_episode(
-        episode, env_config, out, ghost, ghost_offset, width, height, progress=progress
+        episode, env_config, out, ghost, ghost_offset, width, height, stride, progress
     )
     summary = {**episode.summary, "out": str(path), "policy": str(policy_path)}
     summary_path = path.with_name(path.name + ".json")
