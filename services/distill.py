@@ -18,7 +18,7 @@ import torch
 
 from services.common import write_json_atomic
 from shared.configdoc import field_docs
-from shared.env.config import EnvConfig
+from shared.env.config import EnvConfig, PerturbationConfig
 from shared.env.observation import observation_dim
 from shared.env.vec_env import BobVecEnv
 from shared.play import PolicyError, load_policy
@@ -69,7 +69,10 @@ def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
     motions = tuple(env.motions[0] for _model, env in teachers)
     if len(set(motions)) != len(motions):
         raise DistillError(f"one teacher per motion, got {motions}")
-    return dataclasses.replace(first, motions=motions, balance_motions=True)
+    # no pushes or noise: the teachers label the states of their own, unperturbed clips
+    return dataclasses.replace(
+        first, motions=motions, balance_motions=True, perturbations=PerturbationConfig()
+    )
 
 
 def main(args: argparse.Namespace) -> int:

@@ -6,7 +6,7 @@ import torch
 
 from services.distill import student_env
 from shared.cli import main
-from shared.env.config import EnvConfig
+from shared.env.config import EnvConfig, PerturbationConfig
 from shared.env.vec_env import BobVecEnv
 from shared.play import load_policy
 from shared.rl.distill import DistillConfig, DistillError, check_teachers, distill, teacher_labels
@@ -53,6 +53,9 @@ def test_teachers_must_share_their_environment_and_know_one_motion_each():
     run = (None, EnvConfig(motions=("run",), action_mode="residual"))
     assert student_env([walk, run]).motions == ("walk", "run")
     assert student_env([walk, run]).balance_motions
+    pushed = (None, EnvConfig(motions=("walk",), perturbations=PerturbationConfig(push_force=300)))
+    calm = (None, EnvConfig(motions=("run",)))
+    assert student_env([pushed, calm]).perturbations == PerturbationConfig()
     with pytest.raises(DistillError, match="action_mode"):
         student_env([walk, (None, EnvConfig(motions=("run",)))])
     with pytest.raises(DistillError, match="one teacher per motion"):
