@@ -60,6 +60,7 @@ services:
       BOBMIMIC_ASSETS: /assets
       BOBMIMIC_ZENOH_USER: actor
       BOBMIMIC_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password
+      BOBMIMIC_SIGNING_KEY: ${BOBMIMIC_SIGNING_KEY:-}  # the main machine's, where it signs
       OMP_NUM_THREADS: "1"
       MKL_NUM_THREADS: "1"
       OPENBLAS_NUM_THREADS: "1"

@@ -33,6 +33,9 @@ x-env: &env
   BOBMIMIC_ASSETS: /assets
   # The Zenoh user is the role: the router's access control grants rights by user name.
   BOBMIMIC_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password
+  # Signs and checks weights, curriculum and run config (HMAC) where set, from the shell or
+  # deploy/.env: BOBMIMIC_SIGNING_KEY=$(cat deploy/.secrets/signing-key). Empty: no signing.
+  BOBMIMIC_SIGNING_KEY: ${BOBMIMIC_SIGNING_KEY:-}
   OMP_NUM_THREADS: "1"
   MKL_NUM_THREADS: "1"
   OPENBLAS_NUM_THREADS: "1"

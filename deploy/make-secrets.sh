@@ -5,6 +5,7 @@
 #   <role>-password   one password per role, read by the services (BOBMIMIC_ZENOH_PASSWORD_FILE)
 #   zenoh-users       the main router's dictionary (user:password lines)
 #   edge-users        an edge router's dictionary: the roles that may connect behind it
+#   signing-key       the HMAC key of weights, curriculum and run config (BOBMIMIC_SIGNING_KEY)
 # Idempotent: existing passwords are kept, so running containers keep working.
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -22,6 +23,9 @@ for role in $ROLES; do
         od -An -tx1 -N16 /dev/urandom | tr -d ' \n' >"$file"
     fi
 done
+if [ ! -s "$DIR/signing-key" ]; then
+    od -An -tx1 -N32 /dev/urandom | tr -d ' \n' >"$DIR/signing-key"  # 256 random bits
+fi
 dictionary() {
     for role in "$@"; do printf '%s:%s\n' "$role" "$(cat "$DIR/$role-password")"; done
 }

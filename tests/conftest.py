@@ -3,6 +3,9 @@
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen renders without a screen (DESIGN 9)
+# No signing unless a test sets a key: a key in the shell would turn forged-message tests' causes
+# into "unsigned" (tests/test_wire_signing.py sets its own).
+os.environ.pop("BOBMIMIC_SIGNING_KEY", None)
 
 import pytest  # noqa: E402
 

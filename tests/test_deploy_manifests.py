@@ -136,6 +136,7 @@ def test_edge_actors_run_the_main_actor_command_behind_their_own_router():
     assert "ports" not in edge["actor"] and "ports" not in edge["edge-router"]
     assert "--connect" in edge["edge-router"]["command"]
     assert edge["edge-router"]["environment"]["BOBMIMIC_ZENOH_USER"] == "edge"
+    assert edge["actor"]["environment"]["BOBMIMIC_SIGNING_KEY"] == ""  # passed through
 
 
 @pytest.mark.skipif(shutil.which("docker") is None, reason="no docker CLI for `compose config`")
@@ -227,9 +228,13 @@ def test_k8s_runs_what_compose_runs():
         assert container["image"] == service["image"], name
         assert container["args"] == service["command"], name
         if name in SERVICES:
-            env = {e["name"]: e["value"] for e in container["env"]}
+            env = {e["name"]: e.get("value", "") for e in container["env"]}
             want = {k: str(v) for k, v in service["environment"].items()}
             assert env == want, name
+            # The signing key: a reference in both, never a value in the repository.
+            (key,) = [e for e in container["env"] if e["name"] == "BOBMIMIC_SIGNING_KEY"]
+            assert key["valueFrom"]["secretKeyRef"]["key"] == "signing-key", name
+            assert want["BOBMIMIC_SIGNING_KEY"] == "", name
 
 
 def test_k8s_ports_services_and_scrape_annotations_match_compose():

@@ -30,6 +30,9 @@ spec:
             - { name: BOBMIMIC_ASSETS, value: /assets }
             - { name: BOBMIMIC_ZENOH_USER, value: curriculum }
             - { name: BOBMIMIC_ZENOH_PASSWORD_FILE, value: /run/secrets/zenoh-password }
+            - name: BOBMIMIC_SIGNING_KEY
+              valueFrom:
+                secretKeyRef: { name: bobmimic-zenoh, key: signing-key, optional: true }
             - { name: OMP_NUM_THREADS, value: "1" }
             - { name: MKL_NUM_THREADS, value: "1" }
             - { name: OPENBLAS_NUM_THREADS, value: "1" }

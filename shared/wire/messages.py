@@ -56,13 +56,23 @@ metrics (evaluator queryable ``metrics/**``)
 
 All ints are >= 0 unless stated; all floats must be finite.
 Rejection causes: decode, schema, kind, field, range, dtype, shape, nonfinite, too_large, stale,
-unknown_actor.
+unknown_actor, unsigned, bad_signature.
+
+Signing: where ``BOBMIMIC_SIGNING_KEY`` is set (non-empty), `encode` signs what steers the actors
+(the SIGNED kinds: run_config, weights, curriculum) with an envelope field ``sig``, the
+HMAC-SHA256 under that key of the message packed without ``sig``, and `validate` rejects those
+kinds unsigned ("unsigned") or signed otherwise ("bad_signature"). The receiver repacks the
+envelope it unpacked: msgpack gives back our encoder's bytes exactly. Without the key nothing
+is signed or checked (a ``sig`` is ignored). Other kinds are never signed.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import logging
 import math
+import os
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -110,6 +120,8 @@ VERSION_FIELD: Mapping[str, str] = {
     "curriculum": "version",
 }
 ACTOR_KINDS = ("traj_chunk", "episode")
+SIGNED = frozenset({"run_config", "weights", "curriculum"})
+SIGNING_KEY_ENV = "BOBMIMIC_SIGNING_KEY"
 MAX_NDIM = 8
 MAX_STR = 256
 MAX_JSON_DEPTH = 32
@@ -375,6 +387,33 @@ def _unpack_array(name: str, v: Any) -> np.ndarray:
     return np.frombuffer(data, dtype=dtype).reshape(shape)
 
 
+# --- signatures ---------------------------------------------------------------------------------
+
+
+def signing_key() -> bytes | None:
+    """Return the HMAC key from BOBMIMIC_SIGNING_KEY, or None where it is unset or empty."""
+    key = os.environ.get(SIGNING_KEY_ENV, "")
+    return key.encode() if key else None
+
+
+def _signature(key: bytes, envelope: Mapping[str, Any]) -> bytes:
+    """Return the HMAC-SHA256 of the envelope's schema, kind and payload, packed in that order."""
+    unsigned = {name: envelope[name] for name in ("schema", "kind", "payload")}
+    return hmac.new(key, msgpack.packb(unsigned, use_bin_type=True), hashlib.sha256).digest()
+
+
+def _check_signature(obj: Mapping[str, Any], kind: str) -> None:
+    """Raise WireError where a key is set and a SIGNED kind lacks that key's signature."""
+    key = signing_key()
+    if key is None or kind not in SIGNED:
+        return
+    sig = obj.get("sig")
+    if sig is None:
+        raise WireError("unsigned", f"{kind} without a signature, and a signing key is set")
+    if not isinstance(sig, bytes) or not hmac.compare_digest(sig, _signature(key, obj)):
+        raise WireError("bad_signature", f"{kind} not signed with this signing key")
+
+
 # --- encode / decode / validate -----------------------------------------------------------------
 
 
@@ -387,13 +426,17 @@ def _plain(v: Any) -> Any:
 
 
 def encode(kind: str, payload: Mapping[str, Any]) -> bytes:
-    """Check payload against kind's schema and pack it; raise WireError on a bad payload."""
+    """Check payload against kind's schema, pack it and sign it (SIGNED kinds, with a key)."""
     if kind not in KINDS:
         raise WireError("kind", f"unknown kind {kind!r}")
     body = {k: _plain(v) for k, v in payload.items()}
     CHECKS[kind](body)
     body = {k: _pack_array(v) if isinstance(v, np.ndarray) else v for k, v in body.items()}
-    data = msgpack.packb({"schema": SCHEMA, "kind": kind, "payload": body}, use_bin_type=True)
+    envelope: dict[str, Any] = {"schema": SCHEMA, "kind": kind, "payload": body}
+    key = signing_key()
+    if key is not None and kind in SIGNED:
+        envelope["sig"] = _signature(key, envelope)
+    data = msgpack.packb(envelope, use_bin_type=True)
     if len(data) > MAX_BYTES[kind]:
         raise WireError("too_large", f"{kind} of {len(data)} bytes > {MAX_BYTES[kind]}")
     return data
@@ -460,7 +503,9 @@ def decode(
     if kind is not None:
         _check_call(kind, min_version, actors, dims)
     limit = max_bytes or (MAX_BYTES[kind] if kind else max(MAX_BYTES.values()))
-    got, payload = _open_envelope(_unpack(data, limit), kind)
+    obj = _unpack(data, limit)
+    got, payload = _open_envelope(obj, kind)
+    _check_signature(obj, got)
     for name in ARRAY_FIELDS.get(got, ()):
         if name in payload:
             payload[name] = _unpack_array(name, payload[name])
