@@ -3,6 +3,11 @@
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen renders without a screen (DESIGN 9)
+# One torch/OpenMP thread, as every service process runs (services/supervise.py, deploy/): with
+# two, a thread spins at each barrier while the other waits for a core that the background
+# training or a sibling process holds, and in-process learners and actors crawl under load.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 # No signing unless a test sets a key: a key in the shell would turn forged-message tests' causes
 # into "unsigned" (tests/test_wire_signing.py sets its own).
 os.environ.pop("BOBMIMIC_SIGNING_KEY", None)

@@ -11,6 +11,7 @@ import json
 import math
 import queue
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -362,10 +363,10 @@ def test_a_subscription_is_bounded_in_bytes(zenoh_pair):
 # ---- item 13: back-off and giving up --------------------------------------------------------
 
 
-def supervise_until(child: Child, seconds: float) -> None:
-    """Call child.check() every 50 ms for seconds (GaveUp propagates)."""
+def supervise_until(child: Child, seconds: float, done: Callable[[], bool] = lambda: False) -> None:
+    """Call child.check() every 50 ms until done() or seconds passed (GaveUp propagates)."""
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not done():
         child.check()
         time.sleep(0.05)
 
@@ -388,6 +389,7 @@ def test_a_healthy_run_resets_the_back_off(tmp_path):
     argv = [sys.executable, "-c", "import time; time.sleep(0.5)"]
     child = Child("steady", argv, tmp_path / "s.log", policy=policy)
     child.start()
-    supervise_until(child, 10)  # dies after each healthy run: the count resets, never gives up
-    assert child.restarts >= 2 and child.fast_failures == 0
+    # It dies after each healthy run: the count resets, so it is never given up (at two).
+    supervise_until(child, 60, lambda: child.restarts >= 3)
+    assert child.restarts >= 3 and child.fast_failures == 0
     child.stop()

@@ -30,7 +30,8 @@ def cluster(tmp_path):
 
 def test_a_learner_back_from_an_older_checkpoint_resumes_training(cluster):
     """Issue 11, item 1: actors hold v(N), the learner comes back at v(N-2); updates go on."""
-    cluster.start("learner", "learner", *FAST_LEARNER)
+    learner = [*FAST_LEARNER, "--batch", "256"]  # half the samples per version: what counts
+    cluster.start("learner", "learner", *learner)  # here is the order of versions, not PPO
     cluster.start("actor-0", "actor", *FAST_ACTOR)
     wait_for(lambda: cluster.version() >= 4, 240, "four PPO updates", interval=0.5)
     cluster.kill("learner")
@@ -40,7 +41,7 @@ def test_a_learner_back_from_an_older_checkpoint_resumes_training(cluster):
     checkpoints = sorted((cluster.run_dir / "checkpoints").glob("ckpt-*.json"))
     for newer in checkpoints[1:]:  # fall back to the oldest one kept (as if the newer were lost)
         newer.unlink()
-    cluster.start("learner-2", "learner", *FAST_LEARNER)
+    cluster.start("learner-2", "learner", *learner)
     # Start-up (imports, resume) takes up to two minutes on a loaded 2-core machine.
     resumed = wait_for(lambda: cluster.version() + 1, 240, "the restarted learner", 0.5) - 1
     assert resumed < held, (resumed, held)
@@ -49,7 +50,7 @@ def test_a_learner_back_from_an_older_checkpoint_resumes_training(cluster):
     assert actor["policy_version"] >= resumed + 1  # the actor follows the new learner
 
 
-def up_argv(run_dir: Path, *extra: str) -> list[str]:
+def up_argv(run_dir: Path, *extra: str, actors: int = 1) -> list[str]:
     """Return the command line of a small `bobmimic up` on free ports."""
     return [
         sys.executable,
@@ -57,7 +58,7 @@ def up_argv(run_dir: Path, *extra: str) -> list[str]:
         "shared.cli",
         "up",
         "--actors",
-        "1",
+        str(actors),
         "--envs",
         "2",
         "--run",
@@ -102,7 +103,8 @@ def test_children_die_with_a_killed_up(tmp_path):
         up_argv(tmp_path / "up"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
     try:
-        kids = wait_for(lambda: len(children_of(up.pid)) >= 4 and children_of(up.pid), 60, "kids")
+        # up starts its children after its own imports and router: minutes on a loaded machine.
+        kids = wait_for(lambda: len(children_of(up.pid)) >= 4 and children_of(up.pid), 240, "kids")
         time.sleep(1.0)
         up.send_signal(signal.SIGKILL)
         up.wait()
@@ -114,7 +116,17 @@ def test_children_die_with_a_killed_up(tmp_path):
 
 def test_up_gives_up_on_a_service_that_keeps_failing(tmp_path):
     """Issue 11, item 13: N fast failures stop `up` with a clear message and exit status 1."""
-    argv = up_argv(tmp_path / "up", "--give-up-after", "2", "--learner-args", "--batch", "x")
+    # Only the learner matters here: no actor or curriculum service to compete for the cores.
+    argv = up_argv(
+        tmp_path / "up",
+        "--no-curriculum",
+        "--give-up-after",
+        "2",
+        "--learner-args",
+        "--batch",
+        "x",
+        actors=0,
+    )
     result = subprocess.run(argv, capture_output=True, text=True, timeout=240)
     assert result.returncode == 1, result.stderr[-2000:]
     assert "learner failed 2 times in a row" in result.stderr
