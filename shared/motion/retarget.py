@@ -23,7 +23,6 @@ import numpy as np
 
 from shared.motion import quat
 from shared.motion.clip import Clip, interpolate
-from shared.motion.fk import BobFK
 from shared.motion.humanoid import humanoid_lowest_points, rest_hip_to_sole
 from shared.robot.constants import (
     CONTROL_DT,
@@ -257,6 +256,9 @@ def build_reference(
 
     qpos[:, 3:7] = _sign_continuous(qpos[:, 3:7])
     qvel = _velocities(model, qpos, dt, clip.loop)
+    from shared.motion.fk import BobFK  # here: pytorch-kinematics (and pyplot) cost every
+    # process that imports the environment 0.7 s of CPU, and only building a reference needs it
+
     fk = BobFK(model)
     body_pos = fk.body_positions(qpos)
     table = slice(1, len(qpos) - 1)  # drop the padding rows used for central differences
