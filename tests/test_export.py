@@ -82,4 +82,4 @@ def test_the_onnx_policy_plays_a_whole_episode_as_the_checkpoint_does(exported):
     # dynamics amplify that: measured on policies/walk, returns 309.1 and 308.8.
     assert from_onnx["return"] == pytest.approx(from_torch["return"], rel=0.01)
     assert from_onnx["body_pos_error_mm"] == pytest.approx(from_torch["body_pos_error_mm"], 0.05)
-    assert from_onnx["version"] == from_torch["version"] == 2880
+    assert from_onnx["version"] == from_torch["version"]  # the checkpoint's, carried in the file
