@@ -78,7 +78,8 @@ def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
 def main(args: argparse.Namespace) -> int:
     """Distill the teachers into one student and write it as a policy folder."""
     try:
-        teachers = [load_policy(path)[::2] for path in args.teacher]
+        loaded = [load_policy(path) for path in args.teacher]  # (model, version, env)
+        teachers = [(model, env) for model, _version, env in loaded]
         env_config = student_env(teachers)
     except (PolicyError, DistillError) as error:
         print(f"bobmimic distill: {error}", file=sys.stderr)

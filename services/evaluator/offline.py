@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from tqdm import tqdm
@@ -68,7 +69,7 @@ def evaluate(args: argparse.Namespace) -> dict:
                 model, env, motion, args.mass_scale, args.episodes, args.seed, push, follow
             )
         if "heading_error_rad" in figures:
-            figures["heading_error_deg"] = figures["heading_error_rad"] * 180.0 / 3.141592653589793
+            figures["heading_error_deg"] = math.degrees(figures["heading_error_rad"])
         results[motion] = figures
     return {"policy": str(args.policy), "version": version, "seed": args.seed, "eval": results}
 

@@ -455,8 +455,8 @@ def _histogram_mean(histogram: Histogram) -> float:
     return total / count if count else 0.0
 
 
-# Flags that set one config field: flag destination -> (config part, field). Their defaults are
-# None, so that a recipe's value stands unless the flag is given.
+# Flags that set one config field: flag destination -> field of EnvConfig / PPOConfig. Their
+# defaults are None, so that a recipe's value stands unless the flag is given.
 _ENV_FLAGS = {
     "action_mode": "action_mode",
     "torque_limits": "torque_limits",

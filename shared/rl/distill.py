@@ -129,21 +129,20 @@ def _collect(student, teachers, env, obs, buffer, config, by_teacher):
     """Step the environments with the student (or the teachers); label and store each state."""
     lengths: dict[int, list[int]] = {m: [] for m in range(len(teachers))}
     std = torch.exp(student.log_std.detach())
-    seen = []
+    first = buffer.next
     for _ in range(config.steps_per_iteration):
         x = torch.as_tensor(obs, dtype=torch.float32)
         mean, value = teacher_labels(teachers, x, env.state.motion)
         with torch.no_grad():
             acting = mean if by_teacher else student.mean_action(x)
         buffer.add(x, mean, value)
-        seen.append(x)
         action = acting + std * torch.randn_like(acting)
-        obs, _reward, _terminated, _truncated, info = env.step(action.numpy())
+        obs, _reward, terminated, truncated, info = env.step(action.numpy())
         if "episode_length" in info:
-            done = _terminated | _truncated
-            for i in np.flatnonzero(done):
+            for i in np.flatnonzero(terminated | truncated):
                 lengths[int(info["motion"][i])].append(int(info["episode_length"][i]))
-    student.normalizer.update(torch.cat(seen))
+    added = (first + torch.arange(config.steps_per_iteration * len(obs))) % len(buffer.obs)
+    student.normalizer.update(buffer.obs[added])  # this round's states
     return obs, lengths
 
 
