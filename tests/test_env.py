@@ -345,3 +345,18 @@ def test_no_start_sinks_into_the_floor_and_an_ankle_on_it_is_not_a_fall():
 def test_the_ankle_spheres_are_the_lower_legs_one_sphere_each(bob_model):
     names = sorted(bob_model.geom(int(g)).name for g in ankle_sphere_geoms(bob_model))
     assert names == ["lLowerLeg_sphere0", "rLowerLeg_sphere0"]
+
+
+def test_a_push_acts_for_its_steps_and_then_lets_go():
+    env = BobVecEnv(EnvConfig(), 3, seed=0)
+    env.reset()
+    env.push(np.array([1]), np.array([[300.0, -100.0]]), steps=2)
+    forces = []
+    for _ in range(4):
+        env.step(np.zeros((3, 26)))
+        forces.append(np.stack([d.xfrc_applied[1, :2].copy() for d in env.datas]))
+    assert np.array_equal(forces[0][1], [300.0, -100.0]) and np.array_equal(
+        forces[1][1], forces[0][1]
+    )
+    assert not np.any(forces[2]) and not np.any(forces[3])  # let go after two steps
+    assert not np.any(forces[0][[0, 2]])  # only the pushed environment

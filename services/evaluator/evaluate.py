@@ -193,7 +193,7 @@ def evaluate_policy(
     tally = _Tally(episodes)
     while tally.running.any():
         if pushes is not None:
-            _apply_push(env, tally.steps, *pushes)
+            _start_pushes(env, tally, *pushes)
         action = model.act(torch.as_tensor(obs, dtype=torch.float32), deterministic=True)[0]
         before = env.sim.qpos[:, :2].copy()
         obs, reward, terminated, truncated, info = env.step(action.numpy())
@@ -210,11 +210,11 @@ def evaluate_policy(
     return {**figures, "mass_scale": mass_scale}
 
 
-def _apply_push(env: BobVecEnv, steps, start, end, force) -> None:
-    """Set each environment's pelvis force for the coming step: its push, or nothing."""
-    active = (steps >= start) & (steps < end)
-    for i, data in enumerate(env.datas):
-        data.xfrc_applied[1, :2] = force[i] if active[i] else 0.0
+def _start_pushes(env: BobVecEnv, tally: _Tally, start, end, force) -> None:
+    """Start the push of each running episode that reaches its first push step now."""
+    rows = np.flatnonzero(tally.running & (tally.steps == start))
+    if len(rows):
+        env.push(rows, force[rows], int(end[rows[0]] - start[rows[0]]))
 
 
 def evaluate_weights(

@@ -167,6 +167,7 @@ class BobVecEnv:
         self._mid_range = 0.5 * (self._upper + self._lower)
         self._min_tilt_cos = float(np.cos(config.termination.max_tilt_rad))
         self._feedforward = self._feedforward_gains() if config.velocity_feedforward else None
+        self._pushed = False  # some pelvis force was set by the last step
         self._allocate_buffers()
         self._blocks = ReferenceBlocks(self._sample_with_chains, num_envs, config.control_dt)
         self.physics_seconds = 0.0  # time spent inside mj_step, for the benchmark's ratio
@@ -406,23 +407,31 @@ class BobVecEnv:
         self.model.actuator_ctrllimited[:] = 0
         return kd / kp
 
+    def push(self, rows: np.ndarray, force: np.ndarray, steps: int) -> None:
+        """Push the pelvis of environments ``rows`` with horizontal ``force`` [len(rows), 2] (N)
+        for the next ``steps`` control steps (random pushes and evaluation pushes alike)."""
+        self.state.push_force[rows] = force
+        self.state.push_left[rows] = steps
+
     def _apply_pushes(self) -> None:
-        """Start, continue or end random pushes on the pelvis (off when push_force is 0)."""
-        cfg = self.config.perturbations
-        if cfg.push_force <= 0:
-            return
-        st, dt = self.state, self.config.control_dt
-        start = (st.push_left == 0) & (
-            self.rng.random(self.num_envs) < dt / cfg.push_interval_seconds
-        )
-        for i in np.flatnonzero(start):
-            angle = self.rng.uniform(0, 2 * np.pi)
-            st.push_force[i] = self.rng.uniform(0, cfg.push_force) * np.array(
-                [np.cos(angle), np.sin(angle)]
+        """Start random pushes (when push_force > 0), then apply the pushes under way."""
+        cfg, st, dt = self.config.perturbations, self.state, self.config.control_dt
+        if cfg.push_force > 0:
+            start = (st.push_left == 0) & (
+                self.rng.random(self.num_envs) < dt / cfg.push_interval_seconds
             )
-            st.push_left[i] = max(1, int(round(cfg.push_seconds / dt)))
+            for i in np.flatnonzero(start):
+                angle = self.rng.uniform(0, 2 * np.pi)
+                force = self.rng.uniform(0, cfg.push_force) * np.array(
+                    [np.cos(angle), np.sin(angle)]
+                )
+                self.push(np.array([i]), force, max(1, int(round(cfg.push_seconds / dt))))
+        pushing = st.push_left > 0
+        if not (pushing.any() or self._pushed):  # nothing to apply and nothing to clear
+            return
         for i, data in enumerate(self.datas):
-            data.xfrc_applied[1, :2] = st.push_force[i] if st.push_left[i] > 0 else 0.0
+            data.xfrc_applied[1, :2] = st.push_force[i] if pushing[i] else 0.0
+        self._pushed = bool(pushing.any())
         st.push_left = np.maximum(st.push_left - 1, 0)
 
     def _allocate_buffers(self) -> None:
