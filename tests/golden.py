@@ -1,0 +1,121 @@
+"""Recorded trajectories that refactors must reproduce: the same seed gives the same numbers.
+
+`python -m tests.golden` records them (only when a change of behaviour is meant, and said so in
+its commit); `tests/test_golden.py` replays them. Each case is an environment configuration, a
+seed and a fixed action sequence; what is kept is every step's observation, reward, termination
+and reward terms, so a refactor that moves a single float shows.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from shared.env.config import EnvConfig
+from shared.env.vec_env import BobVecEnv
+from shared.recipes import RECIPES, replace_fields
+from shared.rl.chunk import ChunkBuilder
+from shared.rl.config import PPOConfig
+from shared.rl.inference import NumpyPolicy
+from shared.rl.model import ActorCritic
+from shared.rl.ppo import PPO
+from shared.rl.storage import RolloutStorage
+
+FILE = Path(__file__).parent / "data" / "golden_trajectories.npz"
+STEPS = 90  # 1.5 s: long enough for falls, resets, pushes and a look-ahead refill
+NUM_ENVS = 4
+
+CASES: dict[str, dict] = {
+    "paper-walk": {},
+    "strong-walk": {"recipe": "strong"},
+    "dynamic-run": {"recipe": "dynamic", "env": {"motions": ("run",)}},
+    "skills": {"recipe": "dynamic", "env": {"motions": ("walk", "run", "jump")}},
+    "commands": {"recipe": "dynamic", "env": {"commands": {"enabled": True}}},
+    "perturbed": {
+        "recipe": "strong",
+        "env": {
+            "perturbations": {
+                "push_force": 300.0,
+                "push_interval_seconds": 0.3,
+                "observation_noise": 0.01,
+            },
+            "reward": {"end_effector_weight": 0.1, "true_com": True},
+        },
+    },
+}
+
+
+def case_config(name: str) -> EnvConfig:
+    """Return the environment configuration of one case."""
+    case = CASES[name]
+    env = EnvConfig()
+    if "recipe" in case:
+        env, _ = RECIPES[case["recipe"]].apply(env, PPOConfig())
+    return replace_fields(env, case.get("env", {}))
+
+
+def run_case(name: str) -> dict[str, np.ndarray]:
+    """Step one case with its fixed actions and return what every step gave."""
+    env = BobVecEnv(case_config(name), num_envs=NUM_ENVS, seed=11)
+    actions = np.random.default_rng(5).uniform(-0.3, 0.3, (STEPS, NUM_ENVS, env.act_dim))
+    obs = [env.reset()]
+    out: dict[str, list] = {"reward": [], "terminated": [], "truncated": []}
+    terms: dict[str, list] = {}
+    for a in actions:
+        o, r, term, trunc, info = env.step(a)
+        obs.append(o)
+        out["reward"].append(r)
+        out["terminated"].append(term)
+        out["truncated"].append(trunc)
+        for key, value in info.items():
+            if isinstance(value, np.ndarray) and value.shape[:1] == (NUM_ENVS,):
+                terms.setdefault(key, []).append(value)
+    arrays = {key: np.asarray(v) for key, v in out.items()}
+    arrays["obs"] = np.asarray(obs)
+    arrays.update({f"info.{key}": np.asarray(v) for key, v in terms.items()})
+    return arrays
+
+
+def run_learning(name: str = "strong-walk", chunks: int = 3, steps: int = 32) -> dict:
+    """Act with a seeded policy, store its chunks, run two PPO updates; return what they gave."""
+    torch.set_num_threads(1)  # as every service runs; sums over two threads round differently
+    torch.manual_seed(3)
+    config = case_config(name)
+    _, ppo_config = RECIPES["strong"].apply(config, PPOConfig(minibatch_size=64, epochs=2))
+    env = BobVecEnv(config, num_envs=NUM_ENVS, seed=11)
+    model = ActorCritic.from_config(env.obs_dim, env.act_dim, ppo_config)
+    ppo = PPO(model, ppo_config, seed=4)
+    storage = RolloutStorage(chunks * steps * NUM_ENVS, env.obs_dim, env.act_dim)
+    builder = ChunkBuilder(steps, NUM_ENVS, env.obs_dim, env.act_dim)
+    obs, stats = env.reset(), []
+    for _ in range(2):
+        policy = NumpyPolicy(model, seed=6)
+        for _ in range(chunks):
+            for _ in range(steps):
+                action, logp = policy.act(obs)
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                builder.add(obs, action, logp, reward, terminated, truncated, info.get("final_obs"))
+                obs = next_obs
+            storage.add_chunk(builder.build(obs))
+        stats.append(ppo.learn(storage))
+    keys = sorted(k for k in stats[0] if isinstance(stats[0][k], float))
+    return {
+        "stats": np.array([[s[k] for k in keys] for s in stats]),
+        "parameters": np.concatenate([p.detach().double().ravel() for p in model.parameters()]),
+        "normalizer": model.normalizer.mean.double().numpy().copy(),
+    }
+
+
+def record() -> None:
+    """Write every case's trajectory, and the learning case, to FILE."""
+    flat = {f"{name}/{key}": value for name in CASES for key, value in run_case(name).items()}
+    flat.update({f"learning/{key}": value for key, value in run_learning().items()})
+    FILE.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(FILE, **flat)
+    print(f"recorded {len(CASES)} cases, {len(flat)} arrays, to {FILE}")
+
+
+if __name__ == "__main__":
+    record()
