@@ -7,17 +7,16 @@ once) and own one MjData each. Observations and rewards are computed on arrays o
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from shared.env import reference
 from shared.env import rewards as R
 from shared.env.config import EnvConfig
 from shared.env.observation import build_observation, observation_dim
+from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
-from shared.motion.clip import load_clip
-from shared.motion.retarget import Reference, build_reference
 from shared.robot.actuation import set_torque_limits, torque_limits
 from shared.robot.model import (
     ankle_sphere_geoms,
@@ -30,86 +29,6 @@ from shared.robot.model import (
 EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
 _QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
 _RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WARMSTART
-_REFERENCES: dict[tuple[str, float, str | None], Reference] = {}
-
-
-def reference_for(motion: str, dt: float, assets: str | None) -> Reference:
-    """Return the (cached, per process) reference trajectory of a motion."""
-    key = (motion, dt, assets)
-    if key not in _REFERENCES:
-        _REFERENCES[key] = build_reference(load_clip(motion, assets), dt)
-    return _REFERENCES[key]
-
-
-@dataclass(frozen=True)
-class SimState:
-    """What the reward, termination and observation read of every simulation, one row each.
-
-    Views into buffers that every step overwrites: read them, never keep them.
-    """
-
-    qpos: np.ndarray  # [N, nq]
-    qvel: np.ndarray  # [N, nv]
-    body_pos: np.ndarray  # [N, nbody-1, 3] world positions of Bob's bodies
-    body_quat: np.ndarray  # [N, nbody, 4] world orientations (world body first)
-    pelvis_rotation: np.ndarray  # [N, 3, 3]
-    geom_height: np.ndarray  # [N, ngeom] world z of every geom's centre
-
-
-class ReferenceBlocks:
-    """Every environment's reference for the next ``length`` control steps, sampled ahead.
-
-    Sampling the reference (interpolation, command frame, the pose term's chain rotations)
-    costs about the same few dozen numpy calls for 8 rows as for 128, so the environments
-    sample ``length`` steps ahead in one call and read one slot per step. Each slot remembers
-    the time and motion it was sampled for; an environment whose clock does not match (a new
-    episode, or a test that moved its clock) is sampled again from that slot on.
-    """
-
-    def __init__(self, sample, num_envs: int, dt: float, length: int = 16):
-        self.sample, self.dt, self.length = sample, dt, length
-        self.slot = 0
-        self.times = np.full((num_envs, length), np.nan)
-        self.motion = np.full(num_envs, -1)
-        self.arrays: tuple[np.ndarray, ...] | None = None
-
-    def next(self, start_time: np.ndarray, steps: np.ndarray, motion: np.ndarray) -> tuple:
-        """Return the reference at each environment's next step (start + (steps + 1) dt)."""
-        j = self.slot
-        times = start_time + (steps + 1) * self.dt
-        stale = (times != self.times[:, j]) | (motion != self.motion)
-        if stale.any():
-            self._fill(np.flatnonzero(stale), j, start_time, steps + 1, motion)
-        self.slot = (j + 1) % self.length
-        return tuple(a[:, j] for a in self.arrays)
-
-    def _fill(self, rows, j, start_time, steps, motion) -> None:
-        """Sample slots j.. of ``rows``, the same expression per slot as `next` will compute."""
-        ahead = steps[rows, None] + np.arange(self.length - j)
-        times = start_time[rows, None] + ahead * self.dt
-        sampled = self.sample(times.ravel(), np.repeat(rows, self.length - j))
-        if self.arrays is None:
-            n = len(self.times)
-            self.arrays = tuple(np.zeros((n, self.length) + a.shape[1:]) for a in sampled)
-        for block, values in zip(self.arrays, sampled, strict=True):
-            block[rows, j:] = values.reshape((len(rows), -1) + values.shape[1:])
-        self.times[rows, j:] = times
-        self.motion[rows] = motion[rows]
-
-
-@dataclass
-class EpisodeState:
-    """Per-environment episode variables, one row per environment."""
-
-    motion: np.ndarray  # [N] index into config.motions
-    start_time: np.ndarray  # [N] reference time at reset (s)
-    steps: np.ndarray  # [N] control steps taken
-    heading: np.ndarray  # [N] commanded heading (rad); 0 without commands
-    speed: np.ndarray  # [N] commanded speed (m/s); the clip's own without commands
-    speed_ratio: np.ndarray  # [N] commanded speed / clip speed
-    returns: np.ndarray  # [N] undiscounted return so far
-    push_left: np.ndarray  # [N] control steps of the current push still to apply
-    push_force: np.ndarray  # [N, 2] current push (N)
 
 
 class BobVecEnv:
@@ -134,7 +53,7 @@ class BobVecEnv:
         self.substeps = config.substeps
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.references = [
-            reference_for(m, config.control_dt, config.assets) for m in config.motions
+            reference.reference_for(m, config.control_dt, config.assets) for m in config.motions
         ]
         self.table = joint_table()
         self.groups = R.joint_groups(self.model)
@@ -169,22 +88,13 @@ class BobVecEnv:
         self._feedforward = self._feedforward_gains() if config.velocity_feedforward else None
         self._pushed = False  # some pelvis force was set by the last step
         self._allocate_buffers()
-        self._blocks = ReferenceBlocks(self._sample_with_chains, num_envs, config.control_dt)
+        self._blocks = reference.ReferenceBlocks(
+            self._sample_with_chains, num_envs, config.control_dt
+        )
         self.physics_seconds = 0.0  # time spent inside mj_step, for the benchmark's ratio
         self._mass_scale = 1.0
         self.set_mass_scale(config.mass_scale)
-        zeros = np.zeros(num_envs)
-        self.state = EpisodeState(
-            motion=np.zeros(num_envs, dtype=int),
-            start_time=zeros.copy(),
-            steps=np.zeros(num_envs, dtype=int),
-            heading=zeros.copy(),
-            speed=zeros.copy(),
-            speed_ratio=np.ones(num_envs),
-            returns=zeros.copy(),
-            push_left=np.zeros(num_envs, dtype=int),
-            push_force=np.zeros((num_envs, 2)),
-        )
+        self.state = EpisodeState.zeros(num_envs)
         self._max_steps = int(round(config.termination.episode_seconds / config.control_dt))
         # Running mean episode length per motion, for balance_motions (equal to start: uniform).
         self.motion_lengths = np.ones(len(self.references))
@@ -212,20 +122,20 @@ class BobVecEnv:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
         st = self.state
-        *ref, ref_chains = self._blocks.next(st.start_time, st.steps, st.motion)
+        ref = self._blocks.next(st.start_time, st.steps, st.motion)
         self._apply_pushes()
-        self._simulate(self._targets(actions, ref[0], ref[1]))  # residual: around ref[0]
+        self._simulate(self._targets(actions, ref.qpos, ref.qvel))  # residual: around ref.qpos
         st.steps += 1  # the times ref was sampled at are now the environments' times
         sim = self.sim
-        relative = quat.conj_mul(ref[0][:, 3:7], sim.qpos[:, 3:7])  # pelvis vs reference
-        terms, errors = self._rewards(sim, *ref, ref_chains)
+        relative = quat.conj_mul(ref.qpos[:, 3:7], sim.qpos[:, 3:7])  # pelvis vs reference
+        terms, errors = self._rewards(sim, *ref)
         reward = self._total(terms)
         st.returns += reward
         fell = self._fell(sim, relative, errors["body_error_m"])
         terminated = fell | self._clip_ended()
         truncated = ~terminated & (st.steps >= self._max_steps)
         phase = self.phase()
-        obs = self._observe(sim, ref[0], phase=phase, relative=relative)
+        obs = self._observe(sim, ref.qpos, phase=phase, relative=relative)
         info = {
             **terms,
             **errors,
@@ -246,15 +156,8 @@ class BobVecEnv:
 
     def phase(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         """Return each environment's phase in [0, 1] (eq. 1; `wrap` clips keep the fraction)."""
-        times, motion = self._times()[rows], self.state.motion[rows]
-        durations = self._durations[motion]
-        if self._looping.all():
-            return np.mod(times, durations) / durations
-        return np.where(
-            self._looping[motion],
-            np.mod(times, durations) / durations,
-            np.minimum(times / durations, 1.0),
-        )
+        motion = self.state.motion[rows]
+        return reference.phase(self._times()[rows], self._durations[motion], self._looping[motion])
 
     def reference_actions(self) -> np.ndarray:
         """Return the actions whose PD targets are the reference pose of the next step."""
@@ -342,45 +245,16 @@ class BobVecEnv:
 
     def _reference(self, times: np.ndarray, rows: np.ndarray | None = None):
         """Sample each row's motion at ``times``, turned and scaled by its command."""
-        rows = slice(None) if rows is None else rows
-        if len(self.references) == 1:
-            qpos, qvel, body = self.references[0].at(times)
-        else:
-            motions = self.state.motion[rows]
-            qpos = np.empty((len(times), self.model.nq))
-            qvel = np.empty((len(times), self.model.nv))
-            body = np.empty((len(times), self.model.nbody - 1, 3))
-            for m in np.unique(motions):
-                sel = motions == m
-                qpos[sel], qvel[sel], body[sel] = self.references[m].at(times[sel])
+        rows, st = slice(None) if rows is None else rows, self.state
+        qpos, qvel, body = reference.sample_motions(self.references, times, st.motion[rows])
         if self.config.commands.enabled:
-            self._command_frame(rows, qpos, qvel, body)
+            reference.to_command_frame(qpos, qvel, body, st.heading[rows], st.speed_ratio[rows])
         return qpos, qvel, body
 
-    def _sample_with_chains(self, times: np.ndarray, rows: np.ndarray) -> tuple:
+    def _sample_with_chains(self, times: np.ndarray, rows: np.ndarray) -> ReferenceSample:
         """Sample the reference with its chain rotations (what `ReferenceBlocks` keeps)."""
         qpos, qvel, body = self._reference(times, rows)
-        return qpos, qvel, body, R.chain_quaternions(self.groups, qpos[:, 7:])
-
-    def _command_frame(self, rows, qpos, qvel, body) -> None:
-        """Turn the reference to the commanded heading and scale its travel to the speed."""
-        heading, ratio = self.state.heading[rows], self.state.speed_ratio[rows]
-        c, s = np.cos(heading), np.sin(heading)
-        root = qpos[:, :3].copy()
-        relative = body - root[:, None, :]
-
-        def turn(v):  # rotate [N, ..., 3] vectors about +Z by heading
-            x, y = v[..., 0].copy(), v[..., 1].copy()
-            cc, ss = c.reshape((-1,) + (1,) * (v.ndim - 2)), s.reshape((-1,) + (1,) * (v.ndim - 2))
-            v[..., 0], v[..., 1] = cc * x - ss * y, ss * x + cc * y
-            return v
-
-        root[:, :2] *= ratio[:, None]
-        qpos[:, :3] = turn(root)
-        qpos[:, 3:7] = quat.mul(quat.from_yaw(heading), qpos[:, 3:7])
-        qvel[:, :2] *= ratio[:, None]
-        qvel[:, :3] = turn(qvel[:, :3])
-        body[:] = qpos[:, None, :3] + turn(relative)
+        return ReferenceSample(qpos, qvel, body, R.chain_quaternions(self.groups, qpos[:, 7:]))
 
     # ---- physics helpers --------------------------------------------------------------------
 
