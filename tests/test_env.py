@@ -8,14 +8,22 @@ import numpy as np
 import pytest
 
 import shared.env  # noqa: F401  (registers BobMimic-v0)
+from shared.env import rewards as R
 from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
 from shared.env.observation import STATE_DIM
+from shared.env.state import ReferenceSample
 from shared.env.vec_env import BobVecEnv
 from shared.motion import quat
 from shared.robot import constants as C
 from shared.robot.model import ankle_sphere_geoms
 
 DEFAULT_MOTIONS = ("walk", "run", "jump")
+
+
+def reference_now(env: BobVecEnv) -> ReferenceSample:
+    """Return the reference at each environment's time, sampled afresh (no look-ahead)."""
+    qpos, qvel, body = env.reference_state()
+    return ReferenceSample(qpos, qvel, body, R.chain_quaternions(env.groups, qpos[:, 7:]))
 
 
 @pytest.mark.parametrize("motion", DEFAULT_MOTIONS)
@@ -87,9 +95,12 @@ def test_batch_buffers_hold_each_simulation_and_resets_are_fresh():
 def test_rewards_are_one_on_the_reference():
     env = BobVecEnv(EnvConfig(), 2, seed=0)
     env.reset()
-    terms, errors = env._rewards(env.sim, *env.reference_state())
+    ref = reference_now(env)
+    terms = env.rewards.terms(env.sim, ref, env.state)
+    assert set(terms) == {"reward_pose", "reward_velocity", "reward_com"}
     for name, value in terms.items():
         assert np.allclose(value, 1.0, atol=1e-6), name
+    errors = R.tracking_errors(env.sim, ref, 7 + env.table.driven, diagnostics=False)
     assert np.all(errors["body_error_m"] < 1e-3)
 
 
@@ -295,7 +306,7 @@ def test_rewards_from_the_look_ahead_blocks_equal_sampling_the_reference_now():
         if step == 25:
             env.state.start_time[1] += 0.1
         _, _, _, _, info = env.step(rng.uniform(-1, 1, (3, 26)))
-        terms, _ = env._rewards(env.sim, *env.reference_state())
+        terms = env.rewards.terms(env.sim, reference_now(env), env.state)
         rows = env.state.steps > 0  # the rows reset at this step hold their new state
         for name, value in terms.items():
             assert np.allclose(value[rows], info[name][rows]), (step, name)

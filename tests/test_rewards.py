@@ -5,6 +5,9 @@ import numpy as np
 import pytest
 
 from shared.env import rewards as R
+from shared.env.config import CommandConfig, EnvConfig, RewardConfig
+from shared.env.state import ReferenceSample
+from shared.env.vec_env import BobVecEnv
 from shared.motion import quat
 from shared.robot.model import joint_table, load_model
 
@@ -84,3 +87,48 @@ def test_goal_reward_only_penalises_being_too_slow():
     assert strictly_falling(values)
     sideways = R.goal_reward(np.array([[1.5, 0.0]]), heading, speed, 2.5)[0]
     assert sideways == pytest.approx(np.exp(-2.5 * 1.5**2))
+
+
+def test_the_reward_table_weighs_the_terms_a_config_turns_on():
+    model = load_model()
+    plain = R.RewardTable(EnvConfig(), R.reward_tables(model, EnvConfig()))
+    assert [(t.name, t.weight, t.scale) for t in plain.active] == [
+        ("reward_pose", 0.72, 2.0),
+        ("reward_velocity", 0.17, 0.1),
+        ("reward_com", 0.11, 10.0),
+    ]
+    values = {"reward_pose": np.array([1.0, 0.5]), "reward_velocity": np.array([1.0, 0.0])}
+    values["reward_com"] = np.array([1.0, 0.25])
+    assert np.allclose(plain.total(values), [1.0, 0.72 * 0.5 + 0.11 * 0.25])
+    config = EnvConfig(
+        commands=CommandConfig(enabled=True), reward=RewardConfig(end_effector_weight=0.1)
+    )
+    commanded = R.RewardTable(config, R.reward_tables(model, config))
+    assert [(t.name, t.weight, t.scale) for t in commanded.active[2:]] == [
+        ("reward_goal", 0.11, 2.5),  # the goal term takes the com term's weight
+        ("reward_end_effector", 0.1, 40.0),
+    ]
+
+
+def test_a_new_term_is_a_function_and_a_table_entry():
+    def pelvis_height_term(inputs: R.RewardInputs, scale: float) -> np.ndarray:
+        dz = inputs.ref.qpos[:, 2] - inputs.sim.qpos[:, 2]
+        return np.exp(-scale * dz * dz)
+
+    terms = {
+        **R.REWARD_TERMS,
+        "reward_pelvis_height": R.RewardTerm(
+            pelvis_height_term, "end_effector_weight", "end_effector_scale", when=R.weighted
+        ),
+    }
+    env = BobVecEnv(EnvConfig(), 2, seed=0)
+    env.reset()
+    qpos, qvel, body = env.reference_state()
+    ref = ReferenceSample(qpos, qvel, body, R.chain_quaternions(env.groups, qpos[:, 7:]))
+    off = R.RewardTable(env.config, env.rewards.tables, terms)
+    assert "reward_pelvis_height" not in off.terms(env.sim, ref, env.state)  # weight 0: off
+    config = EnvConfig(reward=RewardConfig(end_effector_weight=0.2))
+    on = R.RewardTable(config, env.rewards.tables, terms)
+    values = on.terms(env.sim, ref, env.state)
+    assert np.all(values["reward_pelvis_height"] > 0.99)  # Bob starts on the reference
+    assert on.active[-1].weight == 0.2

@@ -1,19 +1,52 @@
-"""Imitation reward terms (paper eq. 2-5, 12-13) as small pure functions over batches.
+"""The imitation reward (paper eq. 2-5, 12-13): term formulas, the reward table, tracking errors.
 
-Every function takes arrays whose first axis is the batch and returns one value per row.
+The formulas (`pose_reward`, `velocity_reward`, ...) are small pure functions over arrays whose
+first axis is the batch; each returns one value per row. A *term* feeds one formula from the
+step: ``f(inputs: RewardInputs, scale: float) -> [N]``, reading Bob (``inputs.sim``), the
+reference at the same time (``inputs.ref``), the episode's command (``inputs.episode``) and the
+model's index tables (``inputs.tables``). `REWARD_TERMS` names every term with the `RewardConfig`
+fields of its weight and scale and when it is on; `RewardTable` keeps the terms a config turns
+on, and the environment reports each in ``info`` under its name and sums them,
+r = sum_i w_i r_i in table order.
+
+How to add a term, e.g. one that keeps the pelvis at the reference's height:
+
+1. its function here::
+
+       def pelvis_height_term(inputs: RewardInputs, scale: float) -> np.ndarray:
+           "Return r_h = exp(-scale * (z_ref - z)^2) of the pelvis, world frame."
+           dz = inputs.ref.qpos[:, 2] - inputs.sim.qpos[:, 2]
+           return np.exp(-scale * dz * dz)
+
+2. its entry in `REWARD_TERMS`, with its weight and scale fields in `RewardConfig`
+   (shared/env/config.py, ``pelvis_height_weight: float = 0.0`` and ``pelvis_height_scale``)::
+
+       "reward_pelvis_height": RewardTerm(
+           pelvis_height_term, "pelvis_height_weight", "pelvis_height_scale", when=weighted
+       ),
+
+``when=weighted`` leaves a term out of the reward and ``info`` while its weight is 0, so configs
+that do not weigh it step exactly as before.
 """
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
+from shared.env.config import EnvConfig
+from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
 from shared.robot.constants import REVOLUTE_JOINTS, SPHERICAL_CHAINS
 from shared.robot.model import joint_table
+
+EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
+"""The end-effector term's bodies."""
 
 _COS_SIN_SHIFT = np.array([0.5 * np.pi, 0.0])
 
@@ -151,3 +184,207 @@ def goal_reward(
 def _sum_squares(rows: np.ndarray) -> np.ndarray:
     """Return the sum of squares of each row [N, K] (one einsum: fast on small batches)."""
     return np.einsum("ij,ij->i", rows, rows)
+
+
+# ---- terms: the formulas fed from one step ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RewardTables:
+    """The model's indices and constants that the terms read, fixed for an environment."""
+
+    groups: JointGroups
+    velocity_columns: np.ndarray  # qvel columns of r_v: driven joints (and root under no command)
+    effectors: np.ndarray  # body_pos rows of EFFECTORS
+    mass_fractions: np.ndarray | None  # m_b / sum m of the bodies (true_com); None: the pelvis
+    include_root_rotation: bool  # the root orientation counts as a joint of r_p
+
+
+def reward_tables(model: mujoco.MjModel, config: EnvConfig) -> RewardTables:
+    """Build the terms' tables for a model and config (the masses as the model has them now)."""
+    driven_qvel = 6 + joint_table().driven
+    masses = model.body_mass[1:].copy()
+    return RewardTables(
+        groups=joint_groups(model),
+        velocity_columns=driven_qvel if config.commands.enabled else np.r_[0:6, driven_qvel],
+        effectors=np.array([model.body(n).id - 1 for n in EFFECTORS]),
+        mass_fractions=masses / masses.sum() if config.reward.true_com else None,
+        include_root_rotation=config.reward.include_root_rotation,
+    )
+
+
+@dataclass(frozen=True)
+class RewardInputs:
+    """What a term reads at one step: Bob, the reference at the same time, the episodes."""
+
+    sim: SimState
+    ref: ReferenceSample
+    episode: EpisodeState
+    tables: RewardTables
+
+
+def pose_term(inputs: RewardInputs, scale: float) -> np.ndarray:
+    """r_p of every DeepMimic joint's rotation (Bob's chains from his world body frames)."""
+    sim, ref, tables = inputs.sim, inputs.ref, inputs.tables
+    errors = joint_rotation_errors(
+        tables.groups,
+        sim.qpos[:, 7:],
+        ref.qpos[:, 7:],
+        sim.qpos[:, 3:7],
+        ref.qpos[:, 3:7],
+        tables.include_root_rotation,
+        chains=body_chain_quaternions(tables.groups, sim.body_quat),
+        ref_chains=ref.chains,
+    )
+    return pose_reward(errors, scale)
+
+
+def velocity_term(inputs: RewardInputs, scale: float) -> np.ndarray:
+    """r_v of the driven joints' velocities (and the root's, world frame, without commands)."""
+    cols = inputs.tables.velocity_columns
+    return velocity_reward(inputs.sim.qvel[:, cols], inputs.ref.qvel[:, cols], scale)
+
+
+def goal_term(inputs: RewardInputs, scale: float) -> np.ndarray:
+    """r_goal of the root's world velocity against the episode's commanded speed and heading."""
+    episode = inputs.episode
+    return goal_reward(inputs.sim.qvel[:, :2], episode.heading, episode.speed, scale)
+
+
+def com_term(inputs: RewardInputs, scale: float) -> np.ndarray:
+    """r_c of the pelvis position, or of the true centre of mass under true_com, world frame."""
+    sim, ref, fractions = inputs.sim, inputs.ref, inputs.tables.mass_fractions
+    if fractions is None:
+        return com_reward(sim.qpos[:, :3], ref.qpos[:, :3], scale)
+    com = np.einsum("b,nbi->ni", fractions, sim.body_pos)  # c = sum_b (m_b / m) p_b
+    ref_com = np.einsum("b,nbi->ni", fractions, ref.body_pos)
+    return com_reward(com, ref_com, scale)
+
+
+def end_effector_term(inputs: RewardInputs, scale: float) -> np.ndarray:
+    """r_e of the hands and feet, positions relative to the pelvis (world axes)."""
+    sim, ref, effectors = inputs.sim, inputs.ref, inputs.tables.effectors
+    ee = sim.body_pos[:, effectors] - sim.qpos[:, None, :3]
+    ref_ee = ref.body_pos[:, effectors] - ref.qpos[:, None, :3]
+    return end_effector_reward(ee, ref_ee, scale)
+
+
+# ---- the table: terms by name, with their weights and scales -------------------------------
+
+Term = Callable[[RewardInputs, float], np.ndarray]
+When = Callable[[EnvConfig, float], bool]
+
+
+def always(config: EnvConfig, weight: float) -> bool:
+    """Turn a term on under every config."""
+    return True
+
+
+def weighted(config: EnvConfig, weight: float) -> bool:
+    """Turn a term on while its weight is positive."""
+    return weight > 0
+
+
+def with_commands(config: EnvConfig, weight: float) -> bool:
+    """Turn a term on under velocity and heading commands."""
+    return config.commands.enabled
+
+
+def without_commands(config: EnvConfig, weight: float) -> bool:
+    """Turn a term on without commands."""
+    return not config.commands.enabled
+
+
+@dataclass(frozen=True)
+class RewardTerm:
+    """A term of the reward: its function, its `RewardConfig` weight and scale, when it is on."""
+
+    function: Term
+    weight: str  # RewardConfig field of w_i
+    scale: str  # RewardConfig field of the scale handed to the function
+    when: When = always
+
+
+REWARD_TERMS: dict[str, RewardTerm] = {
+    "reward_pose": RewardTerm(pose_term, "pose_weight", "pose_scale"),
+    "reward_velocity": RewardTerm(velocity_term, "velocity_weight", "velocity_scale"),
+    # the goal term takes the centre of mass term's place and weight (paper 3.5)
+    "reward_goal": RewardTerm(goal_term, "com_weight", "goal_scale", when=with_commands),
+    "reward_com": RewardTerm(com_term, "com_weight", "com_scale", when=without_commands),
+    "reward_end_effector": RewardTerm(
+        end_effector_term, "end_effector_weight", "end_effector_scale", when=weighted
+    ),
+}
+"""Every reward term by its name in ``info``, in the order they are summed."""
+
+
+class ActiveTerm(NamedTuple):
+    """A term a config turned on, with its weight and scale read from the config."""
+
+    name: str
+    function: Term
+    weight: float
+    scale: float
+
+
+class RewardTable:
+    """The terms a config turns on, evaluated by name and summed with their weights (eq. 5)."""
+
+    def __init__(
+        self,
+        config: EnvConfig,
+        tables: RewardTables,
+        terms: Mapping[str, RewardTerm] = REWARD_TERMS,
+    ):
+        """Resolve every term's weight and scale from ``config.reward``; keep those turned on."""
+        reward = config.reward
+        self.tables = tables
+        self.active = tuple(
+            ActiveTerm(
+                name, term.function, getattr(reward, term.weight), getattr(reward, term.scale)
+            )
+            for name, term in terms.items()
+            if term.when(config, getattr(reward, term.weight))
+        )
+
+    def terms(
+        self, sim: SimState, ref: ReferenceSample, episode: EpisodeState
+    ) -> dict[str, np.ndarray]:
+        """Return every active term, one value per environment, by name."""
+        inputs = RewardInputs(sim, ref, episode, self.tables)
+        return {t.name: t.function(inputs, t.scale) for t in self.active}
+
+    def total(self, terms: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Return r = sum_i w_i r_i over the active terms, in table order."""
+        return sum(t.weight * terms[t.name] for t in self.active)
+
+
+# ---- tracking errors: reported beside the reward --------------------------------------------
+
+
+def tracking_errors(
+    sim: SimState, ref: ReferenceSample, driven_qpos: np.ndarray, diagnostics: bool
+) -> dict[str, np.ndarray]:
+    """Return the mean body distance to the reference (m; the termination reads it) and, with
+    ``diagnostics``, the evaluation's root-relative body error, joint error and speed."""
+    offset = sim.body_pos - ref.body_pos
+    errors = {"body_error_m": _row_mean(_row_norms(offset))}
+    if diagnostics:
+        qpos, ref_qpos = sim.qpos, ref.qpos
+        relative = offset - (qpos[:, None, :3] - ref_qpos[:, None, :3])  # both minus their root
+        errors["body_error_relative_m"] = _row_mean(_row_norms(relative))
+        errors["joint_error_rad"] = _row_mean(
+            np.abs(qpos[:, driven_qpos] - ref_qpos[:, driven_qpos])
+        )
+        errors["speed"] = np.hypot(sim.qvel[:, 0], sim.qvel[:, 1])
+    return errors
+
+
+def _row_mean(rows: np.ndarray) -> np.ndarray:
+    """Return the mean of each row [N, K] (ndarray.mean's Python wrapper costs more here)."""
+    return np.add.reduce(rows, axis=1) * (1.0 / rows.shape[1])
+
+
+def _row_norms(vectors: np.ndarray) -> np.ndarray:
+    """Return the Euclidean norm over the last axis (faster than np.linalg.norm on small arrays)."""
+    return np.sqrt(np.einsum("...i,...i->...", vectors, vectors))

@@ -26,7 +26,6 @@ from shared.robot.model import (
     set_mass_scale,
 )
 
-EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
 _QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
 _RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WARMSTART
 
@@ -56,7 +55,8 @@ class BobVecEnv:
             reference.reference_for(m, config.control_dt, config.assets) for m in config.motions
         ]
         self.table = joint_table()
-        self.groups = R.joint_groups(self.model)
+        self.rewards = R.RewardTable(config, R.reward_tables(self.model, config))
+        self.groups = self.rewards.tables.groups
         self.rng = np.random.default_rng(seed)
         self.obs_dim = observation_dim(config.commands.enabled, len(config.motions))
         self.act_dim = len(self.table.driven)
@@ -69,8 +69,6 @@ class BobVecEnv:
         self._spheres = spheres
         self._fall_height = np.full(self.model.ngeom, -np.inf)  # per geom: fall when this low
         self._fall_height[fall_spheres] = self.model.geom_size[fall_spheres, 0]
-        self._effectors = np.array([self.model.body(n).id - 1 for n in EFFECTORS])
-        self._body_mass = self.model.body_mass[1:].copy()
         self._driven_qvel = 6 + self.table.driven
         self._lower, self._upper = (
             self.table.lower[self.table.driven],
@@ -78,9 +76,6 @@ class BobVecEnv:
         )
         self._durations = np.array([r.duration for r in self.references])
         self._looping = np.array([r.loop == "wrap" for r in self.references])
-        self._vel_cols = (
-            self._driven_qvel if config.commands.enabled else np.r_[0:6, self._driven_qvel]
-        )
         self._driven_qpos = 7 + self.table.driven
         self._half_range = 0.5 * (self._upper - self._lower)
         self._mid_range = 0.5 * (self._upper + self._lower)
@@ -128,8 +123,9 @@ class BobVecEnv:
         st.steps += 1  # the times ref was sampled at are now the environments' times
         sim = self.sim
         relative = quat.conj_mul(ref.qpos[:, 3:7], sim.qpos[:, 3:7])  # pelvis vs reference
-        terms, errors = self._rewards(sim, *ref)
-        reward = self._total(terms)
+        terms = self.rewards.terms(sim, ref, st)
+        reward = self.rewards.total(terms)
+        errors = R.tracking_errors(sim, ref, self._driven_qpos, self.diagnostics)
         st.returns += reward
         fell = self._fell(sim, relative, errors["body_error_m"])
         terminated = fell | self._clip_ended()
@@ -369,69 +365,6 @@ class BobVecEnv:
 
     # ---- rewards and observations -----------------------------------------------------------
 
-    def _rewards(
-        self, sim: SimState, ref_qpos, ref_qvel, ref_body, ref_chains=None
-    ) -> tuple[dict, dict]:
-        """Compute every reward term and the tracking errors, one value per environment."""
-        cfg = self.config.reward
-        qpos, qvel, xpos = sim.qpos, sim.qvel, sim.body_pos
-        rot_err = R.joint_rotation_errors(
-            self.groups,
-            qpos[:, 7:],
-            ref_qpos[:, 7:],
-            qpos[:, 3:7],
-            ref_qpos[:, 3:7],
-            cfg.include_root_rotation,
-            chains=R.body_chain_quaternions(self.groups, sim.body_quat),
-            ref_chains=ref_chains,
-        )
-        cols = self._vel_cols
-        terms = {
-            "reward_pose": R.pose_reward(rot_err, cfg.pose_scale),
-            "reward_velocity": R.velocity_reward(
-                qvel[:, cols], ref_qvel[:, cols], cfg.velocity_scale
-            ),
-        }
-        if self.config.commands.enabled:
-            terms["reward_goal"] = R.goal_reward(
-                qvel[:, :2], self.state.heading, self.state.speed, cfg.goal_scale
-            )
-        else:
-            com, ref_com = self._com(qpos, xpos, ref_qpos, ref_body)
-            terms["reward_com"] = R.com_reward(com, ref_com, cfg.com_scale)
-        if cfg.end_effector_weight > 0:
-            ee = xpos[:, self._effectors] - qpos[:, None, :3]
-            ref_ee = ref_body[:, self._effectors] - ref_qpos[:, None, :3]
-            terms["reward_end_effector"] = R.end_effector_reward(ee, ref_ee, cfg.end_effector_scale)
-        offset = xpos - ref_body
-        errors = {"body_error_m": _row_mean(_row_norms(offset))}  # termination reads it
-        if self.diagnostics:
-            relative = offset - (qpos[:, None, :3] - ref_qpos[:, None, :3])
-            driven = self._driven_qpos
-            errors["body_error_relative_m"] = _row_mean(_row_norms(relative))
-            errors["joint_error_rad"] = _row_mean(np.abs(qpos[:, driven] - ref_qpos[:, driven]))
-            errors["speed"] = np.hypot(qvel[:, 0], qvel[:, 1])
-        return terms, errors
-
-    def _com(self, qpos, xpos, ref_qpos, ref_body) -> tuple[np.ndarray, np.ndarray]:
-        """Return (Bob's, reference's) centre of mass: the pelvis unless true_com is set."""
-        if not self.config.reward.true_com:
-            return qpos[:, :3], ref_qpos[:, :3]
-        weights = self._body_mass / self._body_mass.sum()  # mass scaling keeps the ratios
-        return np.einsum("b,nbi->ni", weights, xpos), np.einsum("b,nbi->ni", weights, ref_body)
-
-    def _total(self, terms: dict) -> np.ndarray:
-        """Weight the terms into the imitation reward (eq. 5; goal replaces com)."""
-        cfg = self.config.reward
-        weights = {
-            "reward_pose": cfg.pose_weight,
-            "reward_velocity": cfg.velocity_weight,
-            "reward_com": cfg.com_weight,
-            "reward_goal": cfg.com_weight,
-            "reward_end_effector": cfg.end_effector_weight,
-        }
-        return sum(weights[name] * value for name, value in terms.items())
-
     def _observe(self, sim: SimState, ref_qpos=None, rows=None, phase=None, relative=None):
         """Build observations for the batch or ``rows`` (reference sampled when not given)."""
         if ref_qpos is None:
@@ -456,13 +389,3 @@ class BobVecEnv:
         if noise > 0:
             obs += self.rng.normal(0.0, noise, obs.shape).astype(np.float32)
         return obs
-
-
-def _row_mean(rows: np.ndarray) -> np.ndarray:
-    """Return the mean of each row [N, K] (ndarray.mean's Python wrapper costs more here)."""
-    return np.add.reduce(rows, axis=1) * (1.0 / rows.shape[1])
-
-
-def _row_norms(vectors: np.ndarray) -> np.ndarray:
-    """Return the Euclidean norm over the last axis (faster than np.linalg.norm on small arrays)."""
-    return np.sqrt(np.einsum("...i,...i->...", vectors, vectors))
