@@ -347,9 +347,9 @@ def test_no_start_sinks_into_the_floor_and_an_ankle_on_it_is_not_a_fall():
     upright = np.tile([1.0, 0.0, 0.0, 0.0], (64, 1))
     for case, falls in ((env, False), (BobVecEnv(strict, 64, seed=3), True)):
         case.reset()
-        assert not case._fell(case.sim, upright, np.zeros(64)).any()
+        assert not case.terminations.fell(case.sim, upright, np.zeros(64)).any()
         case.sim.geom_height[:5, ankle_sphere_geoms(case.model)[0]] = 0.0
-        fell = case._fell(case.sim, upright, np.zeros(64))
+        fell = case.terminations.fell(case.sim, upright, np.zeros(64))
         assert (fell[:5] == falls).all() and not fell[5:].any()
 
 

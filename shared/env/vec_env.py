@@ -11,7 +11,7 @@ import time
 import mujoco
 import numpy as np
 
-from shared.env import reference
+from shared.env import reference, termination
 from shared.env import rewards as R
 from shared.env.config import EnvConfig
 from shared.env.observation import build_observation, observation_dim
@@ -19,8 +19,6 @@ from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
 from shared.robot.actuation import set_torque_limits, torque_limits
 from shared.robot.model import (
-    ankle_sphere_geoms,
-    foot_body_ids,
     joint_table,
     load_model,
     set_mass_scale,
@@ -60,15 +58,10 @@ class BobVecEnv:
         self.rng = np.random.default_rng(seed)
         self.obs_dim = observation_dim(config.commands.enabled, len(config.motions))
         self.act_dim = len(self.table.driven)
-        feet = np.zeros(self.model.nbody, dtype=bool)
-        feet[foot_body_ids(self.model)] = True
-        spheres = np.flatnonzero(self.model.geom_group == 3)  # the .rbs collision spheres
-        fall_spheres = spheres[~feet[self.model.geom_bodyid[spheres]]]
-        if not config.termination.ankle_contact_falls:
-            fall_spheres = np.setdiff1d(fall_spheres, ankle_sphere_geoms(self.model))
-        self._spheres = spheres
-        self._fall_height = np.full(self.model.ngeom, -np.inf)  # per geom: fall when this low
-        self._fall_height[fall_spheres] = self.model.geom_size[fall_spheres, 0]
+        self.terminations = termination.Terminations(
+            config.termination, self.model, config.control_dt
+        )
+        self._spheres = termination.collision_spheres(self.model)
         self._driven_qvel = 6 + self.table.driven
         self._lower, self._upper = (
             self.table.lower[self.table.driven],
@@ -79,7 +72,6 @@ class BobVecEnv:
         self._driven_qpos = 7 + self.table.driven
         self._half_range = 0.5 * (self._upper - self._lower)
         self._mid_range = 0.5 * (self._upper + self._lower)
-        self._min_tilt_cos = float(np.cos(config.termination.max_tilt_rad))
         self._feedforward = self._feedforward_gains() if config.velocity_feedforward else None
         self._pushed = False  # some pelvis force was set by the last step
         self._allocate_buffers()
@@ -90,7 +82,6 @@ class BobVecEnv:
         self._mass_scale = 1.0
         self.set_mass_scale(config.mass_scale)
         self.state = EpisodeState.zeros(num_envs)
-        self._max_steps = int(round(config.termination.episode_seconds / config.control_dt))
         # Running mean episode length per motion, for balance_motions (equal to start: uniform).
         self.motion_lengths = np.ones(len(self.references))
         self.pinned_motion: int | None = None  # set to draw every episode's motion as this one
@@ -127,10 +118,11 @@ class BobVecEnv:
         reward = self.rewards.total(terms)
         errors = R.tracking_errors(sim, ref, self._driven_qpos, self.diagnostics)
         st.returns += reward
-        fell = self._fell(sim, relative, errors["body_error_m"])
-        terminated = fell | self._clip_ended()
-        truncated = ~terminated & (st.steps >= self._max_steps)
-        phase = self.phase()
+        fell = self.terminations.fell(sim, relative, errors["body_error_m"])
+        clock = self._clock()
+        terminated = fell | termination.clip_ended(*clock)
+        truncated = ~terminated & self.terminations.timed_out(st.steps)
+        phase = reference.phase(*clock)
         obs = self._observe(sim, ref.qpos, phase=phase, relative=relative)
         info = {
             **terms,
@@ -152,8 +144,7 @@ class BobVecEnv:
 
     def phase(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         """Return each environment's phase in [0, 1] (eq. 1; `wrap` clips keep the fraction)."""
-        motion = self.state.motion[rows]
-        return reference.phase(self._times()[rows], self._durations[motion], self._looping[motion])
+        return reference.phase(*self._clock(rows))
 
     def reference_actions(self) -> np.ndarray:
         """Return the actions whose PD targets are the reference pose of the next step."""
@@ -230,14 +221,10 @@ class BobVecEnv:
         """Return each environment's reference time."""
         return self.state.start_time + self.state.steps * self.config.control_dt
 
-    def _clip_ended(self) -> np.ndarray:
-        """Return where a `none` clip has played to its end (phase > 1)."""
-        if self._looping.all():
-            return np.zeros(self.num_envs, dtype=bool)
-        motion = self.state.motion
-        return ~self._looping[motion] & (self._times() >= self._durations[motion])
-
-    # ---- reference --------------------------------------------------------------------------
+    def _clock(self, rows: np.ndarray | slice = slice(None)) -> tuple[np.ndarray, ...]:
+        """Return (reference time, clip duration, clip loops) of each environment in ``rows``."""
+        motion = self.state.motion[rows]
+        return self._times()[rows], self._durations[motion], self._looping[motion]
 
     def _reference(self, times: np.ndarray, rows: np.ndarray | None = None):
         """Sample each row's motion at ``times``, turned and scaled by its command."""
@@ -348,20 +335,6 @@ class BobVecEnv:
         self._xquat[i] = data.xquat
         self._pelvis_rotation[i] = data.xmat[1]
         self._geom_height[i] = data.geom_xpos[:, 2]
-
-    def _fell(self, sim: SimState, relative: np.ndarray, body_error: np.ndarray) -> np.ndarray:
-        """Return where the episode ends early: ground contact, too low, tilted or too far.
-
-        ``relative``: the pelvis rotation relative to the reference's, q_ref^-1 q.
-        """
-        cfg = self.config.termination
-        fell = (sim.qpos[:, 2] < cfg.min_root_height) | (body_error > cfg.max_body_error_m)
-        # The cosine between the two up axes is the zz entry of the relative rotation matrix.
-        x, y = relative[:, 1], relative[:, 2]
-        fell |= 1.0 - 2.0 * (x * x + y * y) < self._min_tilt_cos
-        if cfg.fall_contact:  # a sphere touches the plane z = 0 exactly when it reaches it
-            fell |= np.any(sim.geom_height <= self._fall_height, axis=1)
-        return fell
 
     # ---- rewards and observations -----------------------------------------------------------
 
