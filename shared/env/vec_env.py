@@ -11,7 +11,7 @@ import time
 import mujoco
 import numpy as np
 
-from shared.env import reference, termination
+from shared.env import events, reference, termination
 from shared.env import rewards as R
 from shared.env.config import EnvConfig
 from shared.env.observation import build_observation, observation_dim
@@ -109,7 +109,8 @@ class BobVecEnv:
         """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
         st = self.state
         ref = self._blocks.next(st.start_time, st.steps, st.motion)
-        self._apply_pushes()
+        events.start_random_pushes(self.rng, st, self.config.perturbations, self.config.control_dt)
+        self._pushed = events.apply_pushes(self.datas, st, self._pushed)
         self._simulate(self._targets(actions, ref.qpos, ref.qvel))  # residual: around ref.qpos
         st.steps += 1  # the times ref was sampled at are now the environments' times
         sim = self.sim
@@ -267,29 +268,7 @@ class BobVecEnv:
     def push(self, rows: np.ndarray, force: np.ndarray, steps: int) -> None:
         """Push the pelvis of environments ``rows`` with horizontal ``force`` [len(rows), 2] (N)
         for the next ``steps`` control steps (random pushes and evaluation pushes alike)."""
-        self.state.push_force[rows] = force
-        self.state.push_left[rows] = steps
-
-    def _apply_pushes(self) -> None:
-        """Start random pushes (when push_force > 0), then apply the pushes under way."""
-        cfg, st, dt = self.config.perturbations, self.state, self.config.control_dt
-        if cfg.push_force > 0:
-            start = (st.push_left == 0) & (
-                self.rng.random(self.num_envs) < dt / cfg.push_interval_seconds
-            )
-            for i in np.flatnonzero(start):
-                angle = self.rng.uniform(0, 2 * np.pi)
-                force = self.rng.uniform(0, cfg.push_force) * np.array(
-                    [np.cos(angle), np.sin(angle)]
-                )
-                self.push(np.array([i]), force, max(1, int(round(cfg.push_seconds / dt))))
-        pushing = st.push_left > 0
-        if not (pushing.any() or self._pushed):  # nothing to apply and nothing to clear
-            return
-        for i, data in enumerate(self.datas):
-            data.xfrc_applied[1, :2] = st.push_force[i] if pushing[i] else 0.0
-        self._pushed = bool(pushing.any())
-        st.push_left = np.maximum(st.push_left - 1, 0)
+        events.push(self.state, rows, force, steps)
 
     def _allocate_buffers(self) -> None:
         """Allocate the per-environment copies of MjData fields that the batch math reads."""
@@ -358,7 +337,5 @@ class BobVecEnv:
             root_rotation=sim.pelvis_rotation[rows],
             relative_rotation=relative,
         )
-        noise = self.config.perturbations.observation_noise
-        if noise > 0:
-            obs += self.rng.normal(0.0, noise, obs.shape).astype(np.float32)
+        events.add_observation_noise(self.rng, obs, self.config.perturbations.observation_noise)
         return obs
