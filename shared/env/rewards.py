@@ -186,7 +186,7 @@ def _sum_squares(rows: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", rows, rows)
 
 
-# ---- terms: the formulas fed from one step ------------------------------------------------
+# ---- terms: the formulas fed from one step --------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -269,7 +269,7 @@ def end_effector_term(inputs: RewardInputs, scale: float) -> np.ndarray:
     return end_effector_reward(ee, ref_ee, scale)
 
 
-# ---- the table: terms by name, with their weights and scales -------------------------------
+# ---- the table: terms by name, with their weights and scales --------------------------------
 
 Term = Callable[[RewardInputs, float], np.ndarray]
 When = Callable[[EnvConfig, float], bool]

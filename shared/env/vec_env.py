@@ -2,6 +2,9 @@
 
 All environments share one MuJoCo model (so a mass-scale change reaches every one of them at
 once) and own one MjData each. Observations and rewards are computed on arrays over the batch.
+The class keeps the physics, the batch buffers, reset and step; `step()` calls into the parts:
+`reference` (what to imitate), `events` (pushes, observation noise), `rewards` (the reward
+table), `termination` (falls, clip ends, the time limit).
 """
 
 from __future__ import annotations
@@ -18,11 +21,7 @@ from shared.env.observation import build_observation, observation_dim
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
 from shared.robot.actuation import set_torque_limits, torque_limits
-from shared.robot.model import (
-    joint_table,
-    load_model,
-    set_mass_scale,
-)
+from shared.robot.model import joint_table, load_model, set_mass_scale
 
 _QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
 _RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WARMSTART
@@ -42,6 +41,8 @@ class BobVecEnv:
         self.config = config
         self.num_envs = num_envs
         self.diagnostics = diagnostics
+        self.rng = np.random.default_rng(seed)
+        self.state = EpisodeState.zeros(num_envs)
         self.model = load_model()
         self.model.opt.timestep = config.sim_dt
         set_torque_limits(
@@ -49,39 +50,38 @@ class BobVecEnv:
         )
         self.substeps = config.substeps
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        self.table = joint_table()
+        self.obs_dim = observation_dim(config.commands.enabled, len(config.motions))
+        self.act_dim = len(self.table.driven)
+        # the parts: reference, reward table (masses as loaded), terminations
         self.references = [
             reference.reference_for(m, config.control_dt, config.assets) for m in config.motions
         ]
-        self.table = joint_table()
+        self._durations = np.array([r.duration for r in self.references])
+        self._looping = np.array([r.loop == "wrap" for r in self.references])
         self.rewards = R.RewardTable(config, R.reward_tables(self.model, config))
         self.groups = self.rewards.tables.groups
-        self.rng = np.random.default_rng(seed)
-        self.obs_dim = observation_dim(config.commands.enabled, len(config.motions))
-        self.act_dim = len(self.table.driven)
         self.terminations = termination.Terminations(
             config.termination, self.model, config.control_dt
         )
-        self._spheres = termination.collision_spheres(self.model)
-        self._driven_qvel = 6 + self.table.driven
-        self._lower, self._upper = (
-            self.table.lower[self.table.driven],
-            self.table.upper[self.table.driven],
-        )
-        self._durations = np.array([r.duration for r in self.references])
-        self._looping = np.array([r.loop == "wrap" for r in self.references])
-        self._driven_qpos = 7 + self.table.driven
-        self._half_range = 0.5 * (self._upper - self._lower)
-        self._mid_range = 0.5 * (self._upper + self._lower)
-        self._feedforward = self._feedforward_gains() if config.velocity_feedforward else None
-        self._pushed = False  # some pelvis force was set by the last step
-        self._allocate_buffers()
         self._blocks = reference.ReferenceBlocks(
             self._sample_with_chains, num_envs, config.control_dt
         )
+        self._pushed = False  # some pelvis force was set by the last step
+        # actions -> servo targets
+        self._driven_qpos = 7 + self.table.driven
+        self._driven_qvel = 6 + self.table.driven
+        self._lower = self.table.lower[self.table.driven]
+        self._upper = self.table.upper[self.table.driven]
+        self._half_range = 0.5 * (self._upper - self._lower)
+        self._mid_range = 0.5 * (self._upper + self._lower)
+        self._feedforward = self._feedforward_gains() if config.velocity_feedforward else None
+        # physics
+        self._spheres = termination.collision_spheres(self.model)
+        self._allocate_buffers()
         self.physics_seconds = 0.0  # time spent inside mj_step, for the benchmark's ratio
         self._mass_scale = 1.0
         self.set_mass_scale(config.mass_scale)
-        self.state = EpisodeState.zeros(num_envs)
         # Running mean episode length per motion, for balance_motions (equal to start: uniform).
         self.motion_lengths = np.ones(len(self.references))
         self.pinned_motion: int | None = None  # set to draw every episode's motion as this one
@@ -107,18 +107,18 @@ class BobVecEnv:
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
-        st = self.state
-        ref = self._blocks.next(st.start_time, st.steps, st.motion)
-        events.start_random_pushes(self.rng, st, self.config.perturbations, self.config.control_dt)
+        st, cfg = self.state, self.config
+        ref = self._blocks.next(st.start_time, st.steps, st.motion)  # the reference at t + dt
+        events.start_random_pushes(self.rng, st, cfg.perturbations, cfg.control_dt)
         self._pushed = events.apply_pushes(self.datas, st, self._pushed)
         self._simulate(self._targets(actions, ref.qpos, ref.qvel))  # residual: around ref.qpos
         st.steps += 1  # the times ref was sampled at are now the environments' times
         sim = self.sim
-        relative = quat.conj_mul(ref.qpos[:, 3:7], sim.qpos[:, 3:7])  # pelvis vs reference
         terms = self.rewards.terms(sim, ref, st)
         reward = self.rewards.total(terms)
-        errors = R.tracking_errors(sim, ref, self._driven_qpos, self.diagnostics)
         st.returns += reward
+        errors = R.tracking_errors(sim, ref, self._driven_qpos, self.diagnostics)
+        relative = quat.conj_mul(ref.qpos[:, 3:7], sim.qpos[:, 3:7])  # pelvis vs reference
         fell = self.terminations.fell(sim, relative, errors["body_error_m"])
         clock = self._clock()
         terminated = fell | termination.clip_ended(*clock)
@@ -135,12 +135,7 @@ class BobVecEnv:
         }
         done = terminated | truncated
         if done.any():
-            info["final_obs"] = obs.copy()
-            info["episode_return"] = st.returns.copy()
-            info["episode_length"] = st.steps.copy()
-            rows = np.flatnonzero(done)
-            self._record_lengths(rows)
-            obs[rows] = self._observe(self.sim, self._reset_rows(rows), rows=rows)
+            self._restart(np.flatnonzero(done), obs, info)
         return obs, reward, terminated, truncated, info
 
     def phase(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
@@ -159,7 +154,21 @@ class BobVecEnv:
         """Return the reference (qpos, qvel, body positions) at each environment's time."""
         return self._reference(self._times())
 
+    def push(self, rows: np.ndarray, force: np.ndarray, steps: int) -> None:
+        """Push the pelvis of environments ``rows`` with horizontal ``force`` [len(rows), 2] (N)
+        for the next ``steps`` control steps (random pushes and evaluation pushes alike)."""
+        events.push(self.state, rows, force, steps)
+
     # ---- episodes ---------------------------------------------------------------------------
+
+    def _restart(self, rows: np.ndarray, obs: np.ndarray, info: dict) -> None:
+        """End the episodes of ``rows``: report them in ``info``, start new ones in their place
+        and write the new episodes' observations into ``obs``."""
+        info["final_obs"] = obs.copy()
+        info["episode_return"] = self.state.returns.copy()
+        info["episode_length"] = self.state.steps.copy()
+        self._record_lengths(rows)
+        obs[rows] = self._observe(self.sim, self._reset_rows(rows), rows=rows)
 
     def _reset_rows(self, rows: np.ndarray) -> np.ndarray:
         """Start episodes ``rows``: draw motion, phase and command; place Bob on the reference.
@@ -218,6 +227,8 @@ class BobVecEnv:
             m = self.state.motion[i]
             self.motion_lengths[m] += 0.05 * (self.state.steps[i] - self.motion_lengths[m])
 
+    # ---- clock and reference ----------------------------------------------------------------
+
     def _times(self) -> np.ndarray:
         """Return each environment's reference time."""
         return self.state.start_time + self.state.steps * self.config.control_dt
@@ -240,7 +251,7 @@ class BobVecEnv:
         qpos, qvel, body = self._reference(times, rows)
         return ReferenceSample(qpos, qvel, body, R.chain_quaternions(self.groups, qpos[:, 7:]))
 
-    # ---- physics helpers --------------------------------------------------------------------
+    # ---- actions and physics ----------------------------------------------------------------
 
     def _targets(self, actions: np.ndarray, ref_qpos: np.ndarray, ref_qvel: np.ndarray):
         """Map actions in [-1, 1] to servo controls: PD targets over each joint's range or
@@ -264,11 +275,6 @@ class BobVecEnv:
         kd = -self.model.actuator_biasprm[:, 2]
         self.model.actuator_ctrllimited[:] = 0
         return kd / kp
-
-    def push(self, rows: np.ndarray, force: np.ndarray, steps: int) -> None:
-        """Push the pelvis of environments ``rows`` with horizontal ``force`` [len(rows), 2] (N)
-        for the next ``steps`` control steps (random pushes and evaluation pushes alike)."""
-        events.push(self.state, rows, force, steps)
 
     def _allocate_buffers(self) -> None:
         """Allocate the per-environment copies of MjData fields that the batch math reads."""
@@ -315,7 +321,7 @@ class BobVecEnv:
         self._pelvis_rotation[i] = data.xmat[1]
         self._geom_height[i] = data.geom_xpos[:, 2]
 
-    # ---- rewards and observations -----------------------------------------------------------
+    # ---- observations -----------------------------------------------------------------------
 
     def _observe(self, sim: SimState, ref_qpos=None, rows=None, phase=None, relative=None):
         """Build observations for the batch or ``rows`` (reference sampled when not given)."""
