@@ -175,8 +175,11 @@ def evaluate_policy(
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
-    # Training's random pushes and observation noise are off: only ``push`` perturbs.
-    env_config = dataclasses.replace(env_config, perturbations=PerturbationConfig())
+    # Training's random pushes and observation noise are off (only ``push`` perturbs), and
+    # starts are the paper's uniform ones whatever training weighted.
+    env_config = dataclasses.replace(
+        env_config, perturbations=PerturbationConfig(), start_weighting=0.0
+    )
     env = BobVecEnv(env_config, episodes, seed)
     env.set_mass_scale(mass_scale)
     env.pinned_motion = index

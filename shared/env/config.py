@@ -109,6 +109,10 @@ class EnvConfig:
     """Servos damp toward the reference's joint velocity instead of toward rest:
     tau = kp (q_target - q) + kd (qdot_ref - qdot). The paper's servos (False) damp every joint
     toward zero velocity, which costs a run half its torque budget on a third of its steps."""
+    start_weighting: float = 0.0
+    """Share of episode starts drawn where episodes have been falling (failure-weighted random
+    state initialisation, shared/env/starts.py): per motion, 20 phase bins weighted by their
+    recent fall rates; the rest uniform. 0: the paper's uniform initialisation."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)

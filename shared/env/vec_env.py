@@ -18,6 +18,7 @@ from shared.env import events, reference, termination
 from shared.env import rewards as R
 from shared.env.config import EnvConfig
 from shared.env.observation import build_observation, observation_dim
+from shared.env.starts import StartSampler
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
 from shared.robot.actuation import set_torque_limits, torque_limits
@@ -59,6 +60,8 @@ class BobVecEnv:
         ]
         self._durations = np.array([r.duration for r in self.references])
         self._looping = np.array([r.loop == "wrap" for r in self.references])
+        self._start_top = np.where(self._looping, 1.0, 0.5)  # starts span a loop, or half a clip
+        self.starts = StartSampler(len(self.references), config.start_weighting)
         self.rewards = R.RewardTable(config, R.reward_tables(self.model, config))
         self.groups = self.rewards.tables.groups
         self.terminations = termination.Terminations(
@@ -168,6 +171,10 @@ class BobVecEnv:
         info["episode_return"] = self.state.returns.copy()
         info["episode_length"] = self.state.steps.copy()
         self._record_lengths(rows)
+        for i in rows:
+            m = self.state.motion[i]
+            start = self.state.start_time[i] / self._durations[m]
+            self.starts.record(m, start, self._start_top[m], bool(info["fell"][i]))
         obs[rows] = self._observe(self.sim, self._reset_rows(rows), rows=rows)
 
     def _reset_rows(self, rows: np.ndarray) -> np.ndarray:
@@ -180,8 +187,8 @@ class BobVecEnv:
             drawn = self._draw_motion()
             st.motion[i] = drawn if self.pinned_motion is None else self.pinned_motion
             ref = self.references[st.motion[i]]
-            top = 1.0 if ref.loop == "wrap" else 0.5
-            st.start_time[i] = self.rng.uniform(0.0, top) * ref.duration
+            top = self._start_top[st.motion[i]]
+            st.start_time[i] = self.starts.draw(self.rng, st.motion[i], top) * ref.duration
             clip_speed = np.linalg.norm(ref.cycle_offset[:2]) / ref.duration
             if cfg.commands.enabled:
                 st.heading[i] = self.rng.uniform(*cfg.commands.heading_range)

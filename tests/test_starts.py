@@ -1,0 +1,49 @@
+"""Failure-weighted random state initialisation (shared/env/starts.py)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from shared.env.config import EnvConfig
+from shared.env.starts import BINS, StartSampler
+from shared.env.vec_env import BobVecEnv
+
+
+def test_starts_are_uniform_until_something_falls_then_follow_the_falls():
+    sampler = StartSampler(motions=2, weighting=0.8)
+    a, b = np.random.default_rng(1), np.random.default_rng(1)
+    assert sampler.draw(a, 0, 1.0) == b.uniform(0.0, 1.0)  # no fall yet: the paper's draw
+    for _ in range(50):
+        sampler.record(0, 0.31, 1.0, fell=True)  # bin 6 of motion 0 keeps falling
+        sampler.record(0, 0.81, 1.0, fell=False)
+    rng = np.random.default_rng(2)
+    starts = np.array([sampler.draw(rng, 0, 1.0) for _ in range(2000)])
+    in_bin = ((starts >= 6 / BINS) & (starts < 7 / BINS)).mean()
+    assert 0.8 < in_bin < 0.86  # 0.8 weighted into the bin + 0.2 x 1/20 uniform
+    other = np.array([sampler.draw(rng, 1, 0.5) for _ in range(500)])  # motion 1 never fell
+    assert other.max() < 0.5 and np.histogram(other, 5, (0, 0.5))[0].min() > 60
+
+
+def test_a_bin_that_stops_falling_loses_its_weight():
+    sampler = StartSampler(motions=1, weighting=1.0)
+    sampler.record(0, 0.05, 1.0, fell=True)
+    before = sampler.fall_rate[0, 1]
+    for _ in range(40):
+        sampler.record(0, 0.05, 1.0, fell=False)
+    assert 0 < sampler.fall_rate[0, 1] < 0.2 * before
+
+
+def test_a_weighting_outside_zero_to_one_is_refused():
+    with pytest.raises(ValueError, match="start_weighting"):
+        StartSampler(1, 1.5)
+
+
+def test_the_environment_learns_where_its_episodes_fall():
+    config = dataclasses.replace(EnvConfig(motions=("jump",)), start_weighting=0.5)
+    env = BobVecEnv(config, num_envs=8, seed=3)
+    env.reset()
+    for _ in range(240):  # doing nothing, Bob falls from most starts within 4 s
+        env.step(np.zeros((8, env.act_dim)))
+    assert env.starts.fall_rate.sum() > 0
+    assert env.starts.fall_rate.shape == (1, BINS)
