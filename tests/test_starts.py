@@ -47,3 +47,21 @@ def test_the_environment_learns_where_its_episodes_fall():
         env.step(np.zeros((8, env.act_dim)))
     assert env.starts.fall_rate.sum() > 0
     assert env.starts.fall_rate.shape == (1, BINS)
+
+
+def test_levelled_feet_start_on_the_floor_with_the_pelvis_where_the_clip_has_it():
+    config = dataclasses.replace(EnvConfig(motions=("jump",)), level_feet=True)
+    plain = BobVecEnv(EnvConfig(motions=("jump",)), num_envs=1, seed=3)
+    level = BobVecEnv(config, num_envs=1, seed=3)
+    for env in (plain, level):
+        env.starts.draw = lambda rng, motion, top: 0.3  # the crouch: toes 5 cm into the floor
+        env.reset()
+    ref_qpos = level.reference_state()[0][0]
+    lifted = plain.datas[0].qpos[2] - ref_qpos[2]
+    assert lifted > 0.03  # without levelling all of Bob is lifted onto his toe tips
+    assert abs(level.datas[0].qpos[2] - ref_qpos[2]) < 1e-3
+    knees = [level.model.joint(n).qposadr[0] for n in ("lKnee", "rKnee")]
+    bent = level.datas[0].qpos[knees] - ref_qpos[knees]
+    assert np.all(bent > 0.05) and np.all(bent <= 0.3 + 1e-9)
+    lowest = level._sink(0)
+    assert lowest == 0.0

@@ -10,7 +10,10 @@ get the episodes, and the policy the samples, until they stop failing.
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
+
+from shared.robot.model import foot_sphere_geoms
 
 BINS = 20
 """Phase bins per motion."""
@@ -43,3 +46,60 @@ class StartSampler:
         """Fold one episode's outcome (did it fall?) into the fall rate of its start's bin."""
         b = min(int(fraction / top * BINS), BINS - 1)
         self.fall_rate[motion, b] += RATE * (float(fell) - self.fall_rate[motion, b])
+
+
+class FootLeveller:
+    """Bend a reset pose's knees so that its feet rest on the floor instead of in it.
+
+    Bob's ankles stop at -0.5 rad and his toes are held straight (they map to no DeepMimic
+    joint), so in the jump's crouch, where the clip's ankle is past that stop, the retargeted
+    pose puts the toes up to 5 cm into the floor. Lifting all of Bob out of it starts him on his
+    toe tips with his pelvis 5 cm above the clip's, a state his own crouch never passes through:
+    from there he never takes off. Bending each knee (a few Newton steps on the lowest sphere of
+    its foot) lifts the foot to the floor and keeps the pelvis where the clip has it, as Bob
+    himself crouches.
+    """
+
+    STEPS = 3
+    """Newton steps per foot."""
+    PROBE = 0.05
+    """Finite-difference step of the knee angle (rad)."""
+    MAX_BEND = 0.3
+    """Most a knee is bent (rad); Bob is lifted out of whatever is left."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        """Find each leg's knee hinge, its range and the spheres of its foot and toes."""
+        spheres = foot_sphere_geoms(model)
+        self.legs = []
+        for side in ("l", "r"):
+            knee = model.joint(f"{side}Knee")
+            below = {int(knee.bodyid[0])}
+            for body in range(model.nbody):  # bodies are numbered parents first
+                if model.body_parentid[body] in below:
+                    below.add(body)
+            feet = spheres[np.isin(model.geom_bodyid[spheres], list(below))]
+            self.legs.append((int(knee.qposadr[0]), model.jnt_range[knee.id].copy(), feet))
+
+    def level(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
+        """Bend the knees of data's pose (kinematics done) until no foot is in the floor."""
+        bent = False
+        for address, (lower, upper), feet in self.legs:
+            upper = min(upper, data.qpos[address] + self.MAX_BEND)
+            for _ in range(self.STEPS):
+                depth = _lowest(model, data, feet)
+                if depth >= 0.0:
+                    break
+                angle = data.qpos[address]
+                data.qpos[address] = angle + self.PROBE
+                mujoco.mj_kinematics(model, data)
+                slope = (_lowest(model, data, feet) - depth) / self.PROBE
+                step = -depth / slope if slope > 1e-3 else 0.0  # bending must raise the foot
+                data.qpos[address] = np.clip(angle + step, lower, upper)
+                mujoco.mj_kinematics(model, data)
+                bent = True
+        return bent
+
+
+def _lowest(model: mujoco.MjModel, data: mujoco.MjData, spheres: np.ndarray) -> float:
+    """Return the height of the lowest point of ``spheres`` above the floor (negative: in it)."""
+    return float((data.geom_xpos[spheres, 2] - model.geom_size[spheres, 0]).min())

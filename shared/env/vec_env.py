@@ -18,7 +18,7 @@ from shared.env import events, reference, termination
 from shared.env import rewards as R
 from shared.env.config import EnvConfig
 from shared.env.observation import build_observation, observation_dim
-from shared.env.starts import StartSampler
+from shared.env.starts import FootLeveller, StartSampler
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
 from shared.robot.actuation import set_torque_limits, torque_limits
@@ -62,6 +62,7 @@ class BobVecEnv:
         self._looping = np.array([r.loop == "wrap" for r in self.references])
         self._start_top = np.where(self._looping, 1.0, 0.5)  # starts span a loop, or half a clip
         self.starts = StartSampler(len(self.references), config.start_weighting)
+        self._leveller = FootLeveller(self.model) if config.level_feet else None
         self.rewards = R.RewardTable(config, R.reward_tables(self.model, config))
         self.groups = self.rewards.tables.groups
         self.terminations = termination.Terminations(
@@ -209,6 +210,10 @@ class BobVecEnv:
             data = self.datas[i]
             mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
             self._read(i, data)  # kinematics: all a reset state needs (mj_step does the rest)
+            levelling = self._leveller is not None and self._sink(i) > 0.0
+            if levelling and self._leveller.level(self.model, data):
+                state[k, self._state_qpos : self._state_qpos + nq] = data.qpos
+                self._read(i, data)
             sink = self._sink(i)
             if sink > 0.0:  # the clip's pose dips below the floor: start on it, not in it
                 state[k, self._state_qpos + 2] += sink
