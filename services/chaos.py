@@ -107,7 +107,7 @@ def up_command(args: argparse.Namespace, port: int) -> list[str]:
     return [
         sys.executable,
         "-m",
-        "shared.cli",
+        "services.cli",
         "up",
         "--motion",
         args.motion,

@@ -21,7 +21,7 @@ from shared.configdoc import field_docs
 from shared.env.config import EnvConfig, PerturbationConfig
 from shared.env.observation import observation_dim
 from shared.env.vec_env import BobVecEnv
-from shared.play import PolicyError, load_policy
+from shared.policy import PolicyError, load_policy
 from shared.rl.checkpoint import save_checkpoint
 from shared.rl.config import PPOConfig
 from shared.rl.distill import DistillConfig, DistillError, distill

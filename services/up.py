@@ -33,7 +33,7 @@ _rate_log = RateLimitedLog(_log)
 
 def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Child]:
     """Describe the service processes of one local run."""
-    base = [sys.executable, "-m", "shared.cli"]
+    base = [sys.executable, "-m", "services.cli"]
     common = ["--connect", endpoint, "--run", args.run]
     recipe = RECIPES[args.recipe]
     logs = run_dir / "logs"

@@ -175,7 +175,7 @@ def export(
     policy: str | Path, out: str | Path, motions: Sequence[str] | None = None, steps: int = 100
 ) -> dict:
     """Export a policy folder to ONNX and check the file against torch on real observations."""
-    from shared.play import PolicyError, load_policy
+    from shared.policy import PolicyError, load_policy
 
     model, version, env_config = load_policy(policy)
     motions = list(motions or env_config.motions)

@@ -45,7 +45,7 @@ class Cluster:
         argv = [
             sys.executable,
             "-m",
-            "shared.cli",
+            "services.cli",
             service,
             "--connect",
             self.endpoint,

@@ -156,7 +156,7 @@ class Stack:
         done = sh(
             sys.executable,
             "-m",
-            "shared.cli",
+            "services.cli",
             "metrics",
             "--connect",
             f"tcp/127.0.0.1:{self.router_port}",

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
+from services.cli import main
 from services.distill import student_env
-from shared.cli import main
 from shared.env.config import EnvConfig, PerturbationConfig
 from shared.env.vec_env import BobVecEnv
-from shared.play import load_policy
+from shared.policy import load_policy
 from shared.rl.distill import DistillConfig, DistillError, check_teachers, distill, teacher_labels
 from shared.rl.model import ActorCritic
 

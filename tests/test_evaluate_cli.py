@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 
+from services.cli import main
 from services.evaluator.evaluate import Push
-from shared.cli import main
 
 WALK = "policies/walk"
 

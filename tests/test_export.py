@@ -12,11 +12,12 @@ import torch
 pytest.importorskip("onnxruntime", reason="onnxruntime is in the [onnx] extra")
 import onnx  # noqa: E402
 
-from shared.cli import main  # noqa: E402
+from services.cli import main  # noqa: E402
+from services.play import play  # noqa: E402
 from shared.env import observation  # noqa: E402
 from shared.env.vec_env import BobVecEnv  # noqa: E402
 from shared.export import INPUT, OUTPUT, OnnxPolicy  # noqa: E402
-from shared.play import load_policy, play  # noqa: E402
+from shared.policy import load_policy  # noqa: E402
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 

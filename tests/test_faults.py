@@ -15,7 +15,7 @@ import pytest
 
 from services.actor.service import ActorConfig, ActorService
 from services.learner.service import LearnerConfig, LearnerService
-from shared.rl.bench import synthetic_chunk
+from shared.rl.synthetic import synthetic_chunk
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import encode

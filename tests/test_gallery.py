@@ -8,8 +8,8 @@ from pathlib import Path
 
 import imageio.v3 as iio
 
+from services.cli import main
 from services.gallery import END, START, train_command
-from shared.cli import main
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 

@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from shared.play import PolicyError, play
+from services.play import play
+from shared.policy import PolicyError
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "walk"
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
+from services.play import render_policy
 from shared.motion.render import GHOST_RGBA, ghost_model
-from shared.play import render_policy
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "walk"
 

@@ -26,7 +26,7 @@ from services.evaluator.service import EvaluatorConfig, EvaluatorService, learne
 from services.learner.service import LearnerConfig, LearnerService
 from services.statusline import StatusLine
 from services.supervise import Child, GaveUp, RestartPolicy
-from shared.rl.bench import synthetic_chunk
+from shared.rl.synthetic import synthetic_chunk
 from shared.wire import keys
 from shared.wire.bus import Delivery, ZenohBus, start_router
 from shared.wire.messages import encode, validate

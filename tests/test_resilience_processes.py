@@ -1,7 +1,7 @@
 """Issue 11 with real processes: a learner back from an older checkpoint, a killed `up`.
 
 The learner and actor are `bobmimic` service processes on an in-process router (tests.cluster);
-`up` runs as `python -m shared.cli up` with its own router on a free port.
+`up` runs as `python -m services.cli up` with its own router on a free port.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def up_argv(run_dir: Path, *extra: str, actors: int = 1) -> list[str]:
     return [
         sys.executable,
         "-m",
-        "shared.cli",
+        "services.cli",
         "up",
         "--actors",
         str(actors),

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.cli import main
+from services.cli import main
 from shared.motion.clip import load_clip
 from shared.motion.retarget import build_reference
 from shared.robot.model import joint_table, load_model

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from shared.rl.bench import synthetic_chunk
 from shared.rl.chunk import ChunkBuilder
 from shared.rl.config import PPOConfig
 from shared.rl.model import ActorCritic, RunningNormalizer
 from shared.rl.ppo import PPO
 from shared.rl.serialize import model_from_bytes, weights_to_bytes
 from shared.rl.storage import RolloutStorage
+from shared.rl.synthetic import synthetic_chunk
 
 OBS, ACT = 5, 3
 SMALL = PPOConfig(hidden_sizes=(16, 16), minibatch_size=32, epochs=2, device="cpu")

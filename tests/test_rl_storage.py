@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from shared.rl.bench import synthetic_chunk
 from shared.rl.chunk import ChunkBuilder, ChunkError
 from shared.rl.gae import compute_gae
 from shared.rl.storage import RolloutStorage, StorageFullError, iterate_minibatches
+from shared.rl.synthetic import synthetic_chunk
 
 OBS, ACT = 3, 2
 

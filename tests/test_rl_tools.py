@@ -7,7 +7,7 @@ import warnings
 import pytest
 import torch
 
-from shared.rl.bench import bench_learner, bench_policy_forward
+from services.bench.learner import bench_learner, bench_policy_forward
 from shared.rl.config import PPOConfig
 from shared.rl.device import resolve_device
 from shared.rl.tblog import UpdateLogger
@@ -62,7 +62,7 @@ def test_bench_smoke():
 
 def test_package_never_imports_zenoh_or_services():
     code = (
-        "import sys, shared.rl, shared.rl.bench; "
+        "import sys, shared.rl, shared.rl.synthetic; "
         "bad = [m for m in sys.modules if m.split('.')[0] in ('zenoh', 'services')]; "
         "assert not bad, bad"
     )

@@ -10,7 +10,7 @@ from services.learner.service import LearnerConfig, LearnerService
 from shared.env.config import CommandConfig
 from shared.env.observation import COMMAND_DIM
 from shared.env.vec_env import BobVecEnv
-from shared.play import load_policy
+from shared.policy import load_policy
 from shared.rl.model import ActorCritic
 from shared.rl.warmstart import WarmStartError, warm_start
 from shared.wire.bus import InProcBus

@@ -8,7 +8,7 @@ from collections import Counter
 
 import pytest
 
-from shared.cli import main
+from services.cli import main
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import encode

@@ -94,7 +94,7 @@ def test_evaluator_answers_bobmimic_metrics(cluster):
             [
                 sys.executable,
                 "-m",
-                "shared.cli",
+                "services.cli",
                 "metrics",
                 "--connect",
                 cluster.endpoint,
@@ -137,7 +137,7 @@ def test_bobmimic_up_runs_everything_and_stops_cleanly(tmp_path):
     argv = [
         sys.executable,
         "-m",
-        "shared.cli",
+        "services.cli",
         "up",
         "--actors",
         "1",

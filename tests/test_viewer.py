@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from shared.cli import main
+from services.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "walk"
@@ -35,7 +35,7 @@ def test_a_display_that_does_not_answer_gives_one_line(monkeypatch, capsys):
 @pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs xvfb-run (Debian: xvfb)")
 def test_the_viewer_runs_the_policy_live_on_a_virtual_display():
     script = (
-        "from shared.play import display_problem, view; "
+        "from services.play import display_problem, view; "
         "assert display_problem() is None; "
         f"print('shown', view({str(POLICY)!r}, 'walk', duration=1.0))"
     )

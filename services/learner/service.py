@@ -209,7 +209,7 @@ class LearnerService:
 
     def _warm_start(self, policy: str) -> None:
         """Seed a fresh run's weights from a trained policy (its observation a prefix of ours)."""
-        from shared.play import load_policy  # a policy folder or run directory
+        from shared.policy import load_policy  # a policy folder or run directory
 
         source, version, _env = load_policy(policy)
         warm_start(self.model, source)

@@ -1,4 +1,4 @@
-"""Physics and environment rates: raw ``mj_step`` against the batched environment's step."""
+"""The physics and env parts: raw ``mj_step`` against the batched environment's step."""
 
 from __future__ import annotations
 

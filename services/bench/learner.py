@@ -1,4 +1,7 @@
-"""Learner and policy throughput on synthetic data, for `bobmimic bench`."""
+"""The learner part: samples/s of PPO on synthetic chunks, and of the policy's forward pass.
+
+The networks have the sizes of the learner's default run (`policy_dims`).
+"""
 
 from __future__ import annotations
 
@@ -11,16 +14,20 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from shared.rl.chunk import TrajectoryChunk
+from shared.env.config import EnvConfig
+from shared.env.observation import observation_dim
 from shared.rl.config import PPOConfig
 from shared.rl.model import ActorCritic
 from shared.rl.ppo import PPO
 from shared.rl.storage import RolloutStorage
+from shared.rl.synthetic import synthetic_chunk
+from shared.robot.constants import NUM_DRIVEN
 
-OBS_DIM = 106
-"""Bob's observation size: 100 state features plus phase features."""
-ACT_DIM = 26
-"""Bob's driven joints."""
+
+def policy_dims(env: EnvConfig | None = None) -> tuple[int, int]:
+    """Return (observation size, action size) of the policy an env config trains."""
+    env = env or EnvConfig()
+    return observation_dim(env.commands.enabled, len(env.motions)), NUM_DRIVEN
 
 
 def bench_learner(
@@ -34,12 +41,16 @@ def bench_learner(
     threads=None uses every core. The KL guard is off so that every update runs all epochs.
     """
     config = replace(config or PPOConfig(device="cpu"), target_kl=None)
+    obs_dim, act_dim = policy_dims()
     with _torch_threads(threads or os.cpu_count() or 1):
-        ppo = PPO(ActorCritic.from_config(OBS_DIM, ACT_DIM, config), config)
+        ppo = PPO(ActorCritic.from_config(obs_dim, act_dim, config), config)
         rng = np.random.default_rng(0)
-        chunks = [synthetic_chunk(rng, 64, 16) for _ in range(max(1, batch_size // (64 * 16)))]
+        chunks = [
+            synthetic_chunk(rng, 64, 16, obs_dim, act_dim)
+            for _ in range(max(1, batch_size // (64 * 16)))
+        ]
         samples = sum(chunk.num_transitions for chunk in chunks)
-        storage = RolloutStorage(samples, OBS_DIM, ACT_DIM)
+        storage = RolloutStorage(samples, obs_dim, act_dim)
 
         def one_update() -> None:
             for chunk in chunks:
@@ -63,11 +74,12 @@ def bench_policy_forward(
     batch_sizes: tuple[int, ...] = (1, 8, 64), seconds: float = 1.0, threads: int = 1
 ) -> dict[str, float]:
     """Measure ActorCritic.act samples/s (sampled action, log-prob, value) per batch size."""
+    obs_dim, act_dim = policy_dims()
     with _torch_threads(threads):
-        model = ActorCritic.from_config(OBS_DIM, ACT_DIM, PPOConfig())
+        model = ActorCritic.from_config(obs_dim, act_dim, PPOConfig())
         results = {"threads": float(threads)}
         for b in batch_sizes:
-            obs = torch.randn(b, OBS_DIM)
+            obs = torch.randn(b, obs_dim)
             calls, elapsed = _repeat(lambda obs=obs: model.act(obs), seconds)
             results[f"batch_{b}_samples_per_s"] = calls * b / elapsed
     return results
@@ -82,32 +94,6 @@ def bench_all(seconds: float = 8.0) -> dict[str, float]:
         "learner_thread_speedup": every["samples_per_s"] / one["samples_per_s"],
         **{f"policy_{k}": v for k, v in bench_policy_forward(seconds=seconds / 8).items()},
     }
-
-
-def synthetic_chunk(
-    rng: np.random.Generator,
-    steps: int = 64,
-    num_envs: int = 16,
-    obs_dim: int = OBS_DIM,
-    act_dim: int = ACT_DIM,
-    end_prob: float = 1 / 200,
-) -> TrajectoryChunk:
-    """Return a random valid chunk; each step terminates, and is truncated, with end_prob.
-
-    Actions are drawn from N(0, sigma^2), sigma = exp(-1), and logp is their exact log-density.
-    """
-    z = rng.standard_normal((steps, num_envs, act_dim), np.float32)
-    truncated = rng.random((steps, num_envs)) < end_prob
-    return TrajectoryChunk(
-        obs=rng.standard_normal((steps + 1, num_envs, obs_dim), np.float32),
-        actions=np.exp(-1.0, dtype=np.float32) * z,
-        # log N(a; 0, sigma) = sum_i -z_i^2 / 2 - log sigma - log sqrt(2 pi)
-        logp=(-0.5 * z**2 + 1.0 - 0.5 * np.log(2 * np.pi)).sum(-1, dtype=np.float32),
-        rewards=rng.random((steps, num_envs), np.float32),
-        terminated=rng.random((steps, num_envs)) < end_prob,
-        truncated=truncated,
-        terminal_obs=rng.standard_normal((int(truncated.sum()), obs_dim), np.float32),
-    )
 
 
 def _repeat(fn: Callable[[], object], seconds: float) -> tuple[int, float]:

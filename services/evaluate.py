@@ -15,7 +15,7 @@ import sys
 from tqdm import tqdm
 
 from services.evaluator.evaluate import Push, evaluate_policy
-from shared.play import PolicyError, load_policy
+from shared.policy import PolicyError, load_policy
 
 _COLUMNS = (
     ("success_rate", "success", "{:.2f}"),

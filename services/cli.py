@@ -1,4 +1,10 @@
-"""The `bobmimic` command line: one entry point, one subcommand per job."""
+"""The `bobmimic` command line: one entry point, one subcommand per job (DESIGN section 2).
+
+The top of the import graph: it may import every service module and `shared`; nothing imports
+it. Each service or user command lives in its own module with ``add_arguments(parser)`` and
+``main(args)`` (`SERVICES`); the small ones are handled here. ``python -m services.cli`` is the
+same as the ``bobmimic`` console script.
+"""
 
 from __future__ import annotations
 
@@ -63,7 +69,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Run a trained policy and render it, or show it live in MuJoCo's viewer."""
-    from shared.play import GHOST_PLACES, PolicyError, display_problem, play, render_policy, view
+    from services.play import GHOST_PLACES, display_problem, play, render_policy, view
+    from shared.policy import PolicyError
 
     try:
         if args.viewer:
@@ -108,7 +115,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     """Export a policy as ONNX (normaliser inside) and check it against torch."""
     from shared.export import export
-    from shared.play import PolicyError
+    from shared.policy import PolicyError
 
     try:
         summary = export(args.policy, args.onnx, args.motion, args.steps)
@@ -193,7 +200,7 @@ SERVICES = {
         "Evaluate each new policy and answer metric queries (Zenoh and Prometheus).",
     ),
     "evaluate": (
-        "evaluator.offline",
+        "evaluate",
         "evaluate a trained policy offline",
         "Run deterministic evaluation episodes of a policy folder or run directory (full "
         "mass, random start phase, optional pushes) and print the evaluator's figures.",

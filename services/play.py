@@ -1,8 +1,8 @@
 """`bobmimic play`: run a trained policy deterministically, report it, render it or view it live.
 
-A policy is a run directory, its checkpoints folder, a ``ckpt-*.json`` or an exported ``.onnx``
-file (`shared.export`); all of them drive the environment through one episode loop,
-`run_episode`. `render_policy` renders that episode with the reference pose as a translucent
+A policy is a run directory, its checkpoints folder, a ``ckpt-*.json`` (`shared.policy`) or an
+exported ``.onnx`` file (`shared.export`); all of them drive the environment through one episode
+loop, `run_episode`. `render_policy` renders that episode with the reference pose as a translucent
 ghost and the episode's figures on the frames and in a JSON file beside the video.
 """
 
@@ -23,45 +23,14 @@ import torch
 
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
-from shared.rl.checkpoint import list_checkpoints, load_latest
+from shared.policy import PolicyError, load_policy
 from shared.rl.model import ActorCritic
-from shared.rl.serialize import model_from_metadata
 
 Actor = Callable[[np.ndarray], np.ndarray]
 """A deterministic policy: observations [N, obs_dim] -> actions [N, act_dim]."""
 
 GHOST_PLACES = {"over": 0.0, "beside": 1.0}
 """Where the reference ghost stands: its offset to Bob's left (+Y, metres)."""
-
-
-class PolicyError(RuntimeError):
-    """No usable policy at the given path; the message says what was looked for."""
-
-
-def load_policy(path: str | Path):
-    """Return (model, version, env config) from a run directory or a checkpoints folder."""
-    path = Path(path)
-    folder = path / "checkpoints" if (path / "checkpoints").is_dir() else path
-    if path.suffix == ".json" and path.is_file():
-        folder = path.parent
-    candidates = list_checkpoints(folder)
-    if not candidates:
-        raise PolicyError(f"no checkpoint (ckpt-*.json) in {folder}")
-    model = model_from_metadata(json.loads(candidates[0].read_text())["model"])
-    checkpoint = load_latest(folder, model)
-    config_file = next(
-        (
-            p
-            for p in (folder.parent / "learner_config.json", folder / "learner_config.json")
-            if p.is_file()
-        ),
-        None,
-    )
-    env = EnvConfig()
-    if config_file is not None:
-        env = EnvConfig.from_dict(json.loads(config_file.read_text())["env"])
-    model.eval()
-    return model, checkpoint.version, env
 
 
 def torch_actor(model: ActorCritic) -> Actor:

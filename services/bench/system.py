@@ -1,6 +1,7 @@
-"""System benchmarks: trained steps/s of `bobmimic up`, and weight broadcast latency.
+"""The system part: trained steps/s of `bobmimic up`, and weight broadcast latency.
 
-Both start real processes around a real Zenoh router on loopback.
+Both start real processes around a real Zenoh router on loopback. Each latency subscriber is
+this module run as a program: ``python -m services.bench.system ENDPOINT KEY MESSAGES``.
 """
 
 from __future__ import annotations
@@ -8,6 +9,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -18,34 +20,34 @@ from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import encode, validate
 
-_SUBSCRIBER = """
-import json, sys, time
-from shared.wire.bus import ZenohBus
-from shared.wire.messages import validate
-bus = ZenohBus(connect=[sys.argv[1]])
-sink = bus.subscribe(sys.argv[2], maxsize=1000)
-print("ready", flush=True)
-latencies = []
-while len(latencies) < int(sys.argv[3]):
-    message = validate("weights", sink.get(timeout=120).data)
-    if message is not None:
-        latencies.append(time.time() - message.payload["published_at"])
-print(json.dumps(latencies), flush=True)
-bus.close()
-"""
+
+def bench_system(quick: bool = False) -> dict:
+    """Measure trained env steps/s with 1 and 2 actors, and weight broadcast latency."""
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for actors in (1, 2):
+            results[f"trained_steps_per_s_{actors}_actors"] = trained_steps_per_s(
+                actors, seconds=30.0 if quick else 90.0, run_dir=tmp
+            )
+    for subscribers in (2, 4, 8):
+        p50, p99 = broadcast_latency(subscribers, messages=10 if quick else 40)
+        results[f"weight_broadcast_p50_ms_{subscribers}"] = 1000 * p50
+        results[f"weight_broadcast_p99_ms_{subscribers}"] = 1000 * p99
+    return results
 
 
 def broadcast_latency(subscribers: int, messages: int = 40) -> tuple[float, float]:
     """Return (p50, p99) seconds from publishing real-size weights to their arrival."""
+    from services.bench.learner import policy_dims
     from shared.rl import ActorCritic, weights_to_bytes
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     key = keys.weights("bench")
-    blob = weights_to_bytes(ActorCritic(102, 26), 0)
+    blob = weights_to_bytes(ActorCritic(*policy_dims()), 0)
     with start_router([endpoint]), ZenohBus(connect=[endpoint]) as bus:
         procs = [
             subprocess.Popen(
-                [sys.executable, "-c", _SUBSCRIBER, endpoint, key, str(messages)],
+                [sys.executable, "-m", "services.bench.system", endpoint, key, str(messages)],
                 stdout=subprocess.PIPE,
                 text=True,
             )
@@ -69,7 +71,7 @@ def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
     argv = [
         sys.executable,
         "-m",
-        "shared.cli",
+        "services.cli",
         "up",
         "--actors",
         str(actors),
@@ -112,3 +114,20 @@ def _consumed_after(sink, condition, timeout: float = 180.0) -> float:
             return float(newest["samples_consumed"])
         time.sleep(0.5)
     raise TimeoutError("the learner published no status")
+
+
+def subscribe(endpoint: str, key: str, messages: int) -> list[float]:
+    """Receive ``messages`` valid weights on ``key``; return each one's publish-to-arrival time."""
+    with ZenohBus(connect=[endpoint]) as bus:
+        sink = bus.subscribe(key, maxsize=1000)
+        print("ready", flush=True)
+        latencies: list[float] = []
+        while len(latencies) < messages:
+            message = validate("weights", sink.get(timeout=120).data)
+            if message is not None:
+                latencies.append(time.time() - message.payload["published_at"])
+    return latencies
+
+
+if __name__ == "__main__":  # one subscriber of broadcast_latency
+    print(json.dumps(subscribe(sys.argv[1], sys.argv[2], int(sys.argv[3]))), flush=True)
