@@ -1,1 +1,12 @@
-"""services package."""
+"""The processes and the command line: everything here may import `shared`, never the reverse.
+
+Two layers; a module imports its own layer and the ones below, never one above
+(tests/test_layout.py):
+
+- the services and their plumbing: `actor/`, `learner/`, `curriculum/` and `evaluator/` (thin I/O
+  shells around `shared`: main loop, bus, metrics; `evaluator.client` is the evaluator's own
+  client, `bobmimic metrics`), `common` (files, signals, bus connection), `statusline` and
+  `supervise` (what `up` watches and restarts);
+- the commands above them: `cli` (the `bobmimic` entry point, ``python -m services.cli``), `up`,
+  `play`, `evaluate`, `bench/`, `distill`, `gallery` and `chaos`.
+"""

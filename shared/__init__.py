@@ -1,4 +1,8 @@
-"""bobmimic's shared library: robot, motion, environment, PPO and wire format."""
+"""bobmimic's library: robot, motion, environment, PPO, wire format, policies on disk.
+
+Imports itself and third-party packages only, never `services` (tests/test_layout.py): the
+services and the command line build on it.
+"""
 
 import os
 

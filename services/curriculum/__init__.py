@@ -1,1 +1,4 @@
-"""curriculum package."""
+"""The mass-curriculum service: its pure rules (`rules`) and their bus shell (`service`).
+
+Imports `shared` and `services.common`.
+"""

@@ -1,1 +1,4 @@
-"""DeepMimic clips, retargeting onto Bob, and reference trajectories."""
+"""DeepMimic clips, retargeting onto Bob, and reference trajectories.
+
+Imports `shared.assets` and `shared.robot`.
+"""

@@ -1,6 +1,7 @@
 """Actor-critic, observation normaliser, trajectory chunks, rollout storage, GAE and PPO.
 
-Never imports Zenoh or services: the learner, actor and evaluator services wrap this package.
+Imports `shared.env` (for distillation's rollouts) only, never Zenoh or services: the
+learner, actor and evaluator services wrap this package.
 """
 
 from shared.rl.checkpoint import Checkpoint, CheckpointError, load_latest, save_checkpoint
