@@ -5,8 +5,9 @@ Two layers; a module imports its own layer and the ones below, never one above
 
 - the services and their plumbing: `actor/`, `learner/`, `curriculum/` and `evaluator/` (thin I/O
   shells around `shared`: main loop, bus, metrics; `evaluator.client` is the evaluator's own
-  client, `bobmimic metrics`), `common` (files, signals, bus connection), `statusline` and
-  `supervise` (what `up` watches and restarts);
+  client, `bobmimic metrics`), `common` (files, signals, bus connection), `flags` (the services'
+  flags, made from their config dataclasses), `statusline` and `supervise` (what `up` watches and
+  restarts);
 - the commands above them: `cli` (the `bobmimic` entry point, ``python -m services.cli``), `up`,
   `play`, `evaluate`, `bench/`, `distill`, `gallery` and `chaos`.
 """

@@ -12,6 +12,7 @@ import socket
 import tempfile
 import threading
 import time
+from collections.abc import Collection
 from pathlib import Path
 from typing import IO, Any
 
@@ -97,7 +98,12 @@ def start_service(args: argparse.Namespace) -> threading.Event:
 
 def run_dir(args: argparse.Namespace) -> Path:
     """Return --run-dir, by default runs/<run>."""
-    return Path(args.run_dir or Path("runs") / args.run)
+    return Path(args.run_dir or default_run_dir(args.run))
+
+
+def default_run_dir(run: str) -> Path:
+    """Return where a run keeps its files unless told otherwise: runs/<run>."""
+    return Path("runs") / run
 
 
 def default_instance_id() -> str:
@@ -114,17 +120,22 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add --connect, --run, --metrics-port and --id, common to every service."""
+def add_bus_arguments(parser: argparse.ArgumentParser, without: Collection[str] = ()) -> None:
+    """Add --connect, --run, --metrics-port and --id, common to every service.
+
+    ``without`` names those (run, id) that the service's config has as fields, flags of their own.
+    """
     parser.add_argument(
         "--connect",
         action="append",
         metavar="ENDPOINT",
         help=f"router endpoint, repeatable (default {default_endpoint()})",
     )
-    parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")
+    if "run" not in without:
+        parser.add_argument("--run", default="default", help="run name (key prefix bobmimic/<run>)")
     parser.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on this port")
-    parser.add_argument("--id", help="instance id for liveliness and status (default host-pid)")
+    if "id" not in without:
+        parser.add_argument("--id", help="instance id for liveliness and status (default host-pid)")
 
 
 def connect(args: argparse.Namespace) -> ZenohBus:

@@ -17,7 +17,8 @@ from pathlib import Path
 import torch
 
 from services.common import write_json_atomic
-from shared.configdoc import field_docs
+from services.flags import add_config_flags, given
+from shared.configs import replace_fields
 from shared.env.config import EnvConfig, PerturbationConfig
 from shared.env.observation import observation_dim
 from shared.env.vec_env import BobVecEnv
@@ -46,15 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="256,256",
         help="the student's hidden layer widths (default 256,256, the learner's)",
     )
-    defaults, docs = DistillConfig(), field_docs(DistillConfig)
-    for field in dataclasses.fields(DistillConfig):
-        parser.add_argument(
-            f"--{field.name.replace('_', '-')}",
-            type=type(getattr(defaults, field.name)),
-            default=getattr(defaults, field.name),
-            help=f"{docs[field.name]} (default {getattr(defaults, field.name)})",
-        )
     parser.add_argument("--seed", type=int, default=0, help="seed of the student and the envs")
+    add_config_flags(parser, DistillConfig(), title="distill")
 
 
 def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
@@ -90,9 +84,7 @@ def main(args: argparse.Namespace) -> int:
     ppo = PPOConfig(hidden_sizes=hidden, surrogate="decoupled", device="cpu")
     obs_dim = observation_dim(False, len(env_config.motions))
     student = ActorCritic.from_config(obs_dim, teachers[0][0].act_dim, ppo)
-    config = DistillConfig(
-        **{f.name: getattr(args, f.name) for f in dataclasses.fields(DistillConfig)}
-    )
+    config = replace_fields(DistillConfig(), given(args))
     env = BobVecEnv(env_config, config.envs, seed=args.seed, diagnostics=False)
 
     def report(stats: dict) -> None:

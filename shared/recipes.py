@@ -8,13 +8,12 @@ the command line win over the recipe's values.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
+from shared.configs import replace_fields
 from shared.env.config import EnvConfig
 from shared.rl.config import PPOConfig
 
@@ -43,42 +42,6 @@ class Recipe:
     def apply(self, env: EnvConfig, ppo: PPOConfig) -> tuple[EnvConfig, PPOConfig]:
         """Return env and ppo with this recipe's values set."""
         return replace_fields(env, self.env), replace_fields(ppo, self.ppo)
-
-
-def replace_fields(config, overrides: Mapping[str, Any]):
-    """Return a copy of a config dataclass with fields (and nested sub-config fields) set."""
-    names = {f.name for f in dataclasses.fields(config)}
-    changes = {}
-    for name, value in overrides.items():
-        if name not in names:
-            raise ValueError(f"{type(config).__name__} has no field {name!r}")
-        current = getattr(config, name)
-        nested = dataclasses.is_dataclass(current) and isinstance(value, Mapping)
-        changes[name] = replace_fields(current, value) if nested else value
-    return dataclasses.replace(config, **changes)
-
-
-def parse_setting(text: str) -> dict[str, Any]:
-    """Parse ``a.b.c=VALUE`` (VALUE as JSON, else a string) into {"a": {"b": {"c": VALUE}}}."""
-    path, sep, raw = text.partition("=")
-    if not sep or not path:
-        raise ValueError(f"a setting reads FIELD.PATH=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    for name in reversed(path.split(".")):
-        value = {name: value}
-    return value
-
-
-def merge(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
-    """Return base with extra merged in, nested mappings merged key by key."""
-    out = dict(base)
-    for key, value in extra.items():
-        both = isinstance(value, Mapping) and isinstance(out.get(key), Mapping)
-        out[key] = merge(out[key], value) if both else value
-    return out
 
 
 RECIPES: Mapping[str, Recipe] = MappingProxyType(

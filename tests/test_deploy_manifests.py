@@ -8,6 +8,7 @@ the copies of one config agree. The compose e2e test proves compose itself works
 
 from __future__ import annotations
 
+import importlib
 import json
 import re
 import shutil
@@ -87,6 +88,22 @@ def test_compose_runs_every_service_with_scalable_actors():
     for name, service in services.items():
         assert service.get("restart") == "unless-stopped", name
         assert "healthcheck" in service, name
+
+
+def test_every_compose_command_is_a_bobmimic_command_line_that_builds_its_config():
+    from services.cli import SERVICES as COMMANDS
+    from services.cli import build_parser
+
+    checked = []
+    for file in ("compose.yaml", "compose.edge.yaml"):
+        for name, service in compose(file)["services"].items():
+            command = service.get("command", [])
+            if command[:1] and command[0] in SERVICES:  # not the router's zenohd-style flags
+                args = build_parser(command[0]).parse_args(command)
+                module = importlib.import_module(f"services.{COMMANDS[command[0]][0]}")
+                assert module.config_from_args(args) is not None, (file, name)
+                checked.append(command[0])
+    assert sorted(checked) == sorted([*SERVICES, "actor"])  # and the edge actors
 
 
 def test_compose_publishes_only_the_router_and_prometheus():

@@ -5,13 +5,15 @@ services and their plumbing never import the commands above them (`services/__in
 """
 
 import ast
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SERVICE_LAYER = (
     *("actor", "learner", "curriculum", "evaluator"),
-    *("common", "statusline", "supervise"),
+    *("common", "flags", "statusline", "supervise"),
 )
 """The packages and modules under services/ below the command line."""
 
@@ -86,3 +88,10 @@ def test_the_checker_sees_lazy_relative_and_dynamic_imports(tmp_path):
     assert imported_modules(source, tmp_path) == {
         *("importlib", "services.learner", "services.up", "services.", "services.play")
     }
+
+
+def test_the_flags_need_no_torch():
+    # every service builds its flags with services.flags; the curriculum service imports no torch
+    # and starts in about a second, and so should its command line
+    code = "import sys, services.curriculum.service; assert 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

@@ -1,11 +1,24 @@
-"""`bobmimic learner` flags and recipes reach the config the actors are built from."""
+"""Service flags, generated from the configs, and recipes reach the configs the services run."""
 
 import argparse
 import dataclasses
+import json
+import types
+import typing
+from pathlib import Path
 
 import pytest
 
-from services.learner.service import add_arguments, config_from_args
+from services.actor import service as actor
+from services.actor.service import ActorConfig
+from services.curriculum import service as curriculum
+from services.curriculum.rules import CurriculumConfig
+from services.evaluator import service as evaluator
+from services.evaluator.service import EvaluatorConfig
+from services.flags import DEST
+from services.learner import service as learner
+from services.learner.service import LearnerConfig, add_arguments, config_from_args
+from shared.configs import field_docs
 from shared.env.config import EnvConfig
 from shared.recipes import RECIPES, Recipe
 from shared.rl.config import PPOConfig
@@ -89,3 +102,178 @@ def test_set_reaches_any_field_and_wins_over_recipe_and_flags(tmp_path):
         _config(tmp_path, "--set", "env.rewards.pose_weight=1")
     with pytest.raises(ValueError, match="FIELD.PATH=VALUE"):
         _config(tmp_path, "--set", "env.reward.pose_weight")
+
+
+# ---- flags generated from the configs (services.flags) ------------------------------------
+
+POLICIES = sorted(Path(__file__).resolve().parents[1].glob("policies/*/learner_config.json"))
+SERVICES = {
+    "learner": (learner, LearnerConfig),
+    "actor": (actor, ActorConfig),
+    "evaluator": (evaluator, EvaluatorConfig),
+    "curriculum": (curriculum, CurriculumConfig),
+}
+
+
+def _parse(module, *argv) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    module.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def _leaves(config, prefix=""):
+    """Yield (dotted path, field's class, annotation, value) of every plain field of a config."""
+    hints = typing.get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _leaves(value, f"{prefix}{f.name}.")
+        else:
+            yield prefix + f.name, type(config), hints[f.name], value
+
+
+def _other(hint, value, choices) -> list[str]:
+    """Return command-line words for a valid value of a field other than its default."""
+    if choices:
+        return [next(c for c in choices if c != value)]
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        (hint,) = [a for a in typing.get_args(hint) if a is not type(None)]
+    if typing.get_origin(hint) is tuple:
+        kind = typing.get_args(hint)[0]
+        return [str(x / 2) for x in value] if kind is float else ["run" if kind is str else "128"]
+    if value is None:
+        return {int: ["7"], float: ["0.25"], str: ["policies/walk"]}[hint]
+    if hint is int:
+        return [str(value + 1)]
+    return [str(value / 2 or 0.5)] if hint is float else [f"{value}2"]
+
+
+def _changes(old, new, prefix="") -> set[str]:
+    """Return the dotted paths of the fields that differ between two configs."""
+    out = set()
+    for f in dataclasses.fields(old):
+        a, b = getattr(old, f.name), getattr(new, f.name)
+        if dataclasses.is_dataclass(a):
+            out |= _changes(a, b, f"{prefix}{f.name}.")
+        elif a != b:
+            out.add(prefix + f.name)
+    return out
+
+
+@pytest.mark.parametrize("name", SERVICES)
+def test_every_field_is_a_flag_that_reaches_it_and_changes_nothing_else(name):
+    module, cls = SERVICES[name]
+    base = module.config_from_args(_parse(module))
+    parser = argparse.ArgumentParser()
+    module.add_arguments(parser)
+    choices = {a.dest[len(DEST) :]: a.choices for a in parser._actions if a.dest.startswith(DEST)}
+    for path, _, hint, value in _leaves(base):
+        if path == "recipe":  # it sets other fields: test_a_recipe_sets_its_fields...
+            continue
+        flag = "--" + path.replace("_", "-")
+        argv = [f"--no-{flag[2:]}" if value else flag] if hint is bool else [flag]
+        if hint is not bool:
+            argv += _other(hint, value, choices[path])
+        config = module.config_from_args(_parse(module, *argv))
+        moved = {"run": {"run", "run_dir"}} if name == "learner" else {}
+        assert _changes(base, config) == moved.get(path, {path}), argv
+
+
+@pytest.mark.parametrize("name", SERVICES)
+def test_help_has_every_fields_docstring(name):
+    module, cls = SERVICES[name]
+    parser = argparse.ArgumentParser()
+    module.add_arguments(parser)
+    text = " ".join(parser.format_help().split())
+    for path, owner, _, _ in _leaves(cls()):
+        doc = field_docs(owner)[path.rpartition(".")[2]]
+        assert f"--{path.replace('_', '-')}" in text and doc in text, path
+
+
+def test_the_old_flag_names_still_reach_their_fields(tmp_path):
+    cases = {
+        ("--batch", "4096"): ("batch_samples", 4096),
+        ("--max-lag", "2"): ("max_policy_lag", 2),
+        ("--no-resume",): ("resume", False),
+        ("--threads", "2"): ("threads", 2),
+        ("--checkpoint-every", "5"): ("checkpoint_every", 5),
+        ("--init-from", "policies/walk"): ("init_from", "policies/walk"),
+        ("--motion", "walk", "--motion", "run"): ("env.motions", ("walk", "run")),
+        ("--commands",): ("env.commands.enabled", True),
+        ("--episode-seconds", "20"): ("env.termination.episode_seconds", 20.0),
+        ("--balance-motions",): ("env.balance_motions", True),
+        ("--velocity-feedforward",): ("env.velocity_feedforward", True),
+        ("--lr", "1e-4"): ("ppo.learning_rate", 1e-4),
+        ("--minibatch", "512"): ("ppo.minibatch_size", 512),
+        ("--device", "cuda"): ("ppo.device", "cuda"),
+        ("--target-kl", "none"): ("ppo.target_kl", None),
+        ("--kl-mode", "adaptive_lr"): ("ppo.kl_mode", "adaptive_lr"),
+        ("--epochs", "3"): ("ppo.epochs", 3),
+        ("--batch=1024",): ("batch_samples", 1024),  # as compose spells them
+    }
+    for argv, (path, expected) in cases.items():
+        config = _config(tmp_path, *argv)
+        for name in path.split("."):
+            config = getattr(config, name)
+        assert config == expected, argv
+    assert _config(tmp_path, "--run-dir", "runs/x/").run_dir == "runs/x"  # as Path spelt it
+    actor_config = actor.config_from_args(_parse(actor, "--id", "a1", "--envs", "4"))
+    assert actor_config.instance == "a1" and actor_config.envs == 4 and actor_config.seed is None
+    with pytest.raises(SystemExit):  # choices stay checked
+        _config(tmp_path, "--action-mode", "sideways")
+
+
+def test_a_new_run_name_moves_the_run_directory_unless_it_is_given(tmp_path):
+    assert _config(tmp_path).run_dir == str(tmp_path)
+    renamed = config_from_args(_parse(learner, "--run", "walk-x"))
+    assert renamed.run == "walk-x" and renamed.run_dir == str(Path("runs") / "walk-x")
+    both = config_from_args(_parse(learner, "--run", "a", "--run-dir", "/tmp/b"))
+    assert both.run_dir == "/tmp/b"
+
+
+@pytest.mark.parametrize("path", POLICIES, ids=lambda p: p.parent.name)
+def test_a_shipped_learner_config_is_a_valid_config_file(path):
+    data = json.loads(path.read_text())
+    config = config_from_args(_parse(learner, "--config", str(path)))
+    resolved = json.loads(json.dumps(dataclasses.asdict(config)))
+
+    def agree(file: dict, ours: dict) -> None:
+        for key, value in file.items():
+            if isinstance(value, dict):
+                agree(value, ours[key])
+            else:
+                assert ours[key] == value, key
+
+    agree({k: v for k, v in data.items() if k in resolved}, resolved)
+    assert isinstance(config.env.motions, tuple)  # JSON lists become the fields' tuples
+    # a flag given wins over the file, and the file's recipe is not applied again
+    tuned = config_from_args(_parse(learner, "--config", str(path), "--gamma", "0.5"))
+    assert tuned.ppo.gamma == 0.5 and dataclasses.replace(tuned.ppo, gamma=config.ppo.gamma) == (
+        config.ppo
+    )
+
+
+def test_a_written_config_read_back_is_the_same_config(tmp_path):
+    config = _config(
+        tmp_path,
+        *("--recipe", "dynamic", "--motion", "walk", "--motion", "run", "--commands"),
+        *("--set", "ppo.hidden_sizes=[512, 256]", "--set", "env.reward.com_weight=0.2"),
+    )
+    written = tmp_path / "learner_config.json"
+    written.write_text(json.dumps(dataclasses.asdict(config)))
+    assert config_from_args(_parse(learner, "--config", str(written))) == config
+    # a recipe named on the command line goes over the file; the flags given over both
+    paper = tmp_path / "paper.json"
+    paper.write_text(json.dumps(dataclasses.asdict(_config(tmp_path))))
+    strong = config_from_args(_parse(learner, "--config", str(paper), "--recipe", "strong"))
+    assert strong.recipe == "strong" and strong.env.action_mode == "residual"
+    assert strong.ppo.gamma == 0.99
+    argv = ("--config", str(paper), "--recipe", "strong", "--gamma", "0.9")
+    assert config_from_args(_parse(learner, *argv)).ppo.gamma == 0.9
+
+
+def test_a_config_file_with_an_unknown_sub_config_field_is_refused(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"env": {"reward": {"pose_wieght": 1.0}}}))
+    with pytest.raises(ValueError, match="no field 'pose_wieght'"):
+        config_from_args(_parse(learner, "--config", str(bad)))

@@ -27,6 +27,7 @@ from services.common import (
     default_instance_id,
     start_service,
 )
+from services.flags import Flag, add_config_flags, add_layer_flags, build_config
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
 from shared.rl.chunk import ChunkBuilder, TrajectoryChunk
@@ -286,28 +287,22 @@ def _drain(sink: queue.Queue, kind: str, current: tuple[int, int]) -> Message | 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the actor's options."""
-    add_bus_arguments(parser)
-    defaults = ActorConfig()
-    parser.add_argument(
-        "--envs",
-        type=int,
-        default=defaults.envs,
-        help="environments in this process (default sized for one core)",
-    )
-    parser.add_argument(
-        "--chunk", type=int, default=defaults.chunk, help="steps per trajectory chunk"
-    )
-    parser.add_argument("--seed", type=int, help="environment seed (default: random)")
+    """Add the actor's options: the bus's, --config and --set, and one per config field."""
+    add_bus_arguments(parser, without=("run", "id"))
+    add_layer_flags(parser, SERVICE)
+    add_config_flags(parser, ActorConfig(), {"instance": Flag(("--id",))}, title=SERVICE)
+
+
+def config_from_args(args: argparse.Namespace) -> ActorConfig:
+    """Build the actor's config: defaults, --config FILE, the flags given, --set."""
+    return build_config(args, ActorConfig())
 
 
 def main(args: argparse.Namespace) -> int:
     """Run one actor until SIGINT or SIGTERM."""
     torch.set_num_threads(1)
     stop = start_service(args)
-    config = ActorConfig(
-        run=args.run, envs=args.envs, chunk=args.chunk, seed=args.seed, instance=args.id or ""
-    )
+    config = config_from_args(args)
     with connect(args) as bus:
         actor = ActorService(bus, config)
         actor.start(stop)

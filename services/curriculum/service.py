@@ -34,6 +34,7 @@ from services.common import (
     write_json_atomic,
 )
 from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
+from services.flags import add_config_flags, add_layer_flags, build_config
 from shared.env.config import EnvConfig
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery
@@ -202,49 +203,22 @@ def episode_limit(env: EnvConfig) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the curriculum service's options to parser."""
+    """Add the curriculum's options: the bus's, --config and --set, and one per config field."""
     add_bus_arguments(parser)
-    defaults = CurriculumConfig()
     parser.add_argument("--run-dir", type=Path, help="state directory (default runs/<run>)")
-    parser.add_argument(
-        "--rule",
-        choices=("longest", "percentile"),
-        default=defaults.rule,
-        help="longest: the paper's rule; percentile: p90 of recent episodes must reach it",
-    )
-    parser.add_argument(
-        "--first-threshold",
-        type=float,
-        default=defaults.first_threshold,
-        help="episode length that ends stage 0 (in --unit)",
-    )
-    parser.add_argument(
-        "--threshold-step",
-        type=float,
-        default=defaults.threshold_step,
-        help="extra length for each further stage (in --unit)",
-    )
-    parser.add_argument(
-        "--unit", choices=("steps", "seconds"), default=defaults.unit, help="unit of the thresholds"
-    )
-    parser.add_argument(
-        "--min-episodes",
-        type=int,
-        default=defaults.min_episodes,
-        help="fewest episodes at a stage before the percentile rule may fire",
-    )
+    add_layer_flags(parser, "curriculum")
+    add_config_flags(parser, CurriculumConfig(), title="curriculum")
+
+
+def config_from_args(args: argparse.Namespace) -> CurriculumConfig:
+    """Build the curriculum's config: defaults, --config FILE, the flags given, --set."""
+    return build_config(args, CurriculumConfig())
 
 
 def main(args: argparse.Namespace) -> int:
     """Run the curriculum service until SIGINT or SIGTERM."""
     stop = start_service(args)
-    config = CurriculumConfig(
-        rule=args.rule,
-        first_threshold=args.first_threshold,
-        threshold_step=args.threshold_step,
-        unit=args.unit,
-        min_episodes=args.min_episodes,
-    )
+    config = config_from_args(args)
     with connect(args) as bus:
         CurriculumService(bus, run_dir(args), args.run, config, args.id).run(stop)
     return 0

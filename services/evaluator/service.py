@@ -45,6 +45,7 @@ from services.evaluator.history import (
     number,
 )
 from services.evaluator.worker import EvalWorker, Job, Outcome
+from services.flags import add_config_flags, add_layer_flags, build_config
 from shared.env.config import EnvConfig
 from shared.rl import model_from_bytes
 from shared.rl.tblog import UpdateLogger
@@ -437,35 +438,22 @@ def _reported_rank(body: dict[str, Any]) -> tuple[int, int] | None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the evaluator service's options to parser."""
-    defaults = EvaluatorConfig()
+    """Add the evaluator's options: the bus's, --config and --set, and one per config field."""
     add_bus_arguments(parser)
     parser.add_argument("--run-dir", type=Path, help="history directory (default runs/<run>)")
-    parser.add_argument(
-        "--episodes", type=int, default=defaults.episodes, help="episodes per motion and scale"
-    )
-    parser.add_argument(
-        "--every-versions",
-        type=int,
-        default=defaults.every_versions,
-        help="evaluate after this many new weight versions",
-    )
-    parser.add_argument(
-        "--every-seconds",
-        type=float,
-        default=defaults.every_seconds,
-        help="or after this many seconds, whichever first",
-    )
+    add_layer_flags(parser, "evaluator")
+    add_config_flags(parser, EvaluatorConfig(), title="evaluator")
+
+
+def config_from_args(args: argparse.Namespace) -> EvaluatorConfig:
+    """Build the evaluator's config: defaults, --config FILE, the flags given, --set."""
+    return build_config(args, EvaluatorConfig())
 
 
 def main(args: argparse.Namespace) -> int:
     """Run the evaluator service until SIGINT or SIGTERM."""
     stop = start_service(args)
-    config = EvaluatorConfig(
-        episodes=args.episodes,
-        every_versions=args.every_versions,
-        every_seconds=args.every_seconds,
-    )
+    config = config_from_args(args)
     with connect(args) as bus:
         EvaluatorService(bus, run_dir(args), args.run, config, args.id).run(stop)
     return 0

@@ -31,11 +31,19 @@ from services.common import (
     add_bus_arguments,
     connect,
     default_instance_id,
+    default_run_dir,
     lock_run_dir,
     next_epoch,
-    run_dir,
     start_service,
     write_json_atomic,
+)
+from services.flags import (
+    Flag,
+    add_config_flags,
+    add_layer_flags,
+    from_file,
+    given,
+    with_settings,
 )
 from services.learner.guard import (
     BoundedTally,
@@ -44,9 +52,10 @@ from services.learner.guard import (
     finite_stats,
     weights_finite,
 )
-from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
+from shared.configs import replace_fields
+from shared.env.config import EnvConfig
 from shared.env.observation import observation_dim
-from shared.recipes import RECIPES, merge, parse_setting, replace_fields
+from shared.recipes import RECIPES
 from shared.rl import (
     PPO,
     ActorCritic,
@@ -59,6 +68,7 @@ from shared.rl import (
     weights_to_bytes,
 )
 from shared.rl.checkpoint import remove_stale_temporaries
+from shared.rl.config import ACTIVATIONS
 from shared.rl.warmstart import warm_start
 from shared.robot.actuation import MODES
 from shared.robot.constants import NUM_DRIVEN
@@ -108,8 +118,8 @@ class LearnerConfig:
     """The named recipe (shared/recipes.py) that env and ppo started from."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The environment every actor and the evaluator run (served as the run config)."""
-    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(surrogate="decoupled"))
-    """PPO settings; the decoupled surrogate copes best with lagging actors."""
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(surrogate="decoupled", device="cpu"))
+    """PPO settings; the decoupled surrogate copes best with lagging actors; on the CPU."""
     batch_samples: int = 8192
     """Transitions per PPO update."""
     max_policy_lag: int = 4
@@ -455,177 +465,63 @@ def _histogram_mean(histogram: Histogram) -> float:
     return total / count if count else 0.0
 
 
-# Flags that set one config field: flag destination -> field of EnvConfig / PPOConfig. Their
-# defaults are None, so that a recipe's value stands unless the flag is given.
-_ENV_FLAGS = {
-    "action_mode": "action_mode",
-    "torque_limits": "torque_limits",
-    "velocity_feedforward": "velocity_feedforward",
-    "balance_motions": "balance_motions",
-}
-_PPO_FLAGS = {
-    "gamma": "gamma",
-    "target_kl": "target_kl",
-    "kl_mode": "kl_mode",
-    "epochs": "epochs",
-    "minibatch": "minibatch_size",
-    "lr": "learning_rate",
-    "init_log_std": "init_log_std",
-    "device": "device",
+# The learner's flags are its config's fields (services.flags); these short names, and the
+# choices of fields that the configs spell as plain strings, are the only flags written by hand.
+FLAGS = {
+    "run_dir": Flag(
+        parse=lambda text: str(Path(text)), note="With --run and no --run-dir: runs/<run>."
+    ),
+    "recipe": Flag(
+        choices=tuple(sorted(RECIPES)),
+        note="Given, its settings go over the defaults or the --config file, and the flags "
+        "given go over them: " + "; ".join(f"{n}: {r.summary}" for n, r in RECIPES.items()) + ".",
+    ),
+    "batch_samples": Flag(("--batch",)),
+    "max_policy_lag": Flag(("--max-lag",)),
+    "env.motions": Flag(("--motion",), note="Repeat --motion for the skill selector."),
+    "env.action_mode": Flag(("--action-mode",), choices=("range", "residual")),
+    "env.torque_limits": Flag(("--torque-limits",), choices=MODES),
+    "env.balance_motions": Flag(("--balance-motions",)),
+    "env.velocity_feedforward": Flag(("--velocity-feedforward",)),
+    "env.commands.enabled": Flag(("--commands",)),
+    "env.termination.episode_seconds": Flag(("--episode-seconds",)),
+    "ppo.gamma": Flag(("--gamma",)),
+    "ppo.target_kl": Flag(("--target-kl",)),
+    "ppo.kl_mode": Flag(("--kl-mode",)),
+    "ppo.epochs": Flag(("--epochs",)),
+    "ppo.minibatch_size": Flag(("--minibatch",)),
+    "ppo.learning_rate": Flag(("--lr",)),
+    "ppo.init_log_std": Flag(("--init-log-std",)),
+    "ppo.activation": Flag(choices=ACTIVATIONS),
+    "ppo.device": Flag(("--device",), choices=("auto", "cpu", "cuda")),
 }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the learner's options."""
-    add_bus_arguments(parser)
-    defaults, env, ppo = LearnerConfig(), EnvConfig(), LearnerConfig().ppo
-    parser.add_argument("--run-dir", type=Path, help="checkpoints and logs (default runs/<run>)")
-    parser.add_argument(
-        "--recipe",
-        choices=sorted(RECIPES),
-        default="paper",
-        help="named settings the flags below start from: "
-        + "; ".join(f"{name}: {r.summary}" for name, r in RECIPES.items()),
+    """Add the learner's options: the bus's, --config and --set, and one per config field."""
+    add_bus_arguments(parser, without=("run",))
+    add_layer_flags(
+        parser,
+        SERVICE,
+        layers="the defaults < --config FILE < --recipe NAME < the flags given < --set "
+        "FIELD.PATH=VALUE",
+        files=" (a run directory's or a policies/* folder's learner_config.json is one)",
+        example="env.reward.end_effector_weight=0.15 or ppo.hidden_sizes=[512,512]",
     )
-    parser.add_argument(
-        "--motion",
-        action="append",
-        help="clip to imitate; repeat for the skill selector (default walk)",
-    )
-    parser.add_argument(
-        "--commands", action="store_true", help="velocity and heading commands (paper 3.5)"
-    )
-    parser.add_argument(
-        "--balance-motions",
-        action="store_true",
-        default=None,
-        help="with several motions: draw them so that each gets an equal share of the samples",
-    )
-    parser.add_argument(
-        "--episode-seconds",
-        type=float,
-        default=TerminationConfig.episode_seconds,
-        help="episode time limit",
-    )
-    parser.add_argument(
-        "--batch", type=int, default=defaults.batch_samples, help="transitions per PPO update"
-    )
-    parser.add_argument(
-        "--action-mode",
-        choices=("range", "residual"),
-        help="range: actions span each joint's range (the paper); residual: around the "
-        f"reference (default {env.action_mode})",
-    )
-    parser.add_argument(
-        "--torque-limits",
-        choices=MODES,
-        help="paper: 50 N m on every servo; deepmimic: DeepMimic's per joint, scaled to Bob's "
-        f"mass (default {env.torque_limits})",
-    )
-    parser.add_argument(
-        "--velocity-feedforward",
-        action="store_true",
-        default=None,
-        help="servos damp toward the reference's joint velocity, not toward rest",
-    )
-    parser.add_argument("--gamma", type=float, help=f"discount factor (default {ppo.gamma})")
-    parser.add_argument(
-        "--target-kl",
-        type=float,
-        help=f"the KL to the pre-update policy that --kl-mode acts on (default {ppo.target_kl})",
-    )
-    parser.add_argument(
-        "--kl-mode",
-        choices=("early_stop", "adaptive_lr"),
-        help="early_stop: end the update's epochs; adaptive_lr: rescale the learning rate "
-        f"(default {ppo.kl_mode})",
-    )
-    parser.add_argument("--epochs", type=int, help=f"PPO epochs per update (default {ppo.epochs})")
-    parser.add_argument(
-        "--minibatch", type=int, help=f"PPO minibatch size (default {ppo.minibatch_size})"
-    )
-    parser.add_argument(
-        "--lr", type=float, help=f"Adam learning rate (default {ppo.learning_rate})"
-    )
-    parser.add_argument(
-        "--init-log-std",
-        type=float,
-        help="initial log standard deviation of the Gaussian policy (exploration noise; "
-        f"default {ppo.init_log_std})",
-    )
-    parser.add_argument(
-        "--max-lag",
-        type=int,
-        default=defaults.max_policy_lag,
-        help="drop chunks more than this many versions behind",
-    )
-    parser.add_argument(
-        "--device", choices=("auto", "cpu", "cuda"), help="where the update runs (default cpu)"
-    )
-    parser.add_argument("--threads", type=int, default=defaults.threads, help="torch threads")
-    parser.add_argument(
-        "--checkpoint-every",
-        type=int,
-        default=defaults.checkpoint_every,
-        help="updates between checkpoints",
-    )
-    parser.add_argument(
-        "--no-resume",
-        action="store_true",
-        help="start fresh even if the run directory has a checkpoint",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
-    parser.add_argument(
-        "--set",
-        action="append",
-        metavar="FIELD=VALUE",
-        help="set any config field by its dotted path, the value as JSON (repeatable), e.g. "
-        "env.reward.end_effector_weight=0.15 or ppo.hidden_sizes=[512,512]",
-    )
-    parser.add_argument(
-        "--init-from",
-        metavar="POLICY",
-        help="start a fresh run from this policy's weights (policy folder or run directory); "
-        "inputs the policy lacks (commands, skill one-hot) start with zero weights",
-    )
-
-
-def _given(args: argparse.Namespace, flags: dict[str, str]) -> dict:
-    """Return {config field: value} of the flags that were given."""
-    return {
-        name: getattr(args, dest) for dest, name in flags.items() if getattr(args, dest) is not None
-    }
+    add_config_flags(parser, LearnerConfig(), FLAGS, title="learner")
 
 
 def config_from_args(args: argparse.Namespace) -> LearnerConfig:
-    """Build the learner's config: the recipe's settings, then the flags given."""
-    env = EnvConfig(
-        motions=tuple(args.motion or ["walk"]),
-        commands=CommandConfig(enabled=args.commands),
-        termination=TerminationConfig(episode_seconds=args.episode_seconds),
-    )
-    ppo = PPOConfig(surrogate="decoupled", device="cpu")
-    env, ppo = RECIPES[args.recipe].apply(env, ppo)
-    env = dataclasses.replace(env, **_given(args, _ENV_FLAGS))
-    ppo = dataclasses.replace(ppo, **_given(args, _PPO_FLAGS))
-    config = LearnerConfig(
-        run=args.run,
-        run_dir=str(run_dir(args)),
-        recipe=args.recipe,
-        env=env,
-        ppo=ppo,
-        batch_samples=args.batch,
-        max_policy_lag=args.max_lag,
-        checkpoint_every=args.checkpoint_every,
-        resume=not args.no_resume,
-        threads=args.threads,
-        seed=args.seed,
-        init_from=args.init_from,
-    )
-    settings: dict = {}
-    for text in args.set or []:
-        settings = merge(settings, parse_setting(text))
-    return replace_fields(config, settings)  # last: --set wins over every flag
+    """Build the learner's config: defaults, --config FILE, --recipe, the flags given, --set."""
+    config = from_file(LearnerConfig(), args.config)
+    flags = given(args)
+    recipe = flags.get("recipe", None if args.config else config.recipe)
+    if recipe is not None:  # a file holds its recipe's values already: again only when named
+        env, ppo = RECIPES[recipe].apply(config.env, config.ppo)
+        config = dataclasses.replace(config, env=env, ppo=ppo)
+    if "run" in flags and "run_dir" not in flags:  # a run of another name keeps its own files
+        flags["run_dir"] = str(default_run_dir(flags["run"]))
+    return with_settings(replace_fields(config, flags), args)  # --set wins over every flag
 
 
 def main(args: argparse.Namespace) -> int:
