@@ -116,7 +116,8 @@ class EnvConfig:
     level_feet: bool = False
     """At a reset whose pose puts a foot into the floor, bend the knees to bring it up to the
     floor (shared/env/starts.py) before lifting Bob out of what is left. Off: all of Bob is
-    lifted, onto his held-straight toes, up to 5 cm above the clip in the jump's crouch."""
+    lifted, onto the tips of his toes (held straight), up to 5 cm above the clip in the jump's
+    crouch."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)
