@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from shared.chunk import ChunkError, check_chunk
 from shared.rl.bench import synthetic_chunk
-from shared.rl.chunk import ChunkBuilder, ChunkError
+from shared.rl.chunk import ChunkBuilder
 from shared.rl.gae import compute_gae
 from shared.rl.storage import RolloutStorage, StorageFullError, iterate_minibatches
 
@@ -104,7 +105,7 @@ def test_builder_records_terminal_obs_in_row_major_order():
     with pytest.raises(BufferError, match="full"):
         builder.add(np.ones((3, OBS)), truncated=zeros > 1, **step)
     c = builder.build(np.full((3, OBS), 2.0))
-    c.validate(OBS, ACT)
+    check_chunk(c.as_dict(), OBS, ACT)
     np.testing.assert_array_equal(c.terminal_obs, [final[1], final[2], -final[0]])
     assert c.obs[2].tolist() == [[2.0] * OBS] * 3 and c.steps == 2 and c.num_envs == 3
     assert not builder.full  # reset for the next chunk
@@ -118,21 +119,30 @@ def test_builder_needs_final_obs_when_truncated():
 
 
 @pytest.mark.parametrize(
-    ("field", "value", "message"),
+    ("field", "value", "cause", "message"),
     [
-        ("obs", lambda c: c.obs.astype(np.float64), "obs: dtype float64"),
-        ("actions", lambda c: c.actions[:, :, :1], r"actions: shape \(4, 2, 1\)"),
-        ("rewards", lambda c: np.where(c.truncated, np.nan, c.rewards), "rewards: contains NaN"),
-        ("terminal_obs", lambda c: c.terminal_obs[1:], "terminal_obs: shape"),
-        ("terminated", lambda c: c.terminated.astype(np.float32), "terminated: dtype float32"),
-        ("logp", lambda c: c.logp.tolist(), "logp: expected a numpy array"),
-        ("obs", lambda c: c.obs[:1], r"obs: shape \(1, 2, 3\)"),
+        ("obs", lambda c: c.obs.astype(np.float64), "dtype", "obs: dtype float64"),
+        ("actions", lambda c: c.actions[:, :, :1], "shape", r"actions: shape \(4, 2, 1\)"),
+        (
+            "rewards",
+            lambda c: np.where(c.truncated, np.nan, c.rewards),
+            "nonfinite",
+            "rewards: contains NaN",
+        ),
+        ("terminal_obs", lambda c: c.terminal_obs[1:], "shape", "terminal_obs: shape"),
+        (
+            "terminated",
+            lambda c: c.terminated.astype(np.float32),
+            "dtype",
+            "terminated: dtype float32",
+        ),
+        ("logp", lambda c: c.logp.tolist(), "field", "logp: expected a numpy array"),
+        ("obs", lambda c: c.obs[:1], "shape", r"obs: shape \(1, 2, 3\)"),
     ],
 )
-def test_malformed_chunks_are_refused(field, value, message):
+def test_malformed_chunks_are_refused(field, value, cause, message):
     c = chunk(steps=4, envs=2, seed=3, end_prob=0.3)
     assert c.truncated.any()
-    with pytest.raises(ChunkError, match=message):
-        RolloutStorage(capacity=100, obs_dim=OBS, act_dim=ACT).add_chunk(
-            replace(c, **{field: value(c)})
-        )
+    with pytest.raises(ChunkError, match=message) as refused:
+        check_chunk(replace(c, **{field: value(c)}).as_dict(), OBS, ACT)
+    assert refused.value.cause == cause

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import subprocess
+import sys
 
 import msgpack
 import numpy as np
@@ -211,12 +213,11 @@ def test_sender_bugs_raise_at_encode() -> None:
 
 
 def test_rl_trajectory_chunk_travels() -> None:
-    from shared.rl.chunk import TrajectoryChunk
+    from shared.chunk import TrajectoryChunk, check_chunk
 
     payload = traj_payload()
-    names = ("obs", "actions", "logp", "rewards", "terminated", "truncated", "terminal_obs")
-    chunk = TrajectoryChunk(**{name: payload[name] for name in names})
-    chunk.validate(OBS, ACT)
+    chunk = TrajectoryChunk.from_arrays(payload)
+    check_chunk(chunk.as_dict(), OBS, ACT)
     msg = m.validate("traj_chunk", m.encode("traj_chunk", {**payload, **chunk.as_dict()}))
     assert msg is not None and np.array_equal(msg.payload["terminal_obs"], chunk.terminal_obs)
 
@@ -230,3 +231,10 @@ def test_rate_limited_log_logs_once_per_key(caplog: pytest.LogCaptureFixture) ->
             True,
         ]
     assert [r.getMessage() for r in caplog.records] == ["x", "y"]
+
+
+def test_the_schema_needs_no_torch() -> None:
+    """The chunk declaration is numpy only: `bobmimic metrics` and the curriculum stay light."""
+    code = "import sys, shared.wire.messages; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -27,9 +27,10 @@ from services.common import (
     default_instance_id,
     start_service,
 )
+from shared.chunk import TrajectoryChunk
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
-from shared.rl.chunk import ChunkBuilder, TrajectoryChunk
+from shared.rl.chunk import ChunkBuilder
 from shared.rl.inference import NumpyPolicy
 from shared.rl.model import ActorCritic
 from shared.rl.serialize import WeightsError, load_weights, model_from_bytes

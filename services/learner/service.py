@@ -44,6 +44,7 @@ from services.learner.guard import (
     finite_stats,
     weights_finite,
 )
+from shared.chunk import TrajectoryChunk
 from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
 from shared.env.observation import observation_dim
 from shared.recipes import RECIPES, merge, parse_setting, replace_fields
@@ -52,7 +53,6 @@ from shared.rl import (
     ActorCritic,
     PPOConfig,
     RolloutStorage,
-    TrajectoryChunk,
     UpdateLogger,
     load_latest,
     save_checkpoint,
@@ -70,7 +70,6 @@ from shared.wire.metrics import REGISTRY, value
 SERVICE = "learner"
 LOCK_FILE = "learner.lock"
 EPOCH_FILE = "learner_epoch.json"
-CHUNK_FIELDS = tuple(f.name for f in dataclasses.fields(TrajectoryChunk))
 _log = logging.getLogger(__name__)
 
 SAMPLES = Counter("bobmimic_learner_samples_consumed", "Transitions trained on.", registry=REGISTRY)
@@ -274,7 +273,7 @@ class LearnerService:
         if lag > self.config.max_policy_lag or lag < 0:
             reject("traj_chunk", "stale", f"policy lag {lag} beyond {self.config.max_policy_lag}")
             return self._drop("policy_lag", transitions)
-        chunk = TrajectoryChunk(**{name: np.array(p[name]) for name in CHUNK_FIELDS})
+        chunk = TrajectoryChunk.from_arrays(p)
         if transitions > self.storage.free:  # cannot happen below 4 batches; never raise
             DROPPED.labels("storage_full").inc(transitions)
             return False

@@ -1,10 +1,10 @@
-"""Actor-critic, observation normaliser, trajectory chunks, rollout storage, GAE and PPO.
+"""Actor-critic, observation normaliser, chunk recording, rollout storage, GAE and PPO.
 
 Never imports Zenoh or services: the learner, actor and evaluator services wrap this package.
 """
 
 from shared.rl.checkpoint import Checkpoint, CheckpointError, load_latest, save_checkpoint
-from shared.rl.chunk import ChunkBuilder, ChunkError, TrajectoryChunk
+from shared.rl.chunk import ChunkBuilder
 from shared.rl.config import PPOConfig
 from shared.rl.device import resolve_device
 from shared.rl.gae import compute_gae
@@ -21,12 +21,10 @@ __all__ = [
     "Checkpoint",
     "CheckpointError",
     "ChunkBuilder",
-    "ChunkError",
     "PPOConfig",
     "RolloutStorage",
     "RunningNormalizer",
     "StorageFullError",
-    "TrajectoryChunk",
     "UpdateLogger",
     "WeightsError",
     "compute_gae",

@@ -7,7 +7,7 @@ from collections.abc import Callable, Iterator
 import torch
 from torch import Tensor
 
-from shared.rl.chunk import TrajectoryChunk
+from shared.chunk import TrajectoryChunk
 from shared.rl.gae import compute_gae
 
 Batch = dict[str, Tensor]
@@ -54,8 +54,7 @@ class RolloutStorage:
         return self.capacity - self._size
 
     def add_chunk(self, chunk: TrajectoryChunk) -> None:
-        """Validate and store a chunk; raise StorageFullError if it does not fit."""
-        chunk.validate(self.obs_dim, self.act_dim)
+        """Store a chunk (checked on receipt, `check_chunk`); raise StorageFullError if full."""
         if chunk.num_transitions > self.free:
             raise StorageFullError(
                 f"chunk of {chunk.num_transitions} transitions does not fit: "

@@ -26,15 +26,9 @@ traj_chunk (actor -> learner, ``traj/<actor>``)
     env_steps           int    the actor's cumulative env steps after this chunk
     mass_scale          float  in (0, 1], the mass scale the chunk was simulated at
     curriculum_version  int
-    obs           float32 [T+1, B, obs_dim]  raw (unnormalised) observations, last row = bootstrap
-    actions       float32 [T, B, act_dim]
-    logp          float32 [T, B]   behaviour log-probabilities of actions
-    rewards       float32 [T, B]
-    terminated    bool    [T, B]   true terminal (no bootstrap)
-    truncated     bool    [T, B]   time limit / cut (bootstrap from terminal_obs)
-    terminal_obs  float32 [K, obs_dim]  the final observation of each truncated step, K =
-                                        truncated.sum(), in the order of np.nonzero(truncated)
-                                        (as shared.rl.chunk.TrajectoryChunk keeps it)
+    the arrays of shared.chunk.TrajectoryChunk (obs, actions, logp, rewards, terminated,
+    truncated, terminal_obs), each with the dtype and shape its field declares and checked by
+    its `check_chunk`; raw (unnormalised) observations
     motion_ids    int32|int64 [T, B]  optional: index into run_config env motions, per step (a
                                       reset can switch motion inside a chunk)
 
@@ -80,6 +74,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from shared.chunk import CHUNK_FIELDS, ChunkError, check_chunk
 from shared.wire.metrics import MESSAGES_REJECTED, RateLimitedLog
 
 SCHEMA = 1
@@ -101,18 +96,7 @@ DTYPES: Mapping[str, np.dtype] = {
     "uint8": np.dtype("u1"),
     "bool": np.dtype("?"),
 }
-ARRAY_FIELDS: Mapping[str, tuple[str, ...]] = {
-    "traj_chunk": (
-        "obs",
-        "actions",
-        "logp",
-        "rewards",
-        "terminated",
-        "truncated",
-        "terminal_obs",
-        "motion_ids",
-    ),
-}
+ARRAY_FIELDS: Mapping[str, tuple[str, ...]] = {"traj_chunk": (*CHUNK_FIELDS, "motion_ids")}
 VERSION_FIELD: Mapping[str, str] = {
     "traj_chunk": "policy_version",
     "episode": "policy_version",
@@ -126,9 +110,7 @@ MAX_NDIM = 8
 MAX_STR = 256
 MAX_JSON_DEPTH = 32
 INT_MAX = 2**63 - 1
-FLOAT32 = frozenset({"float32"})
 INTS = frozenset({"int32", "int64"})
-BOOL = frozenset({"bool"})
 
 _log = logging.getLogger(__name__)
 _rate_log = RateLimitedLog(_log)
@@ -275,33 +257,20 @@ def check_run_config(
 def check_traj_chunk(
     p: Mapping[str, Any], obs_dim: int | None = None, act_dim: int | None = None
 ) -> None:
-    """Check a traj_chunk payload (fields, dtypes, consistent shapes, finiteness)."""
+    """Check a traj_chunk payload (fields, the chunk's declared dtypes and shapes, finiteness)."""
     _str(p, "actor_id")
     for name in ("chunk_id", "policy_version", "env_steps", "curriculum_version"):
         _int(p, name)
     if "policy_epoch" in p:
         _int(p, "policy_epoch")
     _scale(p, "mass_scale")
-    obs = _array(p, "obs", FLOAT32, 3)
-    t1, b, od = obs.shape
-    if t1 < 2 or b < 1 or od < 1:
-        raise WireError("shape", f"'obs' has shape {obs.shape}, needs T >= 1, B >= 1, dim >= 1")
-    t = t1 - 1
-    _expect_dim("obs_dim", od, obs_dim)
-    actions = _array(p, "actions", FLOAT32, 3)
-    _expect_shape("actions", actions.shape[:2], (t, b))
-    _expect_dim("act_dim", actions.shape[2], act_dim)
-    for name, dtypes in (
-        ("logp", FLOAT32),
-        ("rewards", FLOAT32),
-        ("terminated", BOOL),
-        ("truncated", BOOL),
-    ):
-        _expect_shape(name, _array(p, name, dtypes, 2).shape, (t, b))
-    k = int(np.count_nonzero(p["truncated"]))
-    _expect_shape("terminal_obs", _array(p, "terminal_obs", FLOAT32, 2).shape, (k, od))
+    try:
+        check_chunk(p, obs_dim, act_dim)
+    except ChunkError as err:
+        raise WireError(err.cause, str(err)) from None
     if "motion_ids" in p:
-        _expect_shape("motion_ids", _array(p, "motion_ids", INTS, 2).shape, (t, b))
+        ids = _array(p, "motion_ids", INTS, 2)
+        _expect_shape("motion_ids", ids.shape, p["rewards"].shape)
 
 
 def check_episode(p: Mapping[str, Any]) -> None:
