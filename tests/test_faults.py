@@ -63,11 +63,7 @@ def valid_chunk_payload(obs_dim: int, **changes) -> dict:
     payload = {
         **chunk.as_dict(),
         "actor_id": "intruder",
-        "chunk_id": 1,
         "policy_version": 0,
-        "env_steps": 8,
-        "mass_scale": 1.0,
-        "curriculum_version": 0,
     }
     payload.update(changes)
     return payload

@@ -69,12 +69,8 @@ def chunk_data(learner: LearnerService, actor: str = "a", **changes) -> bytes:
     payload = {
         **chunk.as_dict(),
         "actor_id": actor,
-        "chunk_id": 1,
         "policy_version": learner.version,
         "policy_epoch": learner.epoch,
-        "env_steps": 8,
-        "mass_scale": 1.0,
-        "curriculum_version": 0,
     }
     for name, v in changes.items():
         scalar = name in chunk.as_dict() and not isinstance(v, np.ndarray)

@@ -21,11 +21,8 @@ def traj_payload(**overrides: object) -> dict:
     rng = np.random.default_rng(0)
     payload = {
         "actor_id": "a1",
-        "chunk_id": 7,
         "policy_version": 3,
-        "env_steps": 1200,
-        "mass_scale": 0.26,
-        "curriculum_version": 2,
+        "policy_epoch": 5,
         "obs": rng.standard_normal((T + 1, B, OBS), dtype=np.float32),
         "actions": rng.standard_normal((T, B, ACT), dtype=np.float32),
         "logp": rng.standard_normal((T, B), dtype=np.float32),
@@ -33,7 +30,6 @@ def traj_payload(**overrides: object) -> dict:
         "terminated": np.zeros((T, B), dtype=bool),
         "truncated": np.eye(T, B, dtype=bool),
         "terminal_obs": np.ones((min(T, B), OBS), dtype=np.float32),  # one row per truncated
-        "motion_ids": np.zeros((T, B), dtype=np.int32),
     }
     payload.update(overrides)
     return payload
@@ -57,7 +53,7 @@ PAYLOADS = {
         "policy_version": 3,
     },
     "weights": {"version": 9, "blob": b"\x00safetensors" * 10, "published_at": 1.7e9},
-    "curriculum": {"version": 2, "mass_scale": 0.26, "stage": 1, "max_episode_steps": None},
+    "curriculum": {"version": 2, "mass_scale": 0.26, "stage": 1},
     "metrics": {"generated_at": 1.7e9, "body": {"walk": {"success_rate": 0.5}}},
 }
 
@@ -142,30 +138,50 @@ K = min(T, B)  # truncated rows in traj_payload
         ({"obs": raw_array("float64", (T + 1, B, OBS), itemsize=8)}, "dtype"),
         ({"obs": raw_array("object", (1,), itemsize=8)}, "dtype"),
         ({"terminated": raw_array("uint8", (T, B), itemsize=1)}, "dtype"),
-        ({"motion_ids": raw_array("float32", (T, B))}, "dtype"),
         ({"logp": raw_array("float32", (T, B), nbytes=3)}, "shape"),
         ({"logp": raw_array("float32", (T + 1, B))}, "shape"),
         ({"actions": raw_array("float32", (T, B + 1, ACT))}, "shape"),
         ({"terminal_obs": raw_array("float32", (K + 1, OBS))}, "shape"),
         ({"terminal_obs": raw_array("float32", (K, OBS + 1))}, "shape"),
         ({"terminal_obs": raw_array("float32", (T, B, OBS))}, "shape"),
-        ({"motion_ids": raw_array("int32", (T, B + 1))}, "shape"),
         ({"rewards": {"dtype": "float32", "shape": [-1], "data": b""}}, "shape"),
         ({"rewards": [[0.0] * B] * T}, "field"),
         ({"actor_id": 5}, "field"),
         ({"policy_version": True}, "field"),
-        ({"chunk_id": -1}, "range"),
-        ({"mass_scale": 0.0}, "range"),
-        ({"mass_scale": float("inf")}, "nonfinite"),
+        ({"policy_version": -1}, "range"),
+        ({"policy_epoch": -1}, "range"),
+        ({"obs": None}, "field"),
     ],
 )
 def test_bad_traj_fields(overrides: dict, cause: str) -> None:
     assert_rejected("traj_chunk", envelope("traj_chunk", raw_traj(**overrides)), cause)
 
 
-def test_motion_ids_are_optional() -> None:
-    payload = {k: v for k, v in traj_payload().items() if k != "motion_ids"}
+def test_what_older_senders_still_send_is_accepted_unchecked() -> None:
+    """Fields dropped from the schema (no receiver read them) pass through, whatever they hold."""
+    old = {
+        "chunk_id": -1,
+        "env_steps": 1200,
+        "mass_scale": float("inf"),
+        "curriculum_version": 2,
+        "motion_ids": raw_array("float32", (T, B + 1)),
+    }
+    msg = m.validate("traj_chunk", envelope("traj_chunk", raw_traj(**old)), obs_dim=OBS)
+    assert msg is not None and msg.payload["chunk_id"] == -1
+    stage = dict(PAYLOADS["curriculum"], max_episode_steps=0)
+    assert m.validate("curriculum", m.encode("curriculum", stage)) is not None
+
+
+def test_policy_epoch_is_optional() -> None:
+    payload = {k: v for k, v in traj_payload().items() if k != "policy_epoch"}
     assert m.validate("traj_chunk", m.encode("traj_chunk", payload)) is not None
+
+
+def test_a_bad_scale_is_rejected() -> None:
+    episode = PAYLOADS["episode"]
+    assert_rejected("episode", envelope("episode", dict(episode, mass_scale=0.0)), "range")
+    inf = dict(episode, mass_scale=float("inf"))
+    assert_rejected("episode", envelope("episode", inf), "nonfinite")
 
 
 @pytest.mark.parametrize("field", ["obs", "rewards", "logp", "terminal_obs"])
@@ -218,6 +234,7 @@ def test_rl_trajectory_chunk_travels() -> None:
     payload = traj_payload()
     chunk = TrajectoryChunk.from_arrays(payload)
     check_chunk(chunk.as_dict(), OBS, ACT)
+    assert set(payload) - set(chunk.as_dict()) == {"actor_id", "policy_version", "policy_epoch"}
     msg = m.validate("traj_chunk", m.encode("traj_chunk", {**payload, **chunk.as_dict()}))
     assert msg is not None and np.array_equal(msg.payload["terminal_obs"], chunk.terminal_obs)
 

@@ -29,7 +29,7 @@ RUN = "signing"
 PAYLOADS = {
     "run_config": {"env": {"motion": "walk"}, "obs_dim": 5, "act_dim": 2, "run": "r1"},
     "weights": {"version": 9, "blob": b"\x00safetensors" * 10, "published_at": 1.7e9, "epoch": 3},
-    "curriculum": {"version": 2, "mass_scale": 0.26, "stage": 1, "max_episode_steps": None},
+    "curriculum": {"version": 2, "mass_scale": 0.26, "stage": 1},
     "episode": {
         "actor_id": "a1",
         "length": 41,
@@ -133,7 +133,7 @@ def test_a_real_actor_ignores_forged_weights_and_curriculum_and_applies_signed_o
     (data,) = foreign.get(keys.weights(RUN))  # anyone may read the learner's weights ...
     genuine = m.validate("weights", data).payload
     forged = dict(genuine, version=10_000, epoch=genuine["epoch"] + 1, published_at=time.time())
-    stage = {"version": 50, "stage": 3, "mass_scale": 0.5, "max_episode_steps": None}
+    stage = {"version": 50, "stage": 3, "mass_scale": 0.5}
     for key, cause in ((None, "unsigned"), (b"the-forger's-key", "bad_signature")):
         for kind, payload, topic in (
             ("weights", forged, keys.weights(RUN)),

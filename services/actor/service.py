@@ -94,7 +94,6 @@ class ActorService:
         self.curriculum_version = -1
         self.env_steps = 0
         self.episodes = 0
-        self.chunks = 0
         self.steps_per_s = 0.0
         self.env: BobVecEnv | None = None
         self.model: ActorCritic | None = None
@@ -162,13 +161,11 @@ class ActorService:
         obs = env.reset()
         while not stop.is_set():
             started = time.perf_counter()
-            motions = np.empty((cfg.chunk, cfg.envs), dtype=np.int32)
-            for t in range(cfg.chunk):
-                motions[t] = env.state.motion
+            for _ in range(cfg.chunk):
                 obs = self._step(builder, obs)
             chunk = builder.build(obs)
             self.steps_per_s = cfg.chunk * cfg.envs / (time.perf_counter() - started)
-            self._publish_chunk(chunk, motions)
+            self._publish_chunk(chunk)
             self._apply_updates()
             self._publish_status()
 
@@ -182,20 +179,14 @@ class ActorService:
             self._publish_episode(info, i, bool(terminated[i]))
         return next_obs
 
-    def _publish_chunk(self, chunk: TrajectoryChunk, motions: np.ndarray) -> None:
+    def _publish_chunk(self, chunk: TrajectoryChunk) -> None:
         """Send a chunk with its behaviour version (BLOCK: trajectories are never dropped)."""
-        self.chunks += 1
         self.env_steps += chunk.num_transitions
         payload = {
             **chunk.as_dict(),
             "actor_id": self.instance,
-            "chunk_id": self.chunks,
             "policy_version": self.policy_version,
             "policy_epoch": self.policy_epoch,
-            "env_steps": self.env_steps,
-            "mass_scale": self.env.mass_scale,
-            "curriculum_version": max(self.curriculum_version, 0),
-            "motion_ids": motions,
         }
         data = encode("traj_chunk", payload)
         self.bus.publish(keys.traj(self.config.run, self.instance), data, block=True)

@@ -8,7 +8,9 @@ bug. Receivers call `validate(kind, data, **dims)`, which returns a `Message` or
 message is counted in ``bobmimic_messages_rejected_total{kind, cause}`` (``kind`` is the kind the
 receiver expected) and logged once per cause per minute; it never raises for bad data.
 Decoded arrays are read-only views on the received bytes; copy before writing into them.
-Unknown extra payload fields are kept (forward compatibility) but never checked.
+Unknown extra payload fields are kept (forward compatibility) but never checked: fields dropped
+from the schema (traj_chunk's chunk_id, env_steps, mass_scale, curriculum_version and motion_ids,
+curriculum's max_episode_steps: no receiver read them) still arrive from older senders.
 
 Payload fields per kind (T steps, B parallel envs; "[..]" are array shapes):
 
@@ -20,17 +22,11 @@ run_config (learner queryable ``config``)
 
 traj_chunk (actor -> learner, ``traj/<actor>``)
     actor_id            str
-    chunk_id            int    per-actor counter, rises by one per chunk
     policy_version      int    version of the weights that produced the actions
     policy_epoch        int    optional (default 0): the learner incarnation of those weights
-    env_steps           int    the actor's cumulative env steps after this chunk
-    mass_scale          float  in (0, 1], the mass scale the chunk was simulated at
-    curriculum_version  int
     the arrays of shared.chunk.TrajectoryChunk (obs, actions, logp, rewards, terminated,
     truncated, terminal_obs), each with the dtype and shape its field declares and checked by
     its `check_chunk`; raw (unnormalised) observations
-    motion_ids    int32|int64 [T, B]  optional: index into run_config env motions, per step (a
-                                      reset can switch motion inside a chunk)
 
 episode (actor -> curriculum, evaluator, ``episodes/<actor>``)
     actor_id str; length int (steps); return float; motion str; mass_scale float in (0, 1];
@@ -43,7 +39,7 @@ weights (learner -> actors, evaluator, ``weights``)
     supersede everything an older incarnation published, whatever checkpoint it resumed from.
 
 curriculum (curriculum -> actors, ``curriculum``)
-    version int; mass_scale float in (0, 1]; stage int; max_episode_steps int >= 1 or nil (optional)
+    version int; mass_scale float in (0, 1]; stage int
 
 metrics (evaluator queryable ``metrics/**``)
     generated_at float (unix time); body dict (JSON-able)
@@ -96,7 +92,7 @@ DTYPES: Mapping[str, np.dtype] = {
     "uint8": np.dtype("u1"),
     "bool": np.dtype("?"),
 }
-ARRAY_FIELDS: Mapping[str, tuple[str, ...]] = {"traj_chunk": (*CHUNK_FIELDS, "motion_ids")}
+ARRAY_FIELDS: Mapping[str, tuple[str, ...]] = {"traj_chunk": CHUNK_FIELDS}
 VERSION_FIELD: Mapping[str, str] = {
     "traj_chunk": "policy_version",
     "episode": "policy_version",
@@ -110,7 +106,6 @@ MAX_NDIM = 8
 MAX_STR = 256
 MAX_JSON_DEPTH = 32
 INT_MAX = 2**63 - 1
-INTS = frozenset({"int32", "int64"})
 
 _log = logging.getLogger(__name__)
 _rate_log = RateLimitedLog(_log)
@@ -218,24 +213,6 @@ def _json_dict(p: Mapping[str, Any], name: str) -> dict[str, Any]:
     return v
 
 
-def _array(p: Mapping[str, Any], name: str, dtypes: frozenset[str], ndim: int) -> np.ndarray:
-    v = _get(p, name)
-    if not isinstance(v, np.ndarray):
-        raise WireError("field", f"{name!r} is not an array")
-    if v.dtype.name not in dtypes:
-        raise WireError("dtype", f"{name!r} is {v.dtype.name}, expected one of {sorted(dtypes)}")
-    if v.ndim != ndim:
-        raise WireError("shape", f"{name!r} has shape {v.shape}, expected {ndim} dims")
-    if v.dtype.kind == "f" and not np.isfinite(v).all():
-        raise WireError("nonfinite", f"{name!r} has NaN or inf")
-    return v
-
-
-def _expect_shape(name: str, shape: tuple[int, ...], expected: tuple[int, ...]) -> None:
-    if shape != expected:
-        raise WireError("shape", f"{name!r} has shape {shape}, expected {expected}")
-
-
 def _expect_dim(name: str, got: int, expected: int | None) -> None:
     if expected is not None and got != expected:
         raise WireError("shape", f"{name}={got}, receiver expects {expected}")
@@ -259,18 +236,13 @@ def check_traj_chunk(
 ) -> None:
     """Check a traj_chunk payload (fields, the chunk's declared dtypes and shapes, finiteness)."""
     _str(p, "actor_id")
-    for name in ("chunk_id", "policy_version", "env_steps", "curriculum_version"):
-        _int(p, name)
+    _int(p, "policy_version")
     if "policy_epoch" in p:
         _int(p, "policy_epoch")
-    _scale(p, "mass_scale")
     try:
         check_chunk(p, obs_dim, act_dim)
     except ChunkError as err:
         raise WireError(err.cause, str(err)) from None
-    if "motion_ids" in p:
-        ids = _array(p, "motion_ids", INTS, 2)
-        _expect_shape("motion_ids", ids.shape, p["rewards"].shape)
 
 
 def check_episode(p: Mapping[str, Any]) -> None:
@@ -303,8 +275,6 @@ def check_curriculum(p: Mapping[str, Any]) -> None:
     _int(p, "version")
     _int(p, "stage")
     _scale(p, "mass_scale")
-    if p.get("max_episode_steps") is not None:
-        _int(p, "max_episode_steps", lo=1)
 
 
 def check_metrics(p: Mapping[str, Any]) -> None:
