@@ -88,7 +88,7 @@ def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
     up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         with ZenohBus(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=60) as bus:
-            status = bus.subscribe(f"{keys.root(run)}/status/learner", maxsize=100)
+            status = bus.subscribe(keys.learner_status(run), maxsize=100)
             first = _consumed_after(status, lambda body: body["samples_consumed"] > 0)
             started = time.monotonic()
             time.sleep(seconds)

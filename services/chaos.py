@@ -80,7 +80,7 @@ class Watch:
     """Follow the learner's (epoch, version) and the longest time it stood still."""
 
     def __init__(self, bus: ZenohBus, run: str) -> None:
-        self.sink = bus.subscribe(f"{keys.root(run)}/status/learner", maxsize=64)
+        self.sink = bus.subscribe(keys.learner_status(run), maxsize=64)
         self.rank: tuple[float, float] | None = None
         self.first: tuple[float, float] | None = None
         self.changed_at = time.monotonic()

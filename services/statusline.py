@@ -51,7 +51,7 @@ class StatusLine:
 
     def __init__(self, bus: Bus, run: str):
         self.bus, self.run = bus, run
-        self.status = bus.subscribe(f"{keys.root(run)}/status/learner", maxsize=16)
+        self.status = bus.subscribe(keys.learner_status(run), maxsize=16)
         self.curriculum = bus.subscribe(keys.curriculum(run), maxsize=16)
         self.learner: dict = {}
         self.mass = (1.0, 0.0)

@@ -17,7 +17,7 @@ import pytest
 
 from services.evaluator import client
 from services.evaluator.history import HISTORY_FILE, load_history
-from services.evaluator.service import EvaluatorConfig, EvaluatorService, learner_status_key
+from services.evaluator.service import EvaluatorConfig, EvaluatorService
 from shared.env import BobVecEnv
 from shared.env.config import EnvConfig, TerminationConfig
 from shared.rl import ActorCritic, weights_to_bytes
@@ -73,7 +73,7 @@ def publish_state(bus: Bus, with_status: bool = True) -> None:
     curriculum = {"version": 2, "stage": 1, "mass_scale": 0.5}
     bus.publish(keys.curriculum(RUN), encode("curriculum", curriculum))
     if with_status:
-        bus.publish(learner_status_key(RUN), status())
+        bus.publish(keys.learner_status(RUN), status())
 
 
 def latest(bus: Bus, name: str = "latest") -> dict:
@@ -186,11 +186,11 @@ def test_garbage_is_counted_and_ignored(tmp_path: Path, dims: tuple[int, int]) -
         ("curriculum", keys.curriculum(RUN), b"", "decode"),
         (
             "metrics",
-            learner_status_key(RUN),
+            keys.learner_status(RUN),
             forged(encode("metrics", learner_status), body=[1, 2]),
             "field",
         ),
-        ("metrics", learner_status_key(RUN), msgpack.packb({"schema": 99}), "schema"),
+        ("metrics", keys.learner_status(RUN), msgpack.packb({"schema": 99}), "schema"),
     ]
     counts = {
         (k, c): value("bobmimic_messages_rejected_total", kind=k, cause=c) for k, _, _, c in bad

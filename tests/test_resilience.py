@@ -22,7 +22,7 @@ import zenoh
 from services.curriculum.rules import CurriculumConfig
 from services.curriculum.service import CurriculumService
 from services.evaluator.history import HISTORY_FILE, append_history, load_history
-from services.evaluator.service import EvaluatorConfig, EvaluatorService, learner_status_key
+from services.evaluator.service import EvaluatorConfig, EvaluatorService
 from services.learner.service import LearnerConfig, LearnerService
 from services.statusline import StatusLine
 from services.supervise import Child, GaveUp, RestartPolicy
@@ -105,7 +105,7 @@ def test_extreme_finite_numbers_are_rejected_and_counted(learner, field, extreme
 
 def test_a_nan_statistic_never_breaks_the_status(learner, zenoh_pair):
     _, _, observer = zenoh_pair
-    sink = observer.subscribe(learner_status_key(RUN))
+    sink = observer.subscribe(keys.learner_status(RUN))
     time.sleep(0.5)
     # Constant returns (zero reward, every step terminal) make the explained variance NaN.
     for _ in range(8):
@@ -181,7 +181,7 @@ def test_the_status_line_survives_fields_that_are_not_numbers(zenoh_pair):
         "policy_lag": None,
         "dropped": "lots",
     }
-    intruder.publish(learner_status_key(RUN), status_message(garbage))
+    intruder.publish(keys.learner_status(RUN), status_message(garbage))
     wait_for(lambda: line.refresh() and line.learner, 10, "the garbage status")
     assert "v0 |" in line.refresh()
 
@@ -197,7 +197,7 @@ def test_the_status_line_shows_trained_samples_and_warns_of_drops(zenoh_pair):
             "samples_consumed": 4_000.0 * i,
             "dropped": {"old_epoch": 6_000.0 * i, "policy_lag": 0.0},
         }
-        learner.publish(learner_status_key(RUN), status_message(body))
+        learner.publish(keys.learner_status(RUN), status_message(body))
         time.sleep(0.5)
         text = line.refresh()
     assert line.trained.value > 1000 and "samples/s trained" in text

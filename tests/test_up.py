@@ -12,7 +12,7 @@ from shared.wire.messages import encode
 def _learner_status(bus: InProcBus, steps: float) -> None:
     body = {"env_steps": steps, "weights_version": 7, "policy_lag": 0.5}
     message = encode("metrics", {"generated_at": time.time(), "body": body})
-    bus.publish(f"{keys.root('r')}/status/learner", message)
+    bus.publish(keys.learner_status("r"), message)
 
 
 def test_a_resumed_run_shows_its_own_rate_not_the_resumed_count():

@@ -111,11 +111,6 @@ class EvaluatorConfig:
     """Bound of the subscription queue (weights, curriculum, learner status)."""
 
 
-def learner_status_key(run: str) -> str:
-    """Return the key the learner publishes its status on."""
-    return f"{keys.root(run)}/status/learner"
-
-
 class EvaluatorService:
     """The I/O shell around evaluate_weights: bus, worker process, history, metrics."""
 
@@ -152,7 +147,7 @@ class EvaluatorService:
             # (subscribed key, key queried at start for the current value, handler)
             (keys.weights(run), keys.weights(run), self.on_weights),
             (keys.curriculum(run), keys.curriculum(run), self.on_curriculum),
-            (learner_status_key(run), keys.status_all(run, "learner"), self.on_learner_status),
+            (keys.learner_status(run), keys.status_all(run, "learner"), self.on_learner_status),
         )
         self._handlers = {key: handler for key, _, handler in self._inputs}
 

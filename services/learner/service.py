@@ -439,7 +439,7 @@ class LearnerService:
             return
         key = keys.status(self.config.run, SERVICE, self.instance)
         self.bus.set_latest(key, data)
-        self.bus.publish(f"{keys.root(self.config.run)}/status/learner", data, block=False)
+        self.bus.publish(keys.learner_status(self.config.run), data, block=False)
 
 
 def _histogram_mean(histogram: Histogram) -> float:

@@ -88,6 +88,11 @@ def status(run: str, service: str, instance: str) -> str:
     return f"{root(run)}/status/{chunk(service)}/{chunk(instance)}"
 
 
+def learner_status(run: str) -> str:
+    """Return the key the learner publishes its status on (its instance also answers `status`)."""
+    return f"{root(run)}/status/learner"
+
+
 def status_all(run: str, service: str) -> str:
     """Return the expression matching the status of every instance of a service."""
     return f"{root(run)}/status/{chunk(service)}/*"
