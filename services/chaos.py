@@ -26,6 +26,7 @@ from typing import Any
 from services.common import free_port
 from services.statusline import num
 from shared.rl.checkpoint import list_checkpoints
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import ZenohBus
 from shared.wire.messages import validate
@@ -177,7 +178,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
         "first_rank": watch.first,
         "last_rank": watch.rank,
         "success_rate": success,
-        "checkpoint_problems": checkpoint_problems(args.run_dir / "checkpoints"),
+        "checkpoint_problems": checkpoint_problems(RunDir(args.run_dir).checkpoints),
     }
 
 

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+from shared.rundir import RunDir
 from shared.wire.bus import ZenohBus, default_endpoint
 
 
@@ -97,7 +98,7 @@ def start_service(args: argparse.Namespace) -> threading.Event:
 
 def run_dir(args: argparse.Namespace) -> Path:
     """Return --run-dir, by default runs/<run>."""
-    return Path(args.run_dir or Path("runs") / args.run)
+    return RunDir.of(args.run, args.run_dir).root
 
 
 def default_instance_id() -> str:

@@ -26,6 +26,7 @@ from shared.rl.checkpoint import save_checkpoint
 from shared.rl.config import PPOConfig
 from shared.rl.distill import DistillConfig, DistillError, distill
 from shared.rl.model import ActorCritic
+from shared.rundir import RunDir
 
 _SAME = ("action_mode", "torque_limits", "velocity_feedforward", "control_dt", "sim_dt")
 """Environment fields on which every teacher must agree: the student acts in one environment."""
@@ -110,7 +111,7 @@ def main(args: argparse.Namespace) -> int:
     counters = {"distill_rounds": float(config.iterations)}
     save_checkpoint(args.out, student, optimizer, version=config.iterations, counters=counters)
     write_json_atomic(
-        args.out / "learner_config.json",
+        RunDir(args.out).config("learner"),
         {
             "env": env_config.to_dict(),
             "ppo": dataclasses.asdict(ppo),

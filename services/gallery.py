@@ -18,6 +18,7 @@ from pathlib import Path
 from services.evaluator.offline import evaluate
 from shared.play import PolicyError, load_policy, render_policy
 from shared.rl.checkpoint import list_checkpoints
+from shared.rundir import RunDir
 
 START, END = "<!-- gallery:start -->", "<!-- gallery:end -->"
 COMMAND_FILE = "train_command.md"
@@ -57,7 +58,7 @@ def train_command(folder: Path) -> str:
     given = folder / COMMAND_FILE
     if given.is_file():
         return given.read_text().strip()
-    config = json.loads((folder / "learner_config.json").read_text())
+    config = json.loads(RunDir(folder).config("learner").read_text())
     motions = " ".join(f"--motion {m}" for m in config["env"]["motions"])
     if not config.get("recipe"):
         return f"`bobmimic up {motions}` (the recipe is not recorded in its config)"

@@ -23,6 +23,7 @@ from services.common import stop_on_signals
 from services.statusline import StatusLine
 from services.supervise import Child, GaveUp, RestartPolicy
 from shared.recipes import RECIPES
+from shared.rundir import RunDir
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.metrics import RateLimitedLog
 
@@ -36,7 +37,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
     base = [sys.executable, "-m", "shared.cli"]
     common = ["--connect", endpoint, "--run", args.run]
     recipe = RECIPES[args.recipe]
-    logs = run_dir / "logs"
+    logs = RunDir(run_dir)
     motions = [x for m in args.motion for x in ("--motion", m)]
     port = args.metrics_port
     learner = [
@@ -54,7 +55,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
     ]
     if args.commands:
         learner.append("--commands")
-    procs = [Child("learner", learner, logs / "learner.log")]
+    procs = [Child("learner", learner, logs.log("learner"))]
     if recipe.curriculum and not args.no_curriculum:
         procs.append(
             Child(
@@ -68,7 +69,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                     "--metrics-port",
                     str(port + 1),
                 ],
-                logs / "curriculum.log",
+                logs.log("curriculum"),
             )
         )
     procs.append(
@@ -83,7 +84,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                 "--metrics-port",
                 str(port + 2),
             ],
-            logs / "evaluator.log",
+            logs.log("evaluator"),
         )
     )
     for i in range(args.actors):
@@ -103,7 +104,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                     "--metrics-port",
                     str(port + 3 + i),
                 ],
-                logs / f"actor-{i}.log",
+                logs.log(f"actor-{i}"),
             )
         )
     return procs
@@ -161,7 +162,7 @@ def main(args: argparse.Namespace) -> int:
     """Run the local system until Ctrl-C, SIGTERM or --duration; return 1 if a service gave out."""
     args.motion = args.motion or ["walk"]
     args.run = args.run or "-".join(args.motion)
-    run_dir = Path(args.run_dir or Path("runs") / args.run)
+    run_dir = RunDir.of(args.run, args.run_dir)
     stop = stop_on_signals()
     router = None
     if args.connect:
@@ -170,10 +171,10 @@ def main(args: argparse.Namespace) -> int:
         router = start_router([f"tcp/127.0.0.1:{args.port}"])
         endpoint = f"tcp/127.0.0.1:{args.port}"
     policy = RestartPolicy(max_fast_failures=args.give_up_after)
-    procs = [dataclasses.replace(c, policy=policy) for c in children(args, endpoint, run_dir)]
+    procs = [dataclasses.replace(c, policy=policy) for c in children(args, endpoint, run_dir.root)]
     print(
-        f"bobmimic up: router {endpoint}, run '{args.run}' in {run_dir}, "
-        f"{args.actors} actor(s) x {args.envs} envs; logs in {run_dir / 'logs'}",
+        f"bobmimic up: router {endpoint}, run '{args.run}' in {run_dir.root}, "
+        f"{args.actors} actor(s) x {args.envs} envs; logs in {run_dir.logs}",
         file=sys.stderr,
     )
     for child in procs:

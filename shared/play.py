@@ -26,6 +26,7 @@ from shared.env.vec_env import BobVecEnv
 from shared.rl.checkpoint import list_checkpoints, load_latest
 from shared.rl.model import ActorCritic
 from shared.rl.serialize import model_from_metadata
+from shared.rundir import RunDir
 
 Actor = Callable[[np.ndarray], np.ndarray]
 """A deterministic policy: observations [N, obs_dim] -> actions [N, act_dim]."""
@@ -41,7 +42,7 @@ class PolicyError(RuntimeError):
 def load_policy(path: str | Path):
     """Return (model, version, env config) from a run directory or a checkpoints folder."""
     path = Path(path)
-    folder = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    folder = RunDir(path).checkpoint_folder()
     if path.suffix == ".json" and path.is_file():
         folder = path.parent
     candidates = list_checkpoints(folder)
@@ -52,7 +53,7 @@ def load_policy(path: str | Path):
     config_file = next(
         (
             p
-            for p in (folder.parent / "learner_config.json", folder / "learner_config.json")
+            for p in (RunDir(folder.parent).config("learner"), RunDir(folder).config("learner"))
             if p.is_file()
         ),
         None,

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import validate
@@ -57,7 +58,7 @@ class Cluster:
             argv += ["--run-dir", str(self.run_dir)]
         if service == "actor":
             argv += ["--id", name]
-        log = self.run_dir / "logs" / f"{name}.log"
+        log = RunDir(self.run_dir).log(name)
         log.parent.mkdir(parents=True, exist_ok=True)
         with open(log, "ab") as out:
             proc = subprocess.Popen(
@@ -92,7 +93,7 @@ class Cluster:
 
     def log(self, name: str) -> str:
         """Return a service's log."""
-        return (self.run_dir / "logs" / f"{name}.log").read_text(errors="replace")
+        return RunDir(self.run_dir).log(name).read_text(errors="replace")
 
     # ---- observations -----------------------------------------------------------------------
 

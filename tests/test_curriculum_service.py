@@ -14,7 +14,8 @@ import msgpack
 import pytest
 
 from services.curriculum.rules import CurriculumConfig
-from services.curriculum.service import STATE_FILE, CurriculumService
+from services.curriculum.service import CurriculumService
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Delivery, InProcBus, InProcHub, ZenohBus, start_router
 from shared.wire.messages import Message, encode, validate
@@ -101,7 +102,7 @@ def test_restart_resumes_the_persisted_stage(hub: InProcHub, tmp_path: Path) -> 
     first.handle(Delivery(keys.episodes(RUN, "a1"), episode(40, 0.01)))
     first.handle(Delivery(keys.episodes(RUN, "a1"), episode(30, 0.26)))
     first.bus.close()
-    saved = json.loads((tmp_path / STATE_FILE).read_text())
+    saved = json.loads(RunDir(tmp_path).curriculum_state.read_text())
     assert saved == {"version": 2, "stage": 1, "mass_scale": 0.26, "best_length": 30}
     actor = InProcBus(hub)
     sink = actor.subscribe(keys.curriculum(RUN))
@@ -114,7 +115,7 @@ def test_restart_resumes_the_persisted_stage(hub: InProcHub, tmp_path: Path) -> 
 
 
 def test_corrupt_state_file_refuses_to_start(tmp_path: Path) -> None:
-    (tmp_path / STATE_FILE).write_text("{not json")
+    RunDir(tmp_path).curriculum_state.write_text("{not json")
     with pytest.raises(ValueError):
         CurriculumService(InProcBus(), tmp_path, RUN, PAPER)
 
@@ -185,4 +186,4 @@ def test_zenoh_end_to_end_through_main(tmp_path: Path) -> None:
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(timeout=10) == 0
         assert wait_for(lambda: actor.alive(keys.alive_all(RUN), timeout=0.3) == [])
-    assert json.loads((tmp_path / STATE_FILE).read_text())["stage"] == 1
+    assert json.loads(RunDir(tmp_path).curriculum_state.read_text())["stage"] == 1

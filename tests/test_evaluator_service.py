@@ -16,11 +16,12 @@ import msgpack
 import pytest
 
 from services.evaluator import client
-from services.evaluator.history import HISTORY_FILE, load_history
+from services.evaluator.history import load_history
 from services.evaluator.service import EvaluatorConfig, EvaluatorService
 from shared.env import BobVecEnv
 from shared.env.config import EnvConfig, TerminationConfig
 from shared.rl import ActorCritic, weights_to_bytes
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Bus, InProcBus, InProcHub, ZenohBus, start_router
 from shared.wire.messages import encode, validate
@@ -117,7 +118,7 @@ def test_evaluates_serves_persists_and_reloads(tmp_path: Path, dims: tuple[int, 
     assert value("bobmimic_env_steps") == 12000 and value("bobmimic_live_actors") == 2
     assert value("bobmimic_weights_version") == 3
     assert learner.alive(keys.alive_all(RUN, "evaluator")) == [keys.alive(RUN, "evaluator", "e1")]
-    (saved,) = load_history(tmp_path / HISTORY_FILE)
+    (saved,) = load_history(RunDir(tmp_path).eval_history)
     assert saved["eval"] == doc["eval"] and latest(learner, "history")["history"] == [saved]
 
     service.bus.close()
@@ -136,7 +137,7 @@ def test_evaluates_serves_persists_and_reloads(tmp_path: Path, dims: tuple[int, 
 
 def test_evaluates_after_enough_versions_or_seconds(tmp_path: Path, dims: tuple[int, int]) -> None:
     past = {"evaluated_version": 5, "generated_at": time.time(), "eval": {}}
-    (tmp_path / HISTORY_FILE).write_text(json.dumps(past) + "\n{torn")
+    RunDir(tmp_path).eval_history.write_text(json.dumps(past) + "\n{torn")
     hub = InProcHub()
     learner = InProcBus(hub)
     serve_learner(learner, dims, version=5)
@@ -150,7 +151,7 @@ def test_evaluates_after_enough_versions_or_seconds(tmp_path: Path, dims: tuple[
     service.on_weights(weights(8, dims))
     assert service.evaluation_due()
     old = {**past, "generated_at": time.time() - 31.0}
-    (tmp_path / HISTORY_FILE).write_text(json.dumps(old) + "\n")
+    RunDir(tmp_path).eval_history.write_text(json.dumps(old) + "\n")
     late = EvaluatorService(InProcBus(hub), tmp_path, RUN, config, instance_id="e2")
     late.start()
     late.fetch_config()
@@ -240,7 +241,7 @@ def test_plot_history_writes_a_png(tmp_path: Path) -> None:
     ]
     out = client.plot_history(history, tmp_path / "curves.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    (tmp_path / HISTORY_FILE).write_text("".join(json.dumps(e) + "\n" for e in history))
+    RunDir(tmp_path).eval_history.write_text("".join(json.dumps(e) + "\n" for e in history))
     args = metrics_args(
         "tcp/127.0.0.1:1", "--plot", str(tmp_path / "b.png"), "--run-dir", str(tmp_path)
     )
@@ -249,7 +250,7 @@ def test_plot_history_writes_a_png(tmp_path: Path) -> None:
     assert "walk" in table and "success" in table
     other = tmp_path / "other"
     other.mkdir()
-    (other / HISTORY_FILE).write_text("".join(json.dumps(e) + "\n" for e in history[:2]))
+    RunDir(other).eval_history.write_text("".join(json.dumps(e) + "\n" for e in history[:2]))
 
     def compare(*argv: str) -> int:
         return client.main(metrics_args("tcp/127.0.0.1:1", *argv))

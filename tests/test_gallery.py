@@ -10,6 +10,7 @@ import imageio.v3 as iio
 
 from services.gallery import END, START, train_command
 from shared.cli import main
+from shared.rundir import RunDir
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 
@@ -41,7 +42,7 @@ def test_gallery_writes_a_row_and_a_gif_per_policy_between_the_markers(tmp_path)
 
 def test_the_training_command_comes_from_the_config_where_no_file_gives_it(tmp_path):
     config = {"env": {"motions": ["run"]}, "recipe": "dynamic"}
-    (tmp_path / "learner_config.json").write_text(json.dumps(config))
+    RunDir(tmp_path).config("learner").write_text(json.dumps(config))
     assert train_command(tmp_path) == "`bobmimic up --motion run --recipe dynamic`"
-    (tmp_path / "learner_config.json").write_text(json.dumps({**config, "recipe": None}))
+    RunDir(tmp_path).config("learner").write_text(json.dumps({**config, "recipe": None}))
     assert "not recorded" in train_command(tmp_path)

@@ -21,12 +21,13 @@ import zenoh
 
 from services.curriculum.rules import CurriculumConfig
 from services.curriculum.service import CurriculumService
-from services.evaluator.history import HISTORY_FILE, append_history, load_history
+from services.evaluator.history import append_history, load_history
 from services.evaluator.service import EvaluatorConfig, EvaluatorService
 from services.learner.service import LearnerConfig, LearnerService
 from services.statusline import StatusLine
 from services.supervise import Child, GaveUp, RestartPolicy
 from shared.rl.bench import synthetic_chunk
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Delivery, ZenohBus, start_router
 from shared.wire.messages import encode, validate
@@ -125,7 +126,7 @@ def test_nonfinite_weights_are_never_checkpointed(learner):
     with torch.no_grad():
         learner.model.log_std.fill_(float("nan"))
     assert not learner.checkpoint()
-    assert not list((learner.run_dir / "checkpoints").glob("ckpt-*.json"))
+    assert not list(learner.run_dir.checkpoints.glob("ckpt-*.json"))
 
 
 # ---- items 4 and 10: state and counters taken from payloads are bounded -----------------
@@ -241,7 +242,7 @@ def entry(version: int, **extra) -> dict:
 
 def test_a_bad_history_never_stops_the_evaluator(tmp_path, zenoh_pair):
     _, bus, _ = zenoh_pair
-    path = tmp_path / HISTORY_FILE
+    path = RunDir(tmp_path).eval_history
     huge = entry(1, dropped={f"cause-{i}": i for i in range(300_000)})  # over the message limit
     path.write_text(json.dumps(entry(0)) + "\n" + json.dumps(huge) + "\n")
     evaluator = EvaluatorService(bus, tmp_path, RUN, EvaluatorConfig(config_retry_seconds=60))
@@ -260,7 +261,7 @@ def test_a_huge_learner_status_never_reaches_the_history(tmp_path, zenoh_pair):
 
 
 def test_a_torn_last_line_costs_only_itself(tmp_path):
-    path = tmp_path / HISTORY_FILE
+    path = RunDir(tmp_path).eval_history
     path.write_text(json.dumps(entry(1)) + "\n" + json.dumps(entry(2))[:25])  # killed mid-write
     append_history(path, entry(3))
     assert [e["evaluated_version"] for e in load_history(path)] == [1, 3]
@@ -268,7 +269,7 @@ def test_a_torn_last_line_costs_only_itself(tmp_path):
 
 def test_temporary_files_of_killed_saves_are_removed(tmp_path, zenoh_pair):
     _, bus, _ = zenoh_pair
-    checkpoints = tmp_path / "run" / "checkpoints"
+    checkpoints = RunDir(tmp_path / "run").checkpoints
     checkpoints.mkdir(parents=True)
     stale = checkpoints / ".ckpt-000000000007.safetensors.4242.tmp"
     stale.write_bytes(b"\x00" * 1000)
@@ -283,7 +284,7 @@ def test_a_checkpoint_that_cannot_be_written_does_not_stop_the_learner(tmp_path,
     run = tmp_path / "run"
     learner = LearnerService(bus, LearnerConfig(run=RUN, run_dir=str(run), resume=False), "l")
     learner.start()
-    (run / "checkpoints").write_text("not a directory")  # every save now fails with OSError
+    RunDir(run).checkpoints.write_text("not a directory")  # every save now fails with OSError
     assert not learner.checkpoint()
     learner.close()
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from shared.rundir import RunDir
 from tests.cluster import FAST_ACTOR, FAST_LEARNER, Cluster
 from tests.support import free_port, wait_for
 
@@ -38,7 +39,7 @@ def test_a_learner_back_from_an_older_checkpoint_resumes_training(cluster):
     held = wait_for(
         lambda: cluster.status("actor").get("actor-0", {}).get("policy_version"), 30, "the actor"
     )
-    checkpoints = sorted((cluster.run_dir / "checkpoints").glob("ckpt-*.json"))
+    checkpoints = sorted(RunDir(cluster.run_dir).checkpoints.glob("ckpt-*.json"))
     for newer in checkpoints[1:]:  # fall back to the oldest one kept (as if the newer were lost)
         newer.unlink()
     cluster.start("learner-2", "learner", *learner)

@@ -6,6 +6,7 @@ import sys
 
 import pytest
 
+from shared.rundir import RunDir
 from tests.cluster import (
     FAST_ACTOR,
     FAST_CURRICULUM,
@@ -160,6 +161,6 @@ def test_bobmimic_up_runs_everything_and_stops_cleanly(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert "stopping" in result.stderr
     for service in ("learner", "curriculum", "evaluator", "actor-0"):
-        assert (run_dir / "logs" / f"{service}.log").stat().st_size > 0, service
-    assert list((run_dir / "checkpoints").glob("ckpt-*.json")), "no checkpoint left behind"
-    assert (run_dir / "curriculum.json").exists()
+        assert RunDir(run_dir).log(service).stat().st_size > 0, service
+    assert list(RunDir(run_dir).checkpoints.glob("ckpt-*.json")), "no checkpoint left behind"
+    assert RunDir(run_dir).curriculum_state.exists()

@@ -3,11 +3,11 @@
 It subscribes to every actor's ``episodes`` key, validates each summary, feeds the lengths to the
 rules of `services.curriculum.rules`, and announces the state as a ``curriculum`` message with a
 rising version: published with BLOCK congestion control and kept as the answer of the
-``curriculum`` queryable for actors that join later. The state is written atomically to
-``<run_dir>/curriculum.json`` before it is announced, and resumed on start, so a restarted service
-never lowers the scale it had announced. An episode longer than the run's episode limit (from
-the learner's run config, the default limit until it answers) or whose actor id is not its key's
-is rejected; one actor alone cannot end a stage while others are live (`rules.Curriculum`).
+``curriculum`` queryable for actors that join later. The state is written atomically to the
+run directory's ``curriculum.json`` before it is announced, and resumed on start, so a restarted
+service never lowers the scale it had announced. An episode longer than the run's episode limit
+(from the learner's run config, the default limit until it answers) or whose actor id is not its
+key's is rejected; one actor alone cannot end a stage while others are live (`rules.Curriculum`).
 Metrics: bobmimic_mass_scale, bobmimic_curriculum_stage,
 bobmimic_curriculum_episodes_total{outcome}.
 """
@@ -35,13 +35,12 @@ from services.common import (
 )
 from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
 from shared.env.config import EnvConfig
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery
 from shared.wire.messages import encode, reject, validate
 from shared.wire.metrics import REGISTRY
 
-STATE_FILE = "curriculum.json"
-CONFIG_FILE = "curriculum_config.json"
 SERVICE = "curriculum"
 REFRESH_S = 5.0
 """How often the service asks for the run config (until known) and counts live actors."""
@@ -81,12 +80,12 @@ class CurriculumService:
         queue_size: int = 4096,
     ) -> None:
         self.bus = bus
-        self.run_dir = Path(run_dir)
+        self.run_dir = RunDir(run_dir)
         self.run_name = run
         self.config = config or CurriculumConfig()
         self.instance_id = keys.chunk(instance_id or default_instance_id())
         self.queue_size = queue_size
-        self.curriculum = Curriculum(self.config, load_state(self.run_dir / STATE_FILE))
+        self.curriculum = Curriculum(self.config, load_state(self.run_dir.curriculum_state))
         self._saved: CurriculumState | None = None
         self._episodes: queue.Queue[Delivery] | None = None
         self.episode_limit = episode_limit(EnvConfig())
@@ -95,8 +94,8 @@ class CurriculumService:
 
     def start(self) -> None:
         """Subscribe, serve the queryable, announce the current state, declare liveliness."""
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(self.run_dir / CONFIG_FILE, asdict(self.config))
+        self.run_dir.root.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.run_dir.config(SERVICE), asdict(self.config))
         self._episodes = self.bus.subscribe(
             keys.episodes_all(self.run_name), maxsize=self.queue_size
         )
@@ -171,7 +170,7 @@ class CurriculumService:
     def _persist(self) -> None:
         state = self.curriculum.state
         if state != self._saved:
-            write_json_atomic(self.run_dir / STATE_FILE, state.to_dict())
+            write_json_atomic(self.run_dir.curriculum_state, state.to_dict())
             self._saved = state
 
     def _announce(self) -> None:

@@ -15,7 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from services.evaluator.history import HISTORY_FILE, load_history
+from services.evaluator.history import load_history
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, default_endpoint
 from shared.wire.messages import validate
@@ -149,7 +150,7 @@ def format_table(doc: dict[str, Any]) -> str:
 
 def read_history(path: Path) -> list[dict[str, Any]]:
     """Return the evaluations in a history file (or a run directory holding one)."""
-    path = path / HISTORY_FILE if path.is_dir() else path
+    path = RunDir(path).eval_history if path.is_dir() else path
     if not path.exists():
         raise FileNotFoundError(f"no evaluation history at {path}")
     return load_history(path)
@@ -225,7 +226,7 @@ def plot_training(run_dir: str | Path, out_path: str | Path) -> Path | None:
     import matplotlib.pyplot as plt
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    folder = Path(run_dir) / "tb"
+    folder = RunDir(run_dir).tb
     if not folder.is_dir():
         return None
     events = EventAccumulator(str(folder), size_guidance={"scalars": 0})

@@ -1,4 +1,4 @@
-"""The evaluator's files: one JSON line per evaluation in ``eval_history.jsonl``, its config.
+"""The evaluator's history file (`RunDir.eval_history`): one JSON line per evaluation.
 
 Lines are appended and fsynced one at a time, after a newline if the file ends in a torn line;
 an entry is checked before it is written (`entry_problem`: complete, finite, at most
@@ -19,7 +19,6 @@ from typing import Any
 
 from shared.wire.messages import WireError, encode
 
-HISTORY_FILE = "eval_history.jsonl"
 MAX_ENTRY_BYTES = 64 * 1024
 """Largest history line: a thousand of them still fit the metrics message limit thinned."""
 LEARNER_NUMBERS = (

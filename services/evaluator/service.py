@@ -7,8 +7,8 @@ liveliness tokens. Every ``every_versions`` new weight versions or ``every_secon
 whichever comes first, and only when a version newer than the last evaluated one exists, a
 spawned worker process evaluates every motion at full mass and, while the curriculum scale is
 below 1, at that scale too. The latest metrics document is the answer of ``metrics/latest``; the
-evaluations so far (bounded) answer ``metrics/history`` and are appended to
-``<run_dir>/eval_history.jsonl``, reloaded on restart. Prometheus: bobmimic_eval_*{motion},
+evaluations so far (bounded) answer ``metrics/history`` and are appended to the run directory's
+``eval_history.jsonl``, reloaded on restart. Prometheus: bobmimic_eval_*{motion},
 bobmimic_weights_version, bobmimic_live_actors, bobmimic_env_steps, bobmimic_samples_consumed.
 """
 
@@ -36,7 +36,6 @@ from services.common import (
     write_json_atomic,
 )
 from services.evaluator.history import (
-    HISTORY_FILE,
     append_history,
     entry_problem,
     fit_history,
@@ -48,14 +47,13 @@ from services.evaluator.worker import EvalWorker, Job, Outcome
 from shared.env.config import EnvConfig
 from shared.rl import model_from_bytes
 from shared.rl.tblog import UpdateLogger
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery
 from shared.wire.messages import Message, WireError, encode, reject, validate, weights_rank
 from shared.wire.metrics import REGISTRY
 
 SERVICE = "evaluator"
-CONFIG_FILE = "evaluator_config.json"
-TB_DIR = "tb_eval"
 SYSTEM_FIELDS = ("env_steps", "samples_consumed", "policy_lag", "updates")
 GAUGED_FIGURES = ("success_rate", "episode_fraction", "body_pos_error_mm", "return")
 
@@ -123,11 +121,11 @@ class EvaluatorService:
         instance_id: str | None = None,
     ) -> None:
         self.bus = bus
-        self.run_dir = Path(run_dir)
+        self.run_dir = RunDir(run_dir)
         self.run_name = run
         self.config = config or EvaluatorConfig()
         self.instance_id = keys.chunk(instance_id or default_instance_id())
-        self.history = load_history(self.run_dir / HISTORY_FILE)[-self.config.history_limit :]
+        self.history = load_history(self.run_dir.eval_history)[-self.config.history_limit :]
         self.run_config: dict[str, Any] | None = None
         self.weights: tuple[int, bytes] | None = None
         self.weights_rank: tuple[int, int] | None = None
@@ -155,9 +153,9 @@ class EvaluatorService:
 
     def start(self) -> None:
         """Subscribe, serve the metrics queryables, declare liveliness, catch up on state."""
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(self.run_dir / CONFIG_FILE, asdict(self.config))
-        self._tb = UpdateLogger(self.run_dir / TB_DIR, prefix="eval")
+        self.run_dir.root.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.run_dir.config(SERVICE), asdict(self.config))
+        self._tb = UpdateLogger(self.run_dir.tb_eval, prefix="eval")
         self._sink = queue.Queue(self.config.queue_size)
         for key in self._handlers:
             self.bus.subscribe(key, sink=self._sink)
@@ -347,7 +345,7 @@ class EvaluatorService:
         if problem is not None:  # never persist what would fail every later start
             _log.warning("evaluation of v%d not kept: %s", entry["evaluated_version"], problem)
             return
-        append_history(self.run_dir / HISTORY_FILE, entry)
+        append_history(self.run_dir.eval_history, entry)
         self.history = [*self.history, entry][-self.config.history_limit :]
         self._gauge_eval(entry["eval"])
         self._log_tensorboard(entry)

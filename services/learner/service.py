@@ -62,14 +62,13 @@ from shared.rl.checkpoint import remove_stale_temporaries
 from shared.rl.warmstart import warm_start
 from shared.robot.actuation import MODES
 from shared.robot.constants import NUM_DRIVEN
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Bus
 from shared.wire.messages import WireError, encode, reject, validate
 from shared.wire.metrics import REGISTRY, value
 
 SERVICE = "learner"
-LOCK_FILE = "learner.lock"
-EPOCH_FILE = "learner_epoch.json"
 _log = logging.getLogger(__name__)
 
 SAMPLES = Counter("bobmimic_learner_samples_consumed", "Transitions trained on.", registry=REGISTRY)
@@ -144,7 +143,7 @@ class LearnerService:
     def __init__(self, bus: Bus, config: LearnerConfig, instance: str | None = None):
         self.bus, self.config = bus, config
         self.instance = instance or default_instance_id()
-        self.run_dir = Path(config.run_dir)
+        self.run_dir = RunDir(config.run_dir)
         self.obs_dim = observation_dim(config.env.commands.enabled, len(config.env.motions))
         self.act_dim = NUM_DRIVEN
         torch.manual_seed(config.seed)
@@ -160,7 +159,7 @@ class LearnerService:
         self._lock: IO[str] | None = None
         self.episodes: deque[tuple[int, float]] = deque(maxlen=200)
         self.last_stats: dict[str, float] = {}
-        self.tb = UpdateLogger(self.run_dir / "tb")
+        self.tb = UpdateLogger(self.run_dir.tb)
         self._traj = bus.subscribe(
             keys.traj_all(config.run), maxsize=config.queue_chunks, max_bytes=config.queue_bytes
         )
@@ -175,15 +174,15 @@ class LearnerService:
         Raise RunDirLocked if another learner holds the run directory. Each start is a new
         epoch: its weights supersede all that earlier learners published (`weights_rank`).
         """
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self._lock = lock_run_dir(self.run_dir / LOCK_FILE)
-        self.epoch = next_epoch(self.run_dir / EPOCH_FILE)
-        if removed := remove_stale_temporaries(self.run_dir / "checkpoints"):
+        self.run_dir.root.mkdir(parents=True, exist_ok=True)
+        self._lock = lock_run_dir(self.run_dir.lock(SERVICE))
+        self.epoch = next_epoch(self.run_dir.epoch(SERVICE))
+        if removed := remove_stale_temporaries(self.run_dir.checkpoints):
             _log.warning("removed %d temporary file(s) of interrupted checkpoint saves", removed)
-        write_json_atomic(self.run_dir / "learner_config.json", dataclasses.asdict(self.config))
+        write_json_atomic(self.run_dir.config(SERVICE), dataclasses.asdict(self.config))
         checkpoint = None
         if self.config.resume:
-            checkpoint = load_latest(self.run_dir / "checkpoints", self.model, self.ppo.optimizer)
+            checkpoint = load_latest(self.run_dir.checkpoints, self.model, self.ppo.optimizer)
             if checkpoint is not None:
                 self.version = checkpoint.version
                 self.counters.update(checkpoint.counters)
@@ -343,7 +342,7 @@ class LearnerService:
         counters = {**self.counters, "env_steps_base": self.env_steps()}
         try:
             save_checkpoint(
-                self.run_dir / "checkpoints", self.model, self.ppo.optimizer, self.version, counters
+                self.run_dir.checkpoints, self.model, self.ppo.optimizer, self.version, counters
             )
         except OSError as err:
             level = "disk full" if err.errno == errno.ENOSPC else "OS error"
