@@ -28,7 +28,7 @@ from services.statusline import num
 from shared.rl.checkpoint import list_checkpoints
 from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import ZenohBus
+from shared.wire.bus import ZenohBus, drain
 from shared.wire.messages import validate
 
 SERVICES = ("learner", "curriculum", "evaluator", "actor")
@@ -90,8 +90,8 @@ class Watch:
     def poll(self) -> None:
         """Read the statuses that arrived and update the stall figures."""
         now = time.monotonic()
-        while not self.sink.empty():
-            message = validate("metrics", self.sink.get_nowait().data)
+        for delivery in drain(self.sink):
+            message = validate("metrics", delivery.data)
             if message is None:
                 continue
             body = message.payload["body"]

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from shared.wire import keys
-from shared.wire.bus import Bus
+from shared.wire.bus import Bus, drain
 from shared.wire.messages import validate
 
 TRANSITION_DROPS = ("policy_lag", "old_epoch", "out_of_bounds")
@@ -130,10 +130,8 @@ def _body(payload: dict) -> dict:
 def _newest(sink: queue.Queue, kind: str, default: Any, pick: Callable[[dict], Any]) -> Any:
     """Drain a subscription; return pick(payload) of its newest valid message, or default."""
     result = default
-    while True:
-        try:
-            message = validate(kind, sink.get_nowait().data)
-        except queue.Empty:
-            return result
+    for delivery in drain(sink):
+        message = validate(kind, delivery.data)
         if message is not None:
             result = pick(message.payload)
+    return result

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from shared.wire.bus import Bus, Delivery, InProcBus, InProcHub, ZenohBus, start_router
+from shared.wire.bus import Bus, Delivery, InProcBus, InProcHub, ZenohBus, drain, start_router
 from shared.wire.metrics import value
 from tests.support import free_endpoint, wait_for
 
@@ -173,3 +173,19 @@ def test_credentials_come_from_the_environment(tmp_path, monkeypatch):
     monkeypatch.delenv("BOBMIMIC_ZENOH_PASSWORD_FILE")
     with pytest.raises(ValueError, match="BOBMIMIC_ZENOH_PASSWORD"):
         credentials()
+
+
+def test_drain_takes_one_queue_worth_and_waits_only_for_the_first() -> None:
+    sink: queue.Queue[Delivery] = queue.Queue(3)
+    started = time.monotonic()
+    assert list(drain(sink, timeout=0.2)) == []  # waited for a first delivery, then gave up
+    assert time.monotonic() - started >= 0.2
+    for i in range(3):
+        sink.put(Delivery("k", bytes([i])))
+    got = drain(sink, timeout=60.0)
+    assert next(got).data == b"\x00"
+    sink.put(Delivery("k", b"\x03"))  # room freed by the first: a fourth arrives meanwhile
+    assert [d.data for d in got] == [b"\x01", b"\x02"]  # one queue's worth, no more
+    assert [d.data for d in drain(sink, limit=5)] == [b"\x03"]
+    with pytest.raises(ValueError, match="unbounded"):
+        next(drain(queue.Queue()))

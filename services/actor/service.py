@@ -35,7 +35,7 @@ from shared.rl.inference import NumpyPolicy
 from shared.rl.model import ActorCritic
 from shared.rl.serialize import WeightsError, load_weights, model_from_bytes
 from shared.wire import keys
-from shared.wire.bus import Bus
+from shared.wire.bus import Bus, drain
 from shared.wire.messages import Message, encode, reject, validate, weights_rank
 from shared.wire.metrics import REGISTRY
 
@@ -215,7 +215,7 @@ class ActorService:
 
     def _apply_updates(self) -> None:
         """Apply the newest valid weights and every newer curriculum update received."""
-        newest = _drain(self._weights, "weights", (self.policy_epoch, self.policy_version))
+        newest = _newest(self._weights, "weights", (self.policy_epoch, self.policy_version))
         if newest is not None:
             try:
                 self.policy_version = load_weights(self.model, newest.payload["blob"])
@@ -224,7 +224,7 @@ class ActorService:
                 BROADCAST_LATENCY.observe(max(0.0, time.time() - newest.payload["published_at"]))
             except WeightsError as error:
                 reject("weights", "decode", f"v{newest.payload['version']}: {error}")
-        update = _drain(self._curriculum, "curriculum", (0, self.curriculum_version))
+        update = _newest(self._curriculum, "curriculum", (0, self.curriculum_version))
         if update is not None:
             self._apply_curriculum(update)
         POLICY_VERSION.set(self.policy_version)
@@ -258,23 +258,20 @@ def _rank(kind: str, payload: dict) -> tuple[int, int]:
     return weights_rank(payload) if kind == "weights" else (0, int(payload.get("version", 0)))
 
 
-def _drain(sink: queue.Queue, kind: str, current: tuple[int, int]) -> Message | None:
-    """Empty a subscription queue; return its newest valid message ranked above ``current``.
+def _newest(sink: queue.Queue, kind: str, current: tuple[int, int]) -> Message | None:
+    """Drain a subscription queue; return its newest valid message ranked above ``current``.
 
     Weights rank by (learner epoch, version): a restarted learner's weights win over those of
     an older incarnation even when their version is lower (it resumed from an older checkpoint).
     """
     newest = None
-    while True:
-        try:
-            delivery = sink.get_nowait()
-        except queue.Empty:
-            return newest
+    for delivery in drain(sink):
         message = validate(kind, delivery.data)
         if message is None or _rank(kind, message.payload) <= current:
             continue  # invalid (counted by validate) or already applied (a repeat: fine)
         if newest is None or _rank(kind, message.payload) > _rank(kind, newest.payload):
             newest = message
+    return newest
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

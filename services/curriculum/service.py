@@ -37,7 +37,7 @@ from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumSt
 from shared.env.config import EnvConfig
 from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import Bus, Delivery
+from shared.wire.bus import Bus, Delivery, drain
 from shared.wire.messages import encode, reject, validate
 from shared.wire.metrics import REGISTRY
 
@@ -136,11 +136,7 @@ class CurriculumService:
         if time.monotonic() - self._refreshed_at >= REFRESH_S:
             self.refresh()
         handled = 0
-        while handled < self.queue_size:
-            try:
-                delivery = self._episodes.get(timeout=timeout if handled == 0 else 0.0)
-            except queue.Empty:
-                return handled
+        for delivery in drain(self._episodes, timeout):
             self.handle(delivery)
             handled += 1
         return handled

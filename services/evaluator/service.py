@@ -49,7 +49,7 @@ from shared.rl import model_from_bytes
 from shared.rl.tblog import UpdateLogger
 from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import Bus, Delivery
+from shared.wire.bus import Bus, Delivery, drain
 from shared.wire.messages import Message, WireError, encode, reject, validate, weights_rank
 from shared.wire.metrics import REGISTRY
 
@@ -175,7 +175,7 @@ class EvaluatorService:
     def poll(self, timeout: float) -> int:
         """Do one round of work: messages, config, actors, evaluation; return messages handled."""
         assert self._sink is not None, "start() first"
-        handled = self._drain(timeout)
+        handled = self._take_inputs(timeout)
         now = time.monotonic()
         retry = now - self._config_asked_at >= self.config.config_retry_seconds
         if self.run_config is None and retry:
@@ -208,13 +208,9 @@ class EvaluatorService:
 
     # ---- inputs ---------------------------------------------------------------------------
 
-    def _drain(self, timeout: float) -> int:
+    def _take_inputs(self, timeout: float) -> int:
         handled = 0
-        while handled < self.config.queue_size:
-            try:
-                delivery = self._sink.get(timeout=timeout if handled == 0 else 0.0)
-            except queue.Empty:
-                break
+        for delivery in drain(self._sink, timeout):
             handler = self._handlers.get(delivery.key)
             if handler is None:  # a key the subscriptions match but no input is (e.g. a typo)
                 reject("metrics", "unknown_key", f"nothing handles {delivery.key!r}")

@@ -14,7 +14,6 @@ import copy
 import dataclasses
 import errno
 import logging
-import queue
 import threading
 import time
 from collections import deque
@@ -64,7 +63,7 @@ from shared.robot.actuation import MODES
 from shared.robot.constants import NUM_DRIVEN
 from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import Bus
+from shared.wire.bus import Bus, drain
 from shared.wire.messages import WireError, encode, reject, validate
 from shared.wire.metrics import REGISTRY, value
 
@@ -233,12 +232,8 @@ class LearnerService:
 
     def poll(self, timeout: float) -> None:
         """Take what arrived (one queue's worth at most), train when a batch is full, report."""
-        try:
-            self.consume(self._traj.get(timeout=timeout).data)
-            for _ in range(self.config.queue_chunks - 1):  # bounded: a flood cannot starve updates
-                self.consume(self._traj.get_nowait().data)
-        except queue.Empty:
-            pass
+        for delivery in drain(self._traj, timeout):  # bounded: a flood cannot starve updates
+            self.consume(delivery.data)
         self._read_episodes()
         if len(self.storage) >= self.config.batch_samples:
             self.update()
@@ -358,11 +353,8 @@ class LearnerService:
 
     def _read_episodes(self) -> None:
         """Collect training episode summaries for the learning curves."""
-        while True:
-            try:
-                message = validate("episode", self._episodes.get_nowait().data)
-            except queue.Empty:
-                return
+        for delivery in drain(self._episodes):
+            message = validate("episode", delivery.data)
             if message is not None:
                 self.episodes.append((message.payload["length"], message.payload["return"]))
 

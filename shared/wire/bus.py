@@ -2,7 +2,8 @@
 
 Receiving is always through bounded `queue.Queue`s of `Delivery(key, data)`: Zenoh callbacks only
 hand bytes to a queue (never block, never call Zenoh); a full queue drops the message and counts
-it in ``bobmimic_bus_dropped_total{key=<subscribed expression>}``. A queue is bounded by count
+it in ``bobmimic_bus_dropped_total{key=<subscribed expression>}``. Receivers empty their queues
+with `drain`. A queue is bounded by count
 and, given ``max_bytes``, by the bytes it holds (`ByteBoundedQueue`). A delivery's key is always
 concrete: a put on a wildcard expression (Zenoh allows ``put("bobmimic/run/*")``) is dropped and
 counted in ``bobmimic_messages_rejected_total{kind="any", cause="wildcard_key"}``.
@@ -26,7 +27,7 @@ import os
 import queue
 import threading
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -90,6 +91,24 @@ class ByteBoundedQueue(queue.Queue):
 def new_sink(maxsize: int, max_bytes: int | None) -> queue.Queue[Delivery]:
     """Return a subscription queue bounded by count, and by bytes when max_bytes is given."""
     return queue.Queue(maxsize) if max_bytes is None else ByteBoundedQueue(maxsize, max_bytes)
+
+
+def drain(
+    sink: queue.Queue[Delivery], timeout: float = 0.0, limit: int | None = None
+) -> Iterator[Delivery]:
+    """Yield the deliveries a subscription queue holds, limit (default: its size) at most.
+
+    The first is waited for up to timeout seconds, the others are taken only if already there:
+    one call takes one queue's worth, so that a flood cannot keep its caller in the loop.
+    """
+    limit = limit or sink.maxsize
+    if limit < 1:
+        raise ValueError("drain needs a limit for an unbounded queue")
+    for n in range(limit):
+        try:
+            yield sink.get(timeout=timeout if n == 0 else 0.0)
+        except queue.Empty:
+            return
 
 
 def is_concrete(key: str) -> bool:
