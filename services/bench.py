@@ -82,10 +82,7 @@ def bench_actor(quick: bool = False, envs: int = 16) -> dict:
             learner = LearnerService(lbus, LearnerConfig(run="bench", run_dir=tmp, resume=False))
             learner.start()  # answers config and weights; its queue overflows (counted)
             actor = ActorService(
-                abus,
-                ActorConfig(
-                    run="bench", envs=envs, seed=0, instance="bench", curriculum_wait_s=0.1
-                ),
+                abus, ActorConfig(run="bench", envs=envs, seed=0, curriculum_wait_s=0.1), "bench"
             )
             actor.start()
             stop = threading.Event()

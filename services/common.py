@@ -1,4 +1,10 @@
-"""Plumbing every service shares: atomic files, stop signals, instance ids, bus connection."""
+"""Plumbing every service shares: atomic files, stop signals, instance ids, bus connection.
+
+Every service has one shape: ``Service(bus, config, instance=None)``, where config is its frozen
+config dataclass (run name and run directory included) and instance its id (`instance_id`);
+``start()`` declares what it serves, ``poll(timeout)`` does one round of work, ``run(stop)``
+loops until stop is set.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +22,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from shared.rundir import RunDir
+from shared.wire import keys
 from shared.wire.bus import ZenohBus, default_endpoint
 
 
@@ -101,9 +108,9 @@ def run_dir(args: argparse.Namespace) -> Path:
     return RunDir.of(args.run, args.run_dir).root
 
 
-def default_instance_id() -> str:
-    """Return an id for this process: host name and pid."""
-    return f"{socket.gethostname()}-{os.getpid()}"
+def instance_id(given: str | None = None) -> str:
+    """Return a service instance's id: given (a valid key chunk), by default host name and pid."""
+    return keys.chunk(given or f"{socket.gethostname()}-{os.getpid()}")
 
 
 def stop_on_signals() -> threading.Event:

@@ -14,7 +14,7 @@ import msgpack
 import pytest
 
 from services.curriculum.rules import CurriculumConfig
-from services.curriculum.service import CurriculumService
+from services.curriculum.service import CurriculumService, CurriculumServiceConfig
 from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Delivery, InProcBus, InProcHub, ZenohBus, start_router
@@ -64,9 +64,14 @@ def hub() -> InProcHub:
     return InProcHub()
 
 
-def started(hub: InProcHub, run_dir: Path, config: CurriculumConfig = PAPER) -> CurriculumService:
+def service_config(run_dir: Path, rules: CurriculumConfig = PAPER) -> CurriculumServiceConfig:
+    """Return the service config of RUN in run_dir with rules."""
+    return CurriculumServiceConfig(run=RUN, run_dir=str(run_dir), rules=rules)
+
+
+def started(hub: InProcHub, run_dir: Path, rules: CurriculumConfig = PAPER) -> CurriculumService:
     """Return a started service on its own InProcBus handle of hub."""
-    service = CurriculumService(InProcBus(hub), run_dir, RUN, config, instance_id="c1")
+    service = CurriculumService(InProcBus(hub), service_config(run_dir, rules), "c1")
     service.start()
     return service
 
@@ -117,7 +122,7 @@ def test_restart_resumes_the_persisted_stage(hub: InProcHub, tmp_path: Path) -> 
 def test_corrupt_state_file_refuses_to_start(tmp_path: Path) -> None:
     RunDir(tmp_path).curriculum_state.write_text("{not json")
     with pytest.raises(ValueError):
-        CurriculumService(InProcBus(), tmp_path, RUN, PAPER)
+        CurriculumService(InProcBus(), service_config(tmp_path))
 
 
 def test_malformed_episodes_are_counted_not_raised(hub: InProcHub, tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import msgpack
@@ -30,7 +31,7 @@ from tests.support import free_endpoint, wait_for
 
 RUN = "t"
 ENV = EnvConfig(termination=TerminationConfig(episode_seconds=0.5))
-FAST = EvaluatorConfig(episodes=2, every_versions=1, alive_seconds=0.0)
+FAST = EvaluatorConfig(run=RUN, episodes=2, every_versions=1, alive_seconds=0.0)
 STATUS = {
     "weights_version": 3,
     "env_steps": 12000,
@@ -83,6 +84,11 @@ def latest(bus: Bus, name: str = "latest") -> dict:
     return validate("metrics", answer).payload["body"]
 
 
+def in_dir(config: EvaluatorConfig, run_dir: Path) -> EvaluatorConfig:
+    """Return config with its run directory at run_dir."""
+    return replace(config, run_dir=str(run_dir))
+
+
 def poll_until(service: EvaluatorService, condition: Callable[[], bool], timeout: float) -> None:
     """Poll the service until condition holds; fail after timeout seconds."""
     deadline = time.monotonic() + timeout
@@ -99,7 +105,7 @@ def test_evaluates_serves_persists_and_reloads(tmp_path: Path, dims: tuple[int, 
     learner.set_latest(keys.status(RUN, "learner", "l1"), status())
     for name in ("a1", "a2"):
         actor.declare_token(keys.alive(RUN, "actor", name))
-    service = EvaluatorService(InProcBus(hub), tmp_path, RUN, FAST, instance_id="e1")
+    service = EvaluatorService(InProcBus(hub), in_dir(FAST, tmp_path), "e1")
     service.start()
     try:
         publish_state(learner, with_status=False)
@@ -122,7 +128,7 @@ def test_evaluates_serves_persists_and_reloads(tmp_path: Path, dims: tuple[int, 
     assert saved["eval"] == doc["eval"] and latest(learner, "history")["history"] == [saved]
 
     service.bus.close()
-    again = EvaluatorService(InProcBus(hub), tmp_path, RUN, FAST, instance_id="e2")
+    again = EvaluatorService(InProcBus(hub), in_dir(FAST, tmp_path), "e2")
     again.start()
     again.poll(0.0)
     assert again.history == [saved] and not again.evaluation_due()  # v3 was evaluated already
@@ -141,8 +147,8 @@ def test_evaluates_after_enough_versions_or_seconds(tmp_path: Path, dims: tuple[
     hub = InProcHub()
     learner = InProcBus(hub)
     serve_learner(learner, dims, version=5)
-    config = EvaluatorConfig(every_versions=3, every_seconds=30.0)
-    service = EvaluatorService(InProcBus(hub), tmp_path, RUN, config, instance_id="e1")
+    config = EvaluatorConfig(run=RUN, every_versions=3, every_seconds=30.0)
+    service = EvaluatorService(InProcBus(hub), in_dir(config, tmp_path), "e1")
     service.start()
     service.fetch_config()
     assert service.history == [past] and not service.evaluation_due()
@@ -152,7 +158,7 @@ def test_evaluates_after_enough_versions_or_seconds(tmp_path: Path, dims: tuple[
     assert service.evaluation_due()
     old = {**past, "generated_at": time.time() - 31.0}
     RunDir(tmp_path).eval_history.write_text(json.dumps(old) + "\n")
-    late = EvaluatorService(InProcBus(hub), tmp_path, RUN, config, instance_id="e2")
+    late = EvaluatorService(InProcBus(hub), in_dir(config, tmp_path), "e2")
     late.start()
     late.fetch_config()
     late.on_weights(weights(6, dims))
@@ -171,7 +177,7 @@ def test_garbage_is_counted_and_ignored(tmp_path: Path, dims: tuple[int, int]) -
     learner = InProcBus(hub)
     learner.declare_queryable(keys.config(RUN))
     learner.set_latest(keys.config(RUN), b"\xc1 not msgpack")
-    service = EvaluatorService(InProcBus(hub), tmp_path, RUN, FAST, instance_id="e1")
+    service = EvaluatorService(InProcBus(hub), in_dir(FAST, tmp_path), "e1")
     curriculum = {"version": 1, "stage": 0, "mass_scale": 0.5}
     learner_status = {"generated_at": 1.0, "body": {}}
     bad = [

@@ -40,8 +40,7 @@ def system(tmp_path):
     learner = LearnerService(buses[0], config, "learner")
     learner.start()
     actor = ActorService(
-        buses[1],
-        ActorConfig(run=RUN, envs=2, chunk=16, seed=0, instance="actor", curriculum_wait_s=0.2),
+        buses[1], ActorConfig(run=RUN, envs=2, chunk=16, seed=0, curriculum_wait_s=0.2), "actor"
     )
     actor.start()
     stop = threading.Event()

@@ -20,7 +20,7 @@ import torch
 import zenoh
 
 from services.curriculum.rules import CurriculumConfig
-from services.curriculum.service import CurriculumService
+from services.curriculum.service import CurriculumService, CurriculumServiceConfig
 from services.evaluator.history import append_history, load_history
 from services.evaluator.service import EvaluatorConfig, EvaluatorService
 from services.learner.service import LearnerConfig, LearnerService
@@ -77,6 +77,11 @@ def chunk_data(learner: LearnerService, actor: str = "a", **changes) -> bytes:
         scalar = name in chunk.as_dict() and not isinstance(v, np.ndarray)
         payload[name] = np.full_like(payload[name], v) if scalar else v
     return encode("traj_chunk", payload)
+
+
+def evaluator_config(run_dir: Path, **changes) -> EvaluatorConfig:
+    """Return the evaluator config of RUN in run_dir, with changes."""
+    return EvaluatorConfig(run=RUN, run_dir=str(run_dir), **changes)
 
 
 def status_message(body: dict) -> bytes:
@@ -210,7 +215,7 @@ def test_the_status_line_shows_trained_samples_and_warns_of_drops(zenoh_pair):
 
 def test_a_put_on_a_wildcard_key_is_dropped_and_counted(tmp_path, zenoh_pair):
     endpoint, bus, _ = zenoh_pair
-    evaluator = EvaluatorService(bus, tmp_path, RUN, EvaluatorConfig(config_retry_seconds=60))
+    evaluator = EvaluatorService(bus, evaluator_config(tmp_path, config_retry_seconds=60))
     evaluator.start()
     before = value("bobmimic_messages_rejected_total", kind="any", cause="wildcard_key")
     cfg = zenoh.Config()
@@ -245,7 +250,7 @@ def test_a_bad_history_never_stops_the_evaluator(tmp_path, zenoh_pair):
     path = RunDir(tmp_path).eval_history
     huge = entry(1, dropped={f"cause-{i}": i for i in range(300_000)})  # over the message limit
     path.write_text(json.dumps(entry(0)) + "\n" + json.dumps(huge) + "\n")
-    evaluator = EvaluatorService(bus, tmp_path, RUN, EvaluatorConfig(config_retry_seconds=60))
+    evaluator = EvaluatorService(bus, evaluator_config(tmp_path, config_retry_seconds=60))
     evaluator.start()  # before the fix: the history did not fit its message and start raised
     assert [e["evaluated_version"] for e in evaluator.history] == [0]
     evaluator.close()
@@ -253,7 +258,7 @@ def test_a_bad_history_never_stops_the_evaluator(tmp_path, zenoh_pair):
 
 def test_a_huge_learner_status_never_reaches_the_history(tmp_path, zenoh_pair):
     _, bus, _ = zenoh_pair
-    evaluator = EvaluatorService(bus, tmp_path, RUN)
+    evaluator = EvaluatorService(bus, evaluator_config(tmp_path))
     huge = {"weights_version": 3, "dropped": {f"c{i}": i for i in range(100_000)}}
     evaluator.on_learner_status(status_message(huge))
     assert len(evaluator.system()["dropped"]) <= 16
@@ -308,7 +313,9 @@ def episode(actor: str, length: int) -> Delivery:
 
 def curriculum(tmp_path: Path, bus: ZenohBus) -> CurriculumService:
     """Return a started curriculum service with the paper's rule (longest episode)."""
-    service = CurriculumService(bus, tmp_path, RUN, CurriculumConfig(rule="longest"), "c")
+    rules = CurriculumConfig(rule="longest")
+    config = CurriculumServiceConfig(run=RUN, run_dir=str(tmp_path), rules=rules)
+    service = CurriculumService(bus, config, "c")
     service.start()
     return service
 

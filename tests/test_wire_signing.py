@@ -111,8 +111,7 @@ def signed_system(tmp_path, monkeypatch):
     learner = LearnerService(buses[0], config, "learner")
     learner.start()
     actor = ActorService(
-        buses[1],
-        ActorConfig(run=RUN, envs=2, chunk=16, seed=0, instance="actor", curriculum_wait_s=0.2),
+        buses[1], ActorConfig(run=RUN, envs=2, chunk=16, seed=0, curriculum_wait_s=0.2), "actor"
     )
     actor.start()  # it fetched the signed config and weights
     stop = threading.Event()

@@ -24,7 +24,7 @@ from prometheus_client import Counter, Gauge, Histogram
 from services.common import (
     add_bus_arguments,
     connect,
-    default_instance_id,
+    instance_id,
     start_service,
 )
 from shared.chunk import TrajectoryChunk
@@ -75,8 +75,6 @@ class ActorConfig:
     """Steps per trajectory chunk."""
     seed: int | None = None
     """Environment seed (None: drawn from the OS)."""
-    instance: str = ""
-    """Instance id (liveliness, status, keys)."""
     startup_timeout_s: float = 120.0
     """How long to wait for the learner's config and weights before giving up."""
     curriculum_wait_s: float = 5.0
@@ -86,9 +84,9 @@ class ActorConfig:
 class ActorService:
     """Run one actor on a bus until stopped."""
 
-    def __init__(self, bus: Bus, config: ActorConfig):
+    def __init__(self, bus: Bus, config: ActorConfig, instance: str | None = None) -> None:
         self.bus, self.config = bus, config
-        self.instance = config.instance or default_instance_id()
+        self.instance = instance_id(instance)
         self.policy_version = -1
         self.policy_epoch = -1
         self.curriculum_version = -1
@@ -294,11 +292,9 @@ def main(args: argparse.Namespace) -> int:
     """Run one actor until SIGINT or SIGTERM."""
     torch.set_num_threads(1)
     stop = start_service(args)
-    config = ActorConfig(
-        run=args.run, envs=args.envs, chunk=args.chunk, seed=args.seed, instance=args.id or ""
-    )
+    config = ActorConfig(run=args.run, envs=args.envs, chunk=args.chunk, seed=args.seed)
     with connect(args) as bus:
-        actor = ActorService(bus, config)
+        actor = ActorService(bus, config, args.id)
         actor.start(stop)
         actor.run(stop)
     return 0

@@ -20,7 +20,7 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from prometheus_client import Counter, Gauge
@@ -28,7 +28,7 @@ from prometheus_client import Counter, Gauge
 from services.common import (
     add_bus_arguments,
     connect,
-    default_instance_id,
+    instance_id,
     run_dir,
     start_service,
     write_json_atomic,
@@ -67,25 +67,30 @@ def load_state(path: Path) -> CurriculumState | None:
         raise ValueError(f"{path} is not valid JSON; refusing to restart the curriculum") from err
 
 
+@dataclass(frozen=True)
+class CurriculumServiceConfig:
+    """Everything the curriculum service runs with; written resolved into the run directory."""
+
+    run: str = "default"
+    """Run name (key prefix)."""
+    run_dir: str | None = None
+    """The state and the resolved config go here (None: runs/<run>)."""
+    rules: CurriculumConfig = field(default_factory=CurriculumConfig)
+    """The stages and the rule that ends them."""
+    queue_size: int = 4096
+    """Bound of the episode queue; overflow is dropped and counted."""
+
+
 class CurriculumService:
     """The I/O shell around Curriculum: bus, persistence, metrics."""
 
     def __init__(
-        self,
-        bus: Bus,
-        run_dir: Path,
-        run: str,
-        config: CurriculumConfig | None = None,
-        instance_id: str | None = None,
-        queue_size: int = 4096,
+        self, bus: Bus, config: CurriculumServiceConfig, instance: str | None = None
     ) -> None:
-        self.bus = bus
-        self.run_dir = RunDir(run_dir)
-        self.run_name = run
-        self.config = config or CurriculumConfig()
-        self.instance_id = keys.chunk(instance_id or default_instance_id())
-        self.queue_size = queue_size
-        self.curriculum = Curriculum(self.config, load_state(self.run_dir.curriculum_state))
+        self.bus, self.config = bus, config
+        self.instance = instance_id(instance)
+        self.run_dir = RunDir.of(config.run, config.run_dir)
+        self.curriculum = Curriculum(config.rules, load_state(self.run_dir.curriculum_state))
         self._saved: CurriculumState | None = None
         self._episodes: queue.Queue[Delivery] | None = None
         self.episode_limit = episode_limit(EnvConfig())
@@ -97,11 +102,11 @@ class CurriculumService:
         self.run_dir.root.mkdir(parents=True, exist_ok=True)
         write_json_atomic(self.run_dir.config(SERVICE), asdict(self.config))
         self._episodes = self.bus.subscribe(
-            keys.episodes_all(self.run_name), maxsize=self.queue_size
+            keys.episodes_all(self.config.run), maxsize=self.config.queue_size
         )
-        self.bus.declare_queryable(keys.curriculum(self.run_name))
+        self.bus.declare_queryable(keys.curriculum(self.config.run))
         self._announce()
-        self.bus.declare_token(keys.alive(self.run_name, SERVICE, self.instance_id))
+        self.bus.declare_token(keys.alive(self.config.run, SERVICE, self.instance))
 
     def handle(self, delivery: Delivery) -> CurriculumState | None:
         """Process one episode message; return the new state if the stage rose."""
@@ -145,7 +150,7 @@ class CurriculumService:
         """Learn the episode limit from the run config (once) and count the live actors."""
         self._refreshed_at = time.monotonic()
         if not self._limit_known:
-            for data in self.bus.get(keys.config(self.run_name), timeout=1.0):
+            for data in self.bus.get(keys.config(self.config.run), timeout=1.0):
                 msg = validate("run_config", data)
                 try:
                     limit = episode_limit(EnvConfig.from_dict(msg.payload["env"])) if msg else None
@@ -154,8 +159,8 @@ class CurriculumService:
                     limit = None
                 if limit is not None:
                     self.episode_limit, self._limit_known = limit, True
-        live = len(self.bus.alive(keys.alive_all(self.run_name, "actor")))
-        self.curriculum.required_senders = max(1, min(self.config.min_senders, live))
+        live = len(self.bus.alive(keys.alive_all(self.config.run, "actor")))
+        self.curriculum.required_senders = max(1, min(self.config.rules.min_senders, live))
 
     def run(self, stop: threading.Event, poll_s: float = 0.2) -> None:
         """Start and handle episodes until stop is set."""
@@ -177,7 +182,7 @@ class CurriculumService:
             "curriculum",
             {"version": state.version, "stage": state.stage, "mass_scale": state.mass_scale},
         )
-        key = keys.curriculum(self.run_name)
+        key = keys.curriculum(self.config.run)
         self.bus.set_latest(key, data)
         self.bus.publish(key, data, block=True)
         MASS_SCALE.set(state.mass_scale)
@@ -233,13 +238,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     """Run the curriculum service until SIGINT or SIGTERM."""
     stop = start_service(args)
-    config = CurriculumConfig(
+    rules = CurriculumConfig(
         rule=args.rule,
         first_threshold=args.first_threshold,
         threshold_step=args.threshold_step,
         unit=args.unit,
         min_episodes=args.min_episodes,
     )
+    config = CurriculumServiceConfig(run=args.run, run_dir=str(run_dir(args)), rules=rules)
     with connect(args) as bus:
-        CurriculumService(bus, run_dir(args), args.run, config, args.id).run(stop)
+        CurriculumService(bus, config, args.id).run(stop)
     return 0

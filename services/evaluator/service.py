@@ -30,7 +30,7 @@ from prometheus_client import Counter, Gauge
 from services.common import (
     add_bus_arguments,
     connect,
-    default_instance_id,
+    instance_id,
     run_dir,
     start_service,
     write_json_atomic,
@@ -90,6 +90,10 @@ _log = logging.getLogger(__name__)
 class EvaluatorConfig:
     """How often and how much the evaluator evaluates, and its housekeeping periods."""
 
+    run: str = "default"
+    """Run name (key prefix)."""
+    run_dir: str | None = None
+    """The history, TensorBoard events and the resolved config go here (None: runs/<run>)."""
     episodes: int = 8
     """Evaluation episodes per motion and mass scale (one batched env)."""
     every_versions: int = 20
@@ -112,19 +116,11 @@ class EvaluatorConfig:
 class EvaluatorService:
     """The I/O shell around evaluate_weights: bus, worker process, history, metrics."""
 
-    def __init__(
-        self,
-        bus: Bus,
-        run_dir: Path,
-        run: str,
-        config: EvaluatorConfig | None = None,
-        instance_id: str | None = None,
-    ) -> None:
-        self.bus = bus
-        self.run_dir = RunDir(run_dir)
-        self.run_name = run
-        self.config = config or EvaluatorConfig()
-        self.instance_id = keys.chunk(instance_id or default_instance_id())
+    def __init__(self, bus: Bus, config: EvaluatorConfig, instance: str | None = None) -> None:
+        self.bus, self.config = bus, config
+        self.instance = instance_id(instance)
+        self.run_dir = RunDir.of(config.run, config.run_dir)
+        run = config.run
         self.history = load_history(self.run_dir.eval_history)[-self.config.history_limit :]
         self.run_config: dict[str, Any] | None = None
         self.weights: tuple[int, bytes] | None = None
@@ -159,9 +155,9 @@ class EvaluatorService:
         self._sink = queue.Queue(self.config.queue_size)
         for key in self._handlers:
             self.bus.subscribe(key, sink=self._sink)
-        self.bus.declare_queryable(keys.metrics(self.run_name, "latest"))
-        self.bus.declare_queryable(keys.metrics(self.run_name, "history"))
-        self.bus.declare_token(keys.alive(self.run_name, SERVICE, self.instance_id))
+        self.bus.declare_queryable(keys.metrics(self.config.run, "latest"))
+        self.bus.declare_queryable(keys.metrics(self.config.run, "history"))
+        self.bus.declare_token(keys.alive(self.config.run, SERVICE, self.instance))
         if self.history:
             self._gauge_eval(self.history[-1]["eval"])
         self._publish_history()
@@ -221,7 +217,7 @@ class EvaluatorService:
 
     def fetch_config(self) -> bool:
         """Ask the learner's queryable for the run config; return whether one was accepted."""
-        for data in self.bus.get(keys.config(self.run_name), timeout=1.0):
+        for data in self.bus.get(keys.config(self.config.run), timeout=1.0):
             msg = validate("run_config", data)
             if msg is not None and self._accept_config(msg):
                 return True
@@ -279,7 +275,7 @@ class EvaluatorService:
 
     def refresh_actors(self) -> None:
         """Count the actors holding a liveliness token."""
-        count = len(self.bus.alive(keys.alive_all(self.run_name, "actor")))
+        count = len(self.bus.alive(keys.alive_all(self.config.run, "actor")))
         if count != self.live_actors:
             self.live_actors = count
             LIVE_ACTORS.set(count)
@@ -406,11 +402,11 @@ class EvaluatorService:
         except WireError as err:  # a learner body we cannot re-serve: keep the previous answer
             _log.warning("metrics document not served: %s", err)
             return
-        self.bus.set_latest(keys.metrics(self.run_name, "latest"), data)
+        self.bus.set_latest(keys.metrics(self.config.run, "latest"), data)
         self._dirty = False
 
     def _publish_history(self) -> None:
-        self.bus.set_latest(keys.metrics(self.run_name, "history"), fit_history(self.history))
+        self.bus.set_latest(keys.metrics(self.config.run, "history"), fit_history(self.history))
 
 
 def _evaluated_rank(entry: dict[str, Any]) -> tuple[int, int]:
@@ -451,10 +447,12 @@ def main(args: argparse.Namespace) -> int:
     """Run the evaluator service until SIGINT or SIGTERM."""
     stop = start_service(args)
     config = EvaluatorConfig(
+        run=args.run,
+        run_dir=str(run_dir(args)),
         episodes=args.episodes,
         every_versions=args.every_versions,
         every_seconds=args.every_seconds,
     )
     with connect(args) as bus:
-        EvaluatorService(bus, run_dir(args), args.run, config, args.id).run(stop)
+        EvaluatorService(bus, config, args.id).run(stop)
     return 0

@@ -29,7 +29,7 @@ from services.common import (
     RunDirLocked,
     add_bus_arguments,
     connect,
-    default_instance_id,
+    instance_id,
     lock_run_dir,
     next_epoch,
     run_dir,
@@ -99,8 +99,8 @@ class LearnerConfig:
 
     run: str = "default"
     """Run name (key prefix)."""
-    run_dir: str = "runs/default"
-    """Checkpoints, TensorBoard events and the resolved config go here."""
+    run_dir: str | None = None
+    """Checkpoints, TensorBoard events and the resolved config go here (None: runs/<run>)."""
     recipe: str = "paper"
     """The named recipe (shared/recipes.py) that env and ppo started from."""
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -139,10 +139,10 @@ class LearnerConfig:
 class LearnerService:
     """The learner's loop around ``shared.rl.PPO``."""
 
-    def __init__(self, bus: Bus, config: LearnerConfig, instance: str | None = None):
+    def __init__(self, bus: Bus, config: LearnerConfig, instance: str | None = None) -> None:
         self.bus, self.config = bus, config
-        self.instance = instance or default_instance_id()
-        self.run_dir = RunDir(config.run_dir)
+        self.instance = instance_id(instance)
+        self.run_dir = RunDir.of(config.run, config.run_dir)
         self.obs_dim = observation_dim(config.env.commands.enabled, len(config.env.motions))
         self.act_dim = NUM_DRIVEN
         torch.manual_seed(config.seed)
