@@ -229,12 +229,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """Build the argument parser; a service's options are loaded only when it is the command.
-
-    Each service module registers its Prometheus metrics on import, and one process runs one
-    service: importing them all would mix their metrics.
-    """
+def build_parser() -> argparse.ArgumentParser:
+    """Build the argument parser, every subcommand with its options."""
     parser = argparse.ArgumentParser(
         prog="bobmimic",
         description="Teach the Bob biped to imitate DeepMimic motion clips with PPO, as a "
@@ -337,8 +333,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     for name, (module, summary, description) in SERVICES.items():
         service = sub.add_parser(name, help=summary, description=description)
-        if name == command:
-            importlib.import_module(f"services.{module}").add_arguments(service)
+        importlib.import_module(f"services.{module}").add_arguments(service)
         service.set_defaults(handler=_service(module))
 
     bench = sub.add_parser(
@@ -360,9 +355,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the `bobmimic` command line."""
-    argv = sys.argv[1:] if argv is None else argv
-    command = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(command).parse_args(argv)
+    args = build_parser().parse_args(argv)
     if args.command == "router" and not args.listen:
         args.listen = ["tcp/0.0.0.0:7447"]
     if getattr(args, "out", "") is None and args.command == "model":

@@ -1,6 +1,9 @@
 """Every service has one shape: ``Service(bus, config, instance=None)`` (services/common.py)."""
 
+import ast
 import inspect
+import subprocess
+import sys
 
 import pytest
 
@@ -18,3 +21,27 @@ def test_one_constructor_shape(service: type) -> None:
     assert [p.name for p in params] == ["bus", "config", "instance"]
     assert params[2].default is None
     assert all(hasattr(service, name) for name in ("start", "run"))
+
+
+def test_metrics_are_made_by_a_service_not_by_its_import(tmp_path) -> None:
+    """A process serves the metrics of the services it runs (so `bobmimic` imports them all)."""
+    code = (
+        "import shared.cli\n"
+        "from services.curriculum.service import CurriculumService, CurriculumServiceConfig\n"
+        "from shared.wire.bus import InProcBus\n"
+        "from shared.wire.metrics import REGISTRY\n"
+        "def names(): return sorted(m.name for m in REGISTRY.collect())\n"
+        "shared.cli.build_parser()\n"
+        "print(names())\n"
+        f"CurriculumService(InProcBus(), CurriculumServiceConfig(run_dir={str(tmp_path)!r}))\n"
+        "print(names())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    at_import, at_start = (ast.literal_eval(line) for line in out.stdout.splitlines())
+    wire = ["bobmimic_bus_dropped", "bobmimic_bus_publish_failed", "bobmimic_messages_rejected"]
+    assert at_import == wire
+    assert set(at_start) - set(wire) == {
+        "bobmimic_mass_scale",
+        "bobmimic_curriculum_stage",
+        "bobmimic_curriculum_episodes",
+    }

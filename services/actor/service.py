@@ -37,30 +37,38 @@ from shared.rl.serialize import WeightsError, load_weights, model_from_bytes
 from shared.wire import keys
 from shared.wire.bus import Bus, drain
 from shared.wire.messages import Message, encode, reject, validate, weights_rank
-from shared.wire.metrics import REGISTRY
+from shared.wire.metrics import REGISTRY, registered
 
 SERVICE = "actor"
 _log = logging.getLogger(__name__)
 
-ENV_STEPS = Counter("bobmimic_actor_env_steps", "Environment steps simulated.", registry=REGISTRY)
-EPISODES = Counter("bobmimic_actor_episodes", "Episodes finished.", registry=REGISTRY)
-TRAJ_BYTES = Counter("bobmimic_traj_bytes", "Trajectory bytes published.", registry=REGISTRY)
-STEPS_PER_S = Gauge(
-    "bobmimic_actor_steps_per_second", "Env steps/s, last chunk.", registry=REGISTRY
-)
-POLICY_VERSION = Gauge(
-    "bobmimic_actor_policy_version", "Weights version in use.", registry=REGISTRY
-)
-CURRICULUM_VERSION = Gauge(
-    "bobmimic_actor_curriculum_version", "Curriculum version applied.", registry=REGISTRY
-)
-BROADCAST_LATENCY = Histogram(
-    "bobmimic_weight_broadcast_latency_seconds",
-    "From the learner's publish of a weights version to this actor's first use of it.",
-    buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0),
-    registry=REGISTRY,
-)
-MASS_SCALE = Gauge("bobmimic_actor_mass_scale", "Mass scale simulated.", registry=REGISTRY)
+
+class ActorMetrics:
+    """The actor's Prometheus metrics."""
+
+    def __init__(self) -> None:
+        r = REGISTRY
+        self.env_steps = Counter(
+            "bobmimic_actor_env_steps", "Environment steps simulated.", registry=r
+        )
+        self.episodes = Counter("bobmimic_actor_episodes", "Episodes finished.", registry=r)
+        self.traj_bytes = Counter("bobmimic_traj_bytes", "Trajectory bytes published.", registry=r)
+        self.steps_per_s = Gauge(
+            "bobmimic_actor_steps_per_second", "Env steps/s, last chunk.", registry=r
+        )
+        self.policy_version = Gauge(
+            "bobmimic_actor_policy_version", "Weights version in use.", registry=r
+        )
+        self.curriculum_version = Gauge(
+            "bobmimic_actor_curriculum_version", "Curriculum version applied.", registry=r
+        )
+        self.broadcast_latency = Histogram(
+            "bobmimic_weight_broadcast_latency_seconds",
+            "From the learner's publish of a weights version to this actor's first use of it.",
+            buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0),
+            registry=r,
+        )
+        self.mass_scale = Gauge("bobmimic_actor_mass_scale", "Mass scale simulated.", registry=r)
 
 
 @dataclass(frozen=True)
@@ -87,6 +95,7 @@ class ActorService:
     def __init__(self, bus: Bus, config: ActorConfig, instance: str | None = None) -> None:
         self.bus, self.config = bus, config
         self.instance = instance_id(instance)
+        self.metrics = registered(ActorMetrics)
         self.policy_version = -1
         self.policy_epoch = -1
         self.curriculum_version = -1
@@ -188,14 +197,14 @@ class ActorService:
         }
         data = encode("traj_chunk", payload)
         self.bus.publish(keys.traj(self.config.run, self.instance), data, block=True)
-        ENV_STEPS.inc(chunk.num_transitions)
-        TRAJ_BYTES.inc(len(data))
-        STEPS_PER_S.set(self.steps_per_s)
+        self.metrics.env_steps.inc(chunk.num_transitions)
+        self.metrics.traj_bytes.inc(len(data))
+        self.metrics.steps_per_s.set(self.steps_per_s)
 
     def _publish_episode(self, info: dict, i: int, terminated: bool) -> None:
         """Send one finished episode's summary (to the curriculum service and the evaluator)."""
         self.episodes += 1
-        EPISODES.inc()
+        self.metrics.episodes.inc()
         payload = {
             "actor_id": self.instance,
             "length": int(info["episode_length"][i]),
@@ -219,20 +228,21 @@ class ActorService:
                 self.policy_version = load_weights(self.model, newest.payload["blob"])
                 self.policy_epoch = weights_rank(newest.payload)[0]
                 self.policy.load(self.model)
-                BROADCAST_LATENCY.observe(max(0.0, time.time() - newest.payload["published_at"]))
+                latency = time.time() - newest.payload["published_at"]
+                self.metrics.broadcast_latency.observe(max(0.0, latency))
             except WeightsError as error:
                 reject("weights", "decode", f"v{newest.payload['version']}: {error}")
         update = _newest(self._curriculum, "curriculum", (0, self.curriculum_version))
         if update is not None:
             self._apply_curriculum(update)
-        POLICY_VERSION.set(self.policy_version)
+        self.metrics.policy_version.set(self.policy_version)
 
     def _apply_curriculum(self, message: Message) -> None:
         """Set the mass scale of every environment at once."""
         self.env.set_mass_scale(float(message.payload["mass_scale"]))
         self.curriculum_version = int(message.payload["version"])
-        CURRICULUM_VERSION.set(self.curriculum_version)
-        MASS_SCALE.set(self.env.mass_scale)
+        self.metrics.curriculum_version.set(self.curriculum_version)
+        self.metrics.mass_scale.set(self.env.mass_scale)
 
     def _publish_status(self) -> None:
         """Keep this actor's status as its queryable's answer (what it runs, how fast)."""

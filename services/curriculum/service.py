@@ -39,20 +39,27 @@ from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery, drain
 from shared.wire.messages import encode, reject, validate
-from shared.wire.metrics import REGISTRY
+from shared.wire.metrics import REGISTRY, registered
 
 SERVICE = "curriculum"
 REFRESH_S = 5.0
 """How often the service asks for the run config (until known) and counts live actors."""
 
-MASS_SCALE = Gauge("bobmimic_mass_scale", "Announced body mass scale.", registry=REGISTRY)
-STAGE = Gauge("bobmimic_curriculum_stage", "Announced curriculum stage.", registry=REGISTRY)
-EPISODES = Counter(
-    "bobmimic_curriculum_episodes",
-    "Valid episode summaries received: used, or ignored for another mass scale.",
-    ["outcome"],
-    registry=REGISTRY,
-)
+
+class CurriculumMetrics:
+    """The curriculum service's Prometheus metrics."""
+
+    def __init__(self) -> None:
+        r = REGISTRY
+        self.mass_scale = Gauge("bobmimic_mass_scale", "Announced body mass scale.", registry=r)
+        self.stage = Gauge("bobmimic_curriculum_stage", "Announced curriculum stage.", registry=r)
+        self.episodes = Counter(
+            "bobmimic_curriculum_episodes",
+            "Valid episode summaries received: used, or ignored for another mass scale.",
+            ["outcome"],
+            registry=r,
+        )
+
 
 _log = logging.getLogger(__name__)
 
@@ -89,6 +96,7 @@ class CurriculumService:
     ) -> None:
         self.bus, self.config = bus, config
         self.instance = instance_id(instance)
+        self.metrics = registered(CurriculumMetrics)
         self.run_dir = RunDir.of(config.run, config.run_dir)
         self.curriculum = Curriculum(config.rules, load_state(self.run_dir.curriculum_state))
         self._saved: CurriculumState | None = None
@@ -125,9 +133,9 @@ class CurriculumService:
             reject("episode", "range", f"length {length} beyond the limit {self.episode_limit}")
             return None
         if not self.curriculum.is_current(scale):
-            EPISODES.labels(outcome="other_scale").inc()
+            self.metrics.episodes.labels(outcome="other_scale").inc()
             return None
-        EPISODES.labels(outcome="used").inc()
+        self.metrics.episodes.labels(outcome="used").inc()
         update = self.curriculum.observe(length, scale, actor)
         if update is not None:
             self._announce()
@@ -185,8 +193,8 @@ class CurriculumService:
         key = keys.curriculum(self.config.run)
         self.bus.set_latest(key, data)
         self.bus.publish(key, data, block=True)
-        MASS_SCALE.set(state.mass_scale)
-        STAGE.set(state.stage)
+        self.metrics.mass_scale.set(state.mass_scale)
+        self.metrics.stage.set(state.stage)
         _log.info(
             "curriculum v%d: stage %d, mass scale %.2f (next at %s steps)",
             state.version,

@@ -51,37 +51,46 @@ from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Bus, Delivery, drain
 from shared.wire.messages import Message, WireError, encode, reject, validate, weights_rank
-from shared.wire.metrics import REGISTRY
+from shared.wire.metrics import REGISTRY, registered
 
 SERVICE = "evaluator"
 SYSTEM_FIELDS = ("env_steps", "samples_consumed", "policy_lag", "updates")
 GAUGED_FIGURES = ("success_rate", "episode_fraction", "body_pos_error_mm", "return")
 
-EVAL_GAUGES = {
-    name: Gauge(
-        f"bobmimic_eval_{name}",
-        f"Evaluation {name.replace('_', ' ')} per motion at full mass (latest evaluation).",
-        ["motion"],
-        registry=REGISTRY,
-    )
-    for name in GAUGED_FIGURES
-}
-WEIGHTS_VERSION = Gauge(
-    "bobmimic_weights_version", "Newest policy weights version seen.", registry=REGISTRY
-)
-LIVE_ACTORS = Gauge("bobmimic_live_actors", "Actors holding a liveliness token.", registry=REGISTRY)
-ENV_STEPS = Gauge(
-    "bobmimic_env_steps", "Env steps the learner reports (mirror of its total).", registry=REGISTRY
-)
-SAMPLES_CONSUMED = Gauge(
-    "bobmimic_samples_consumed", "Samples the learner reports consumed.", registry=REGISTRY
-)
-EVALUATIONS = Counter(
-    "bobmimic_evaluations",
-    "Evaluation jobs finished, by outcome (ok, error).",
-    ["outcome"],
-    registry=REGISTRY,
-)
+
+class EvaluatorMetrics:
+    """The evaluator's Prometheus metrics."""
+
+    def __init__(self) -> None:
+        r = REGISTRY
+        self.eval = {
+            name: Gauge(
+                f"bobmimic_eval_{name}",
+                f"Evaluation {name.replace('_', ' ')} per motion at full mass (latest evaluation).",
+                ["motion"],
+                registry=r,
+            )
+            for name in GAUGED_FIGURES
+        }
+        self.weights_version = Gauge(
+            "bobmimic_weights_version", "Newest policy weights version seen.", registry=r
+        )
+        self.live_actors = Gauge(
+            "bobmimic_live_actors", "Actors holding a liveliness token.", registry=r
+        )
+        self.env_steps = Gauge(
+            "bobmimic_env_steps", "Env steps the learner reports (mirror of its total).", registry=r
+        )
+        self.samples_consumed = Gauge(
+            "bobmimic_samples_consumed", "Samples the learner reports consumed.", registry=r
+        )
+        self.evaluations = Counter(
+            "bobmimic_evaluations",
+            "Evaluation jobs finished, by outcome (ok, error).",
+            ["outcome"],
+            registry=r,
+        )
+
 
 _log = logging.getLogger(__name__)
 
@@ -119,6 +128,7 @@ class EvaluatorService:
     def __init__(self, bus: Bus, config: EvaluatorConfig, instance: str | None = None) -> None:
         self.bus, self.config = bus, config
         self.instance = instance_id(instance)
+        self.metrics = registered(EvaluatorMetrics)
         self.run_dir = RunDir.of(config.run, config.run_dir)
         run = config.run
         self.history = load_history(self.run_dir.eval_history)[-self.config.history_limit :]
@@ -251,7 +261,7 @@ class EvaluatorService:
             return
         self.weights = (msg.payload["version"], blob)
         self.weights_rank = weights_rank(msg.payload)
-        WEIGHTS_VERSION.set(self.weights[0])
+        self.metrics.weights_version.set(self.weights[0])
         self._dirty = True
 
     def on_curriculum(self, data: bytes) -> None:
@@ -268,7 +278,10 @@ class EvaluatorService:
         if msg is None:
             return
         self.learner = learner_figures(msg.payload["body"])
-        for gauge, name in ((ENV_STEPS, "env_steps"), (SAMPLES_CONSUMED, "samples_consumed")):
+        for gauge, name in (
+            (self.metrics.env_steps, "env_steps"),
+            (self.metrics.samples_consumed, "samples_consumed"),
+        ):
             if (v := number(self.learner.get(name))) is not None:
                 gauge.set(v)
         self._dirty = True
@@ -278,7 +291,7 @@ class EvaluatorService:
         count = len(self.bus.alive(keys.alive_all(self.config.run, "actor")))
         if count != self.live_actors:
             self.live_actors = count
-            LIVE_ACTORS.set(count)
+            self.metrics.live_actors.set(count)
             self._dirty = True
 
     # ---- evaluation -----------------------------------------------------------------------
@@ -322,10 +335,10 @@ class EvaluatorService:
             return
         pending, self._pending = self._pending, None
         if outcome.figures is None:
-            EVALUATIONS.labels(outcome="error").inc()
+            self.metrics.evaluations.labels(outcome="error").inc()
             _log.error("evaluation of v%s failed: %s", pending["evaluated_version"], outcome.error)
             return
-        EVALUATIONS.labels(outcome="ok").inc()
+        self.metrics.evaluations.labels(outcome="ok").inc()
         entry = {
             **pending,
             "eval": outcome.figures[0],
@@ -347,7 +360,7 @@ class EvaluatorService:
 
     def _gauge_eval(self, figures: dict[str, dict[str, float]]) -> None:
         for motion, figs in figures.items():
-            for name, gauge in EVAL_GAUGES.items():
+            for name, gauge in self.metrics.eval.items():
                 if (v := number(figs.get(name))) is not None:
                     gauge.labels(motion=motion).set(v)
 

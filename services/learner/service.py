@@ -65,32 +65,42 @@ from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Bus, drain
 from shared.wire.messages import WireError, encode, reject, validate
-from shared.wire.metrics import REGISTRY, value
+from shared.wire.metrics import REGISTRY, registered, value
 
 SERVICE = "learner"
 _log = logging.getLogger(__name__)
 
-SAMPLES = Counter("bobmimic_learner_samples_consumed", "Transitions trained on.", registry=REGISTRY)
-DROPPED = Counter(
-    "bobmimic_samples_dropped", "Transitions dropped, by cause.", ["cause"], registry=REGISTRY
-)
-UPDATES = Counter("bobmimic_learner_updates", "PPO updates.", registry=REGISTRY)
-VERSION = Gauge("bobmimic_learner_weights_version", "Newest weights version.", registry=REGISTRY)
-ENV_STEPS = Gauge(
-    "bobmimic_learner_env_steps", "Env steps reported by all actors.", registry=REGISTRY
-)
-LAG = Histogram(
-    "bobmimic_policy_lag",
-    "Versions between a chunk's policy and the learner's.",
-    buckets=(0, 1, 2, 3, 4, 6, 8, 16),
-    registry=REGISTRY,
-)
-EPISODE_LENGTH = Gauge(
-    "bobmimic_train_episode_length", "Mean recent training episode length.", registry=REGISTRY
-)
-EPISODE_RETURN = Gauge(
-    "bobmimic_train_episode_return", "Mean recent training episode return.", registry=REGISTRY
-)
+
+class LearnerMetrics:
+    """The learner's Prometheus metrics."""
+
+    def __init__(self) -> None:
+        r = REGISTRY
+        self.samples = Counter(
+            "bobmimic_learner_samples_consumed", "Transitions trained on.", registry=r
+        )
+        self.dropped = Counter(
+            "bobmimic_samples_dropped", "Transitions dropped, by cause.", ["cause"], registry=r
+        )
+        self.updates = Counter("bobmimic_learner_updates", "PPO updates.", registry=r)
+        self.version = Gauge(
+            "bobmimic_learner_weights_version", "Newest weights version.", registry=r
+        )
+        self.env_steps = Gauge(
+            "bobmimic_learner_env_steps", "Env steps reported by all actors.", registry=r
+        )
+        self.lag = Histogram(
+            "bobmimic_policy_lag",
+            "Versions between a chunk's policy and the learner's.",
+            buckets=(0, 1, 2, 3, 4, 6, 8, 16),
+            registry=r,
+        )
+        self.episode_length = Gauge(
+            "bobmimic_train_episode_length", "Mean recent training episode length.", registry=r
+        )
+        self.episode_return = Gauge(
+            "bobmimic_train_episode_return", "Mean recent training episode return.", registry=r
+        )
 
 
 @dataclass(frozen=True)
@@ -142,6 +152,7 @@ class LearnerService:
     def __init__(self, bus: Bus, config: LearnerConfig, instance: str | None = None) -> None:
         self.bus, self.config = bus, config
         self.instance = instance_id(instance)
+        self.metrics = registered(LearnerMetrics)
         self.run_dir = RunDir.of(config.run, config.run_dir)
         self.obs_dim = observation_dim(config.env.commands.enabled, len(config.env.motions))
         self.act_dim = NUM_DRIVEN
@@ -263,13 +274,13 @@ class LearnerService:
             reject("traj_chunk", "stale", detail)
             return self._drop("old_epoch", transitions)
         lag = self.version - p["policy_version"]
-        LAG.observe(max(lag, 0))
+        self.metrics.lag.observe(max(lag, 0))
         if lag > self.config.max_policy_lag or lag < 0:
             reject("traj_chunk", "stale", f"policy lag {lag} beyond {self.config.max_policy_lag}")
             return self._drop("policy_lag", transitions)
         chunk = TrajectoryChunk.from_arrays(p)
         if transitions > self.storage.free:  # cannot happen below 4 batches; never raise
-            DROPPED.labels("storage_full").inc(transitions)
+            self.metrics.dropped.labels("storage_full").inc(transitions)
             return False
         self.storage.add_chunk(chunk)
         self.consumed_by_actor.add(p["actor_id"], transitions)
@@ -277,7 +288,7 @@ class LearnerService:
 
     def _drop(self, cause: str, transitions: int) -> bool:
         """Count a valid chunk's transitions as dropped for cause; return False."""
-        DROPPED.labels(cause).inc(transitions)
+        self.metrics.dropped.labels(cause).inc(transitions)
         self.dropped_by_cause[cause] += transitions
         return False
 
@@ -289,14 +300,14 @@ class LearnerService:
         stats = self.ppo.learn(self.storage)
         if not weights_finite(self.model):  # never publish or checkpoint non-finite weights
             self._restore(saved)
-            DROPPED.labels("nonfinite_update").inc(samples)
+            self.metrics.dropped.labels("nonfinite_update").inc(samples)
             _log.error("update gave non-finite weights: %d samples discarded, rolled back", samples)
             return {}
         self.version += 1
         self.counters["samples_consumed"] += samples
         self.counters["updates"] += 1
-        SAMPLES.inc(samples)
-        UPDATES.inc()
+        self.metrics.samples.inc(samples)
+        self.metrics.updates.inc()
         stats["update_seconds"] = time.perf_counter() - started
         stats.update(self._episode_means())
         self.last_stats = stats
@@ -363,8 +374,8 @@ class LearnerService:
         if not self.episodes:
             return {}
         lengths, returns = zip(*self.episodes, strict=True)
-        EPISODE_LENGTH.set(float(np.mean(lengths)))
-        EPISODE_RETURN.set(float(np.mean(returns)))
+        self.metrics.episode_length.set(float(np.mean(lengths)))
+        self.metrics.episode_return.set(float(np.mean(returns)))
         return {
             "train_episode_length": float(np.mean(lengths)),
             "train_episode_return": float(np.mean(returns)),
@@ -404,12 +415,12 @@ class LearnerService:
         key = keys.weights(self.config.run)
         self.bus.set_latest(key, data)
         self.bus.publish(key, data, block=True)
-        VERSION.set(self.version)
+        self.metrics.version.set(self.version)
 
     def _publish_status(self) -> None:
         """Publish the learner's figures for the evaluator and `bobmimic up`'s status line."""
         self._last_status = time.monotonic()
-        ENV_STEPS.set(self.env_steps())
+        self.metrics.env_steps.set(self.env_steps())
         body = {
             "instance": self.instance,
             "consumed_by_actor": self.consumed_by_actor.as_dict(),
@@ -419,7 +430,7 @@ class LearnerService:
             "samples_consumed": self.counters["samples_consumed"],
             "updates": self.counters["updates"],
             "dropped": self.dropped(),
-            "policy_lag": _histogram_mean(LAG),
+            "policy_lag": _histogram_mean(self.metrics.lag),
             "stored": len(self.storage),
             "update": finite_stats(self.last_stats),
         }

@@ -2,6 +2,8 @@
 
 Every service process registers its own metrics on `REGISTRY` and serves it with `serve(port)`,
 so one scrape shows the wire counters (rejections, bus drops) beside the service's own figures.
+A service keeps its metrics in a class whose constructor creates them, made by `registered` when
+the service is made, never at import: a process serves only the metrics of what it runs.
 Tests read values with `value(name, **labels)` and compare before/after deltas.
 """
 
@@ -10,6 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import TypeVar
 
 from prometheus_client import CollectorRegistry, Counter, start_http_server
 
@@ -33,6 +36,22 @@ BUS_PUBLISH_FAILED = Counter(
     ["key"],
     registry=REGISTRY,
 )
+
+
+M = TypeVar("M")
+_registered: dict[type, object] = {}
+_registered_lock = threading.Lock()
+
+
+def registered(metrics: type[M]) -> M:
+    """Return this process's one instance of a metrics class, made (registered) at the first call.
+
+    Every instance of a service in one process (tests run several) shares its metrics.
+    """
+    with _registered_lock:
+        if metrics not in _registered:
+            _registered[metrics] = metrics()
+        return _registered[metrics]  # type: ignore[return-value]
 
 
 def value(name: str, **labels: str) -> float:
