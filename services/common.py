@@ -2,8 +2,8 @@
 
 Every service has one shape: ``Service(bus, config, instance=None)``, where config is its frozen
 config dataclass (run name and run directory included) and instance its id (`instance_id`);
-``start()`` declares what it serves, ``poll(timeout)`` does one round of work, ``run(stop)``
-loops until stop is set.
+``start()`` fetches what it needs and declares what it serves, then ``run(stop)`` works until
+stop is set and cleans up.
 """
 
 from __future__ import annotations

@@ -171,8 +171,7 @@ class CurriculumService:
         self.curriculum.required_senders = max(1, min(self.config.rules.min_senders, live))
 
     def run(self, stop: threading.Event, poll_s: float = 0.2) -> None:
-        """Start and handle episodes until stop is set."""
-        self.start()
+        """Handle episodes until stop is set (after `start`)."""
         while not stop.is_set():
             self.poll(poll_s)
 
@@ -255,5 +254,7 @@ def main(args: argparse.Namespace) -> int:
     )
     config = CurriculumServiceConfig(run=args.run, run_dir=str(run_dir(args)), rules=rules)
     with connect(args) as bus:
-        CurriculumService(bus, config, args.id).run(stop)
+        curriculum = CurriculumService(bus, config, args.id)
+        curriculum.start()
+        curriculum.run(stop)
     return 0

@@ -198,9 +198,8 @@ class EvaluatorService:
         return handled
 
     def run(self, stop: threading.Event, poll_s: float = 0.2) -> None:
-        """Start and work until stop is set, then stop the worker."""
+        """Work until stop is set, then stop the worker (after `start`)."""
         try:
-            self.start()
             while not stop.is_set():
                 self.poll(poll_s)
         finally:
@@ -467,5 +466,7 @@ def main(args: argparse.Namespace) -> int:
         every_seconds=args.every_seconds,
     )
     with connect(args) as bus:
-        EvaluatorService(bus, config, args.id).run(stop)
+        evaluator = EvaluatorService(bus, config, args.id)
+        evaluator.start()
+        evaluator.run(stop)
     return 0
