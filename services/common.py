@@ -1,4 +1,10 @@
-"""Plumbing every service shares: atomic files, stop signals, instance ids, bus connection."""
+"""Plumbing every service shares: atomic files, stop signals, instance ids, bus connection.
+
+Every service has one shape: ``Service(bus, config, instance=None)``, where config is its frozen
+config dataclass (run name and run directory included) and instance its id (`instance_id`);
+``start()`` fetches what it needs and declares what it serves, then ``run(stop)`` works until
+stop is set and cleans up.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +22,7 @@ from collections.abc import Collection
 from pathlib import Path
 from typing import IO, Any
 
+from shared.wire import keys
 from shared.wire.bus import ZenohBus, default_endpoint
 
 
@@ -96,19 +103,9 @@ def start_service(args: argparse.Namespace) -> threading.Event:
     return stop_on_signals()
 
 
-def run_dir(args: argparse.Namespace) -> Path:
-    """Return --run-dir, by default runs/<run>."""
-    return Path(args.run_dir or default_run_dir(args.run))
-
-
-def default_run_dir(run: str) -> Path:
-    """Return where a run keeps its files unless told otherwise: runs/<run>."""
-    return Path("runs") / run
-
-
-def default_instance_id() -> str:
-    """Return an id for this process: host name and pid."""
-    return f"{socket.gethostname()}-{os.getpid()}"
+def instance_id(given: str | None = None) -> str:
+    """Return a service instance's id: given (a valid key chunk), by default host name and pid."""
+    return keys.chunk(given or f"{socket.gethostname()}-{os.getpid()}")
 
 
 def stop_on_signals() -> threading.Event:

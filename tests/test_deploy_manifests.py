@@ -99,7 +99,7 @@ def test_every_compose_command_is_a_bobmimic_command_line_that_builds_its_config
         for name, service in compose(file)["services"].items():
             command = service.get("command", [])
             if command[:1] and command[0] in SERVICES:  # not the router's zenohd-style flags
-                args = build_parser(command[0]).parse_args(command)
+                args = build_parser().parse_args(command)
                 module = importlib.import_module(f"services.{COMMANDS[command[0]][0]}")
                 assert module.config_from_args(args) is not None, (file, name)
                 checked.append(command[0])

@@ -12,7 +12,7 @@ import pytest
 from services.actor import service as actor
 from services.actor.service import ActorConfig
 from services.curriculum import service as curriculum
-from services.curriculum.rules import CurriculumConfig
+from services.curriculum.service import CurriculumServiceConfig
 from services.evaluator import service as evaluator
 from services.evaluator.service import EvaluatorConfig
 from services.flags import DEST
@@ -111,7 +111,7 @@ SERVICES = {
     "learner": (learner, LearnerConfig),
     "actor": (actor, ActorConfig),
     "evaluator": (evaluator, EvaluatorConfig),
-    "curriculum": (curriculum, CurriculumConfig),
+    "curriculum": (curriculum, CurriculumServiceConfig),
 }
 
 
@@ -217,8 +217,9 @@ def test_the_old_flag_names_still_reach_their_fields(tmp_path):
             config = getattr(config, name)
         assert config == expected, argv
     assert _config(tmp_path, "--run-dir", "runs/x/").run_dir == "runs/x"  # as Path spelt it
-    actor_config = actor.config_from_args(_parse(actor, "--id", "a1", "--envs", "4"))
-    assert actor_config.instance == "a1" and actor_config.envs == 4 and actor_config.seed is None
+    actor_args = _parse(actor, "--id", "a1", "--envs", "4")  # the id is the constructor's
+    actor_config = actor.config_from_args(actor_args)
+    assert actor_args.id == "a1" and actor_config.envs == 4 and actor_config.seed is None
     with pytest.raises(SystemExit):  # choices stay checked
         _config(tmp_path, "--action-mode", "sideways")
 

@@ -3,11 +3,11 @@
 It subscribes to every actor's ``episodes`` key, validates each summary, feeds the lengths to the
 rules of `services.curriculum.rules`, and announces the state as a ``curriculum`` message with a
 rising version: published with BLOCK congestion control and kept as the answer of the
-``curriculum`` queryable for actors that join later. The state is written atomically to
-``<run_dir>/curriculum.json`` before it is announced, and resumed on start, so a restarted service
-never lowers the scale it had announced. An episode longer than the run's episode limit (from
-the learner's run config, the default limit until it answers) or whose actor id is not its key's
-is rejected; one actor alone cannot end a stage while others are live (`rules.Curriculum`).
+``curriculum`` queryable for actors that join later. The state is written atomically to the
+run directory's ``curriculum.json`` before it is announced, and resumed on start, so a restarted
+service never lowers the scale it had announced. An episode longer than the run's episode limit
+(from the learner's run config, the default limit until it answers) or whose actor id is not its
+key's is rejected; one actor alone cannot end a stage while others are live (`rules.Curriculum`).
 Metrics: bobmimic_mass_scale, bobmimic_curriculum_stage,
 bobmimic_curriculum_episodes_total{outcome}.
 """
@@ -20,7 +20,7 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from prometheus_client import Counter, Gauge
@@ -28,33 +28,38 @@ from prometheus_client import Counter, Gauge
 from services.common import (
     add_bus_arguments,
     connect,
-    default_instance_id,
-    run_dir,
+    instance_id,
     start_service,
     write_json_atomic,
 )
 from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
-from services.flags import add_config_flags, add_layer_flags, build_config
+from services.flags import Flag, add_config_flags, add_layer_flags, build_config
 from shared.env.config import EnvConfig
+from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import Bus, Delivery
+from shared.wire.bus import Bus, Delivery, drain
 from shared.wire.messages import encode, reject, validate
-from shared.wire.metrics import REGISTRY
+from shared.wire.metrics import REGISTRY, registered
 
-STATE_FILE = "curriculum.json"
-CONFIG_FILE = "curriculum_config.json"
 SERVICE = "curriculum"
 REFRESH_S = 5.0
 """How often the service asks for the run config (until known) and counts live actors."""
 
-MASS_SCALE = Gauge("bobmimic_mass_scale", "Announced body mass scale.", registry=REGISTRY)
-STAGE = Gauge("bobmimic_curriculum_stage", "Announced curriculum stage.", registry=REGISTRY)
-EPISODES = Counter(
-    "bobmimic_curriculum_episodes",
-    "Valid episode summaries received: used, or ignored for another mass scale.",
-    ["outcome"],
-    registry=REGISTRY,
-)
+
+class CurriculumMetrics:
+    """The curriculum service's Prometheus metrics."""
+
+    def __init__(self) -> None:
+        r = REGISTRY
+        self.mass_scale = Gauge("bobmimic_mass_scale", "Announced body mass scale.", registry=r)
+        self.stage = Gauge("bobmimic_curriculum_stage", "Announced curriculum stage.", registry=r)
+        self.episodes = Counter(
+            "bobmimic_curriculum_episodes",
+            "Valid episode summaries received: used, or ignored for another mass scale.",
+            ["outcome"],
+            registry=r,
+        )
+
 
 _log = logging.getLogger(__name__)
 
@@ -69,25 +74,31 @@ def load_state(path: Path) -> CurriculumState | None:
         raise ValueError(f"{path} is not valid JSON; refusing to restart the curriculum") from err
 
 
+@dataclass(frozen=True)
+class CurriculumServiceConfig:
+    """Everything the curriculum service runs with; written resolved into the run directory."""
+
+    run: str = "default"
+    """Run name (key prefix)."""
+    run_dir: str | None = None
+    """The state and the resolved config go here (None: runs/<run>)."""
+    rules: CurriculumConfig = field(default_factory=CurriculumConfig)
+    """The stages and the rule that ends them."""
+    queue_size: int = 4096
+    """Bound of the episode queue; overflow is dropped and counted."""
+
+
 class CurriculumService:
     """The I/O shell around Curriculum: bus, persistence, metrics."""
 
     def __init__(
-        self,
-        bus: Bus,
-        run_dir: Path,
-        run: str,
-        config: CurriculumConfig | None = None,
-        instance_id: str | None = None,
-        queue_size: int = 4096,
+        self, bus: Bus, config: CurriculumServiceConfig, instance: str | None = None
     ) -> None:
-        self.bus = bus
-        self.run_dir = Path(run_dir)
-        self.run_name = run
-        self.config = config or CurriculumConfig()
-        self.instance_id = keys.chunk(instance_id or default_instance_id())
-        self.queue_size = queue_size
-        self.curriculum = Curriculum(self.config, load_state(self.run_dir / STATE_FILE))
+        self.bus, self.config = bus, config
+        self.instance = instance_id(instance)
+        self.metrics = registered(CurriculumMetrics)
+        self.run_dir = RunDir.of(config.run, config.run_dir)
+        self.curriculum = Curriculum(config.rules, load_state(self.run_dir.curriculum_state))
         self._saved: CurriculumState | None = None
         self._episodes: queue.Queue[Delivery] | None = None
         self.episode_limit = episode_limit(EnvConfig())
@@ -96,14 +107,14 @@ class CurriculumService:
 
     def start(self) -> None:
         """Subscribe, serve the queryable, announce the current state, declare liveliness."""
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(self.run_dir / CONFIG_FILE, asdict(self.config))
+        self.run_dir.root.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.run_dir.config(SERVICE), asdict(self.config))
         self._episodes = self.bus.subscribe(
-            keys.episodes_all(self.run_name), maxsize=self.queue_size
+            keys.episodes_all(self.config.run), maxsize=self.config.queue_size
         )
-        self.bus.declare_queryable(keys.curriculum(self.run_name))
+        self.bus.declare_queryable(keys.curriculum(self.config.run))
         self._announce()
-        self.bus.declare_token(keys.alive(self.run_name, SERVICE, self.instance_id))
+        self.bus.declare_token(keys.alive(self.config.run, SERVICE, self.instance))
 
     def handle(self, delivery: Delivery) -> CurriculumState | None:
         """Process one episode message; return the new state if the stage rose."""
@@ -122,9 +133,9 @@ class CurriculumService:
             reject("episode", "range", f"length {length} beyond the limit {self.episode_limit}")
             return None
         if not self.curriculum.is_current(scale):
-            EPISODES.labels(outcome="other_scale").inc()
+            self.metrics.episodes.labels(outcome="other_scale").inc()
             return None
-        EPISODES.labels(outcome="used").inc()
+        self.metrics.episodes.labels(outcome="used").inc()
         update = self.curriculum.observe(length, scale, actor)
         if update is not None:
             self._announce()
@@ -138,11 +149,7 @@ class CurriculumService:
         if time.monotonic() - self._refreshed_at >= REFRESH_S:
             self.refresh()
         handled = 0
-        while handled < self.queue_size:
-            try:
-                delivery = self._episodes.get(timeout=timeout if handled == 0 else 0.0)
-            except queue.Empty:
-                return handled
+        for delivery in drain(self._episodes, timeout):
             self.handle(delivery)
             handled += 1
         return handled
@@ -151,7 +158,7 @@ class CurriculumService:
         """Learn the episode limit from the run config (once) and count the live actors."""
         self._refreshed_at = time.monotonic()
         if not self._limit_known:
-            for data in self.bus.get(keys.config(self.run_name), timeout=1.0):
+            for data in self.bus.get(keys.config(self.config.run), timeout=1.0):
                 msg = validate("run_config", data)
                 try:
                     limit = episode_limit(EnvConfig.from_dict(msg.payload["env"])) if msg else None
@@ -160,19 +167,18 @@ class CurriculumService:
                     limit = None
                 if limit is not None:
                     self.episode_limit, self._limit_known = limit, True
-        live = len(self.bus.alive(keys.alive_all(self.run_name, "actor")))
-        self.curriculum.required_senders = max(1, min(self.config.min_senders, live))
+        live = len(self.bus.alive(keys.alive_all(self.config.run, "actor")))
+        self.curriculum.required_senders = max(1, min(self.config.rules.min_senders, live))
 
     def run(self, stop: threading.Event, poll_s: float = 0.2) -> None:
-        """Start and handle episodes until stop is set."""
-        self.start()
+        """Handle episodes until stop is set (after `start`)."""
         while not stop.is_set():
             self.poll(poll_s)
 
     def _persist(self) -> None:
         state = self.curriculum.state
         if state != self._saved:
-            write_json_atomic(self.run_dir / STATE_FILE, state.to_dict())
+            write_json_atomic(self.run_dir.curriculum_state, state.to_dict())
             self._saved = state
 
     def _announce(self) -> None:
@@ -183,11 +189,11 @@ class CurriculumService:
             "curriculum",
             {"version": state.version, "stage": state.stage, "mass_scale": state.mass_scale},
         )
-        key = keys.curriculum(self.run_name)
+        key = keys.curriculum(self.config.run)
         self.bus.set_latest(key, data)
         self.bus.publish(key, data, block=True)
-        MASS_SCALE.set(state.mass_scale)
-        STAGE.set(state.stage)
+        self.metrics.mass_scale.set(state.mass_scale)
+        self.metrics.stage.set(state.stage)
         _log.info(
             "curriculum v%d: stage %d, mass scale %.2f (next at %s steps)",
             state.version,
@@ -202,17 +208,28 @@ def episode_limit(env: EnvConfig) -> int:
     return int(round(env.termination.episode_seconds / env.control_dt))
 
 
+# The curriculum's flags are its config's fields (services.flags): --run, --run-dir, --queue-size
+# and --rules.FIELD; the rules' short names from before CurriculumServiceConfig still work.
+FLAGS = {
+    "run_dir": Flag(parse=lambda text: str(Path(text))),
+    "rules.rule": Flag(("--rule",)),
+    "rules.first_threshold": Flag(("--first-threshold",)),
+    "rules.threshold_step": Flag(("--threshold-step",)),
+    "rules.unit": Flag(("--unit",)),
+    "rules.min_episodes": Flag(("--min-episodes",)),
+}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the curriculum's options: the bus's, --config and --set, and one per config field."""
-    add_bus_arguments(parser)
-    parser.add_argument("--run-dir", type=Path, help="state directory (default runs/<run>)")
-    add_layer_flags(parser, "curriculum")
-    add_config_flags(parser, CurriculumConfig(), title="curriculum")
+    add_bus_arguments(parser, without=("run",))
+    add_layer_flags(parser, SERVICE)
+    add_config_flags(parser, CurriculumServiceConfig(), FLAGS, title=SERVICE)
 
 
-def config_from_args(args: argparse.Namespace) -> CurriculumConfig:
+def config_from_args(args: argparse.Namespace) -> CurriculumServiceConfig:
     """Build the curriculum's config: defaults, --config FILE, the flags given, --set."""
-    return build_config(args, CurriculumConfig())
+    return build_config(args, CurriculumServiceConfig())
 
 
 def main(args: argparse.Namespace) -> int:
@@ -220,5 +237,7 @@ def main(args: argparse.Namespace) -> int:
     stop = start_service(args)
     config = config_from_args(args)
     with connect(args) as bus:
-        CurriculumService(bus, run_dir(args), args.run, config, args.id).run(stop)
+        curriculum = CurriculumService(bus, config, args.id)
+        curriculum.start()
+        curriculum.run(stop)
     return 0

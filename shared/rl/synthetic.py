@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.rl.chunk import TrajectoryChunk
+from shared.chunk import TrajectoryChunk
 
 
 def synthetic_chunk(
