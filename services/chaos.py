@@ -26,8 +26,9 @@ from typing import Any
 from services.common import free_port
 from services.statusline import num
 from shared.rl.checkpoint import list_checkpoints
+from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import ZenohBus
+from shared.wire.bus import ZenohBus, drain
 from shared.wire.messages import validate
 
 SERVICES = ("learner", "curriculum", "evaluator", "actor")
@@ -80,7 +81,7 @@ class Watch:
     """Follow the learner's (epoch, version) and the longest time it stood still."""
 
     def __init__(self, bus: ZenohBus, run: str) -> None:
-        self.sink = bus.subscribe(f"{keys.root(run)}/status/learner", maxsize=64)
+        self.sink = bus.subscribe(keys.learner_status(run), maxsize=64)
         self.rank: tuple[float, float] | None = None
         self.first: tuple[float, float] | None = None
         self.changed_at = time.monotonic()
@@ -89,8 +90,8 @@ class Watch:
     def poll(self) -> None:
         """Read the statuses that arrived and update the stall figures."""
         now = time.monotonic()
-        while not self.sink.empty():
-            message = validate("metrics", self.sink.get_nowait().data)
+        for delivery in drain(self.sink):
+            message = validate("metrics", delivery.data)
             if message is None:
                 continue
             body = message.payload["body"]
@@ -177,7 +178,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
         "first_rank": watch.first,
         "last_rank": watch.rank,
         "success_rate": success,
-        "checkpoint_problems": checkpoint_problems(args.run_dir / "checkpoints"),
+        "checkpoint_problems": checkpoint_problems(RunDir(args.run_dir).checkpoints),
     }
 
 

@@ -14,6 +14,7 @@ from shared.env.config import EnvConfig
 from shared.rl.checkpoint import list_checkpoints, load_latest
 from shared.rl.model import ActorCritic
 from shared.rl.serialize import model_from_metadata
+from shared.rundir import RunDir
 
 
 class PolicyError(RuntimeError):
@@ -23,7 +24,7 @@ class PolicyError(RuntimeError):
 def load_policy(path: str | Path) -> tuple[ActorCritic, int, EnvConfig]:
     """Return (model, version, env config) from a run directory or a checkpoints folder."""
     path = Path(path)
-    folder = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    folder = RunDir(path).checkpoint_folder()
     if path.suffix == ".json" and path.is_file():
         folder = path.parent
     candidates = list_checkpoints(folder)
@@ -34,7 +35,7 @@ def load_policy(path: str | Path) -> tuple[ActorCritic, int, EnvConfig]:
     config_file = next(
         (
             p
-            for p in (folder.parent / "learner_config.json", folder / "learner_config.json")
+            for p in (RunDir(folder.parent).config("learner"), RunDir(folder).config("learner"))
             if p.is_file()
         ),
         None,

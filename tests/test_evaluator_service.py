@@ -10,17 +10,19 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import msgpack
 import pytest
 
 from services.evaluator import client
-from services.evaluator.history import HISTORY_FILE, load_history
-from services.evaluator.service import EvaluatorConfig, EvaluatorService, learner_status_key
+from services.evaluator.history import load_history
+from services.evaluator.service import EvaluatorConfig, EvaluatorService
 from shared.env import BobVecEnv
 from shared.env.config import EnvConfig, TerminationConfig
 from shared.rl import ActorCritic, weights_to_bytes
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Bus, InProcBus, InProcHub, ZenohBus, start_router
 from shared.wire.messages import encode, validate
@@ -29,7 +31,7 @@ from tests.support import free_endpoint, wait_for
 
 RUN = "t"
 ENV = EnvConfig(termination=TerminationConfig(episode_seconds=0.5))
-FAST = EvaluatorConfig(episodes=2, every_versions=1, alive_seconds=0.0)
+FAST = EvaluatorConfig(run=RUN, episodes=2, every_versions=1, alive_seconds=0.0)
 STATUS = {
     "weights_version": 3,
     "env_steps": 12000,
@@ -73,13 +75,18 @@ def publish_state(bus: Bus, with_status: bool = True) -> None:
     curriculum = {"version": 2, "stage": 1, "mass_scale": 0.5}
     bus.publish(keys.curriculum(RUN), encode("curriculum", curriculum))
     if with_status:
-        bus.publish(learner_status_key(RUN), status())
+        bus.publish(keys.learner_status(RUN), status())
 
 
 def latest(bus: Bus, name: str = "latest") -> dict:
     """Return the body of a metrics document the evaluator serves."""
     (answer,) = bus.get(keys.metrics(RUN, name))
     return validate("metrics", answer).payload["body"]
+
+
+def in_dir(config: EvaluatorConfig, run_dir: Path) -> EvaluatorConfig:
+    """Return config with its run directory at run_dir."""
+    return replace(config, run_dir=str(run_dir))
 
 
 def poll_until(service: EvaluatorService, condition: Callable[[], bool], timeout: float) -> None:
@@ -98,7 +105,7 @@ def test_evaluates_serves_persists_and_reloads(tmp_path: Path, dims: tuple[int, 
     learner.set_latest(keys.status(RUN, "learner", "l1"), status())
     for name in ("a1", "a2"):
         actor.declare_token(keys.alive(RUN, "actor", name))
-    service = EvaluatorService(InProcBus(hub), tmp_path, RUN, FAST, instance_id="e1")
+    service = EvaluatorService(InProcBus(hub), in_dir(FAST, tmp_path), "e1")
     service.start()
     try:
         publish_state(learner, with_status=False)
@@ -117,11 +124,11 @@ def test_evaluates_serves_persists_and_reloads(tmp_path: Path, dims: tuple[int, 
     assert value("bobmimic_env_steps") == 12000 and value("bobmimic_live_actors") == 2
     assert value("bobmimic_weights_version") == 3
     assert learner.alive(keys.alive_all(RUN, "evaluator")) == [keys.alive(RUN, "evaluator", "e1")]
-    (saved,) = load_history(tmp_path / HISTORY_FILE)
+    (saved,) = load_history(RunDir(tmp_path).eval_history)
     assert saved["eval"] == doc["eval"] and latest(learner, "history")["history"] == [saved]
 
     service.bus.close()
-    again = EvaluatorService(InProcBus(hub), tmp_path, RUN, FAST, instance_id="e2")
+    again = EvaluatorService(InProcBus(hub), in_dir(FAST, tmp_path), "e2")
     again.start()
     again.poll(0.0)
     assert again.history == [saved] and not again.evaluation_due()  # v3 was evaluated already
@@ -136,12 +143,12 @@ def test_evaluates_serves_persists_and_reloads(tmp_path: Path, dims: tuple[int, 
 
 def test_evaluates_after_enough_versions_or_seconds(tmp_path: Path, dims: tuple[int, int]) -> None:
     past = {"evaluated_version": 5, "generated_at": time.time(), "eval": {}}
-    (tmp_path / HISTORY_FILE).write_text(json.dumps(past) + "\n{torn")
+    RunDir(tmp_path).eval_history.write_text(json.dumps(past) + "\n{torn")
     hub = InProcHub()
     learner = InProcBus(hub)
     serve_learner(learner, dims, version=5)
-    config = EvaluatorConfig(every_versions=3, every_seconds=30.0)
-    service = EvaluatorService(InProcBus(hub), tmp_path, RUN, config, instance_id="e1")
+    config = EvaluatorConfig(run=RUN, every_versions=3, every_seconds=30.0)
+    service = EvaluatorService(InProcBus(hub), in_dir(config, tmp_path), "e1")
     service.start()
     service.fetch_config()
     assert service.history == [past] and not service.evaluation_due()
@@ -150,8 +157,8 @@ def test_evaluates_after_enough_versions_or_seconds(tmp_path: Path, dims: tuple[
     service.on_weights(weights(8, dims))
     assert service.evaluation_due()
     old = {**past, "generated_at": time.time() - 31.0}
-    (tmp_path / HISTORY_FILE).write_text(json.dumps(old) + "\n")
-    late = EvaluatorService(InProcBus(hub), tmp_path, RUN, config, instance_id="e2")
+    RunDir(tmp_path).eval_history.write_text(json.dumps(old) + "\n")
+    late = EvaluatorService(InProcBus(hub), in_dir(config, tmp_path), "e2")
     late.start()
     late.fetch_config()
     late.on_weights(weights(6, dims))
@@ -170,7 +177,7 @@ def test_garbage_is_counted_and_ignored(tmp_path: Path, dims: tuple[int, int]) -
     learner = InProcBus(hub)
     learner.declare_queryable(keys.config(RUN))
     learner.set_latest(keys.config(RUN), b"\xc1 not msgpack")
-    service = EvaluatorService(InProcBus(hub), tmp_path, RUN, FAST, instance_id="e1")
+    service = EvaluatorService(InProcBus(hub), in_dir(FAST, tmp_path), "e1")
     curriculum = {"version": 1, "stage": 0, "mass_scale": 0.5}
     learner_status = {"generated_at": 1.0, "body": {}}
     bad = [
@@ -186,11 +193,11 @@ def test_garbage_is_counted_and_ignored(tmp_path: Path, dims: tuple[int, int]) -
         ("curriculum", keys.curriculum(RUN), b"", "decode"),
         (
             "metrics",
-            learner_status_key(RUN),
+            keys.learner_status(RUN),
             forged(encode("metrics", learner_status), body=[1, 2]),
             "field",
         ),
-        ("metrics", learner_status_key(RUN), msgpack.packb({"schema": 99}), "schema"),
+        ("metrics", keys.learner_status(RUN), msgpack.packb({"schema": 99}), "schema"),
     ]
     counts = {
         (k, c): value("bobmimic_messages_rejected_total", kind=k, cause=c) for k, _, _, c in bad
@@ -240,7 +247,7 @@ def test_plot_history_writes_a_png(tmp_path: Path) -> None:
     ]
     out = client.plot_history(history, tmp_path / "curves.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    (tmp_path / HISTORY_FILE).write_text("".join(json.dumps(e) + "\n" for e in history))
+    RunDir(tmp_path).eval_history.write_text("".join(json.dumps(e) + "\n" for e in history))
     args = metrics_args(
         "tcp/127.0.0.1:1", "--plot", str(tmp_path / "b.png"), "--run-dir", str(tmp_path)
     )
@@ -249,7 +256,7 @@ def test_plot_history_writes_a_png(tmp_path: Path) -> None:
     assert "walk" in table and "success" in table
     other = tmp_path / "other"
     other.mkdir()
-    (other / HISTORY_FILE).write_text("".join(json.dumps(e) + "\n" for e in history[:2]))
+    RunDir(other).eval_history.write_text("".join(json.dumps(e) + "\n" for e in history[:2]))
 
     def compare(*argv: str) -> int:
         return client.main(metrics_args("tcp/127.0.0.1:1", *argv))

@@ -20,13 +20,14 @@ import torch
 import zenoh
 
 from services.curriculum.rules import CurriculumConfig
-from services.curriculum.service import CurriculumService
-from services.evaluator.history import HISTORY_FILE, append_history, load_history
-from services.evaluator.service import EvaluatorConfig, EvaluatorService, learner_status_key
+from services.curriculum.service import CurriculumService, CurriculumServiceConfig
+from services.evaluator.history import append_history, load_history
+from services.evaluator.service import EvaluatorConfig, EvaluatorService
 from services.learner.service import LearnerConfig, LearnerService
 from services.statusline import StatusLine
 from services.supervise import Child, GaveUp, RestartPolicy
 from shared.rl.synthetic import synthetic_chunk
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import Delivery, ZenohBus, start_router
 from shared.wire.messages import encode, validate
@@ -69,17 +70,18 @@ def chunk_data(learner: LearnerService, actor: str = "a", **changes) -> bytes:
     payload = {
         **chunk.as_dict(),
         "actor_id": actor,
-        "chunk_id": 1,
         "policy_version": learner.version,
         "policy_epoch": learner.epoch,
-        "env_steps": 8,
-        "mass_scale": 1.0,
-        "curriculum_version": 0,
     }
     for name, v in changes.items():
         scalar = name in chunk.as_dict() and not isinstance(v, np.ndarray)
         payload[name] = np.full_like(payload[name], v) if scalar else v
     return encode("traj_chunk", payload)
+
+
+def evaluator_config(run_dir: Path, **changes) -> EvaluatorConfig:
+    """Return the evaluator config of RUN in run_dir, with changes."""
+    return EvaluatorConfig(run=RUN, run_dir=str(run_dir), **changes)
 
 
 def status_message(body: dict) -> bytes:
@@ -109,7 +111,7 @@ def test_extreme_finite_numbers_are_rejected_and_counted(learner, field, extreme
 
 def test_a_nan_statistic_never_breaks_the_status(learner, zenoh_pair):
     _, _, observer = zenoh_pair
-    sink = observer.subscribe(learner_status_key(RUN))
+    sink = observer.subscribe(keys.learner_status(RUN))
     time.sleep(0.5)
     # Constant returns (zero reward, every step terminal) make the explained variance NaN.
     for _ in range(8):
@@ -129,7 +131,7 @@ def test_nonfinite_weights_are_never_checkpointed(learner):
     with torch.no_grad():
         learner.model.log_std.fill_(float("nan"))
     assert not learner.checkpoint()
-    assert not list((learner.run_dir / "checkpoints").glob("ckpt-*.json"))
+    assert not list(learner.run_dir.checkpoints.glob("ckpt-*.json"))
 
 
 # ---- items 4 and 10: state and counters taken from payloads are bounded -----------------
@@ -185,7 +187,7 @@ def test_the_status_line_survives_fields_that_are_not_numbers(zenoh_pair):
         "policy_lag": None,
         "dropped": "lots",
     }
-    intruder.publish(learner_status_key(RUN), status_message(garbage))
+    intruder.publish(keys.learner_status(RUN), status_message(garbage))
     wait_for(lambda: line.refresh() and line.learner, 10, "the garbage status")
     assert "v0 |" in line.refresh()
 
@@ -201,7 +203,7 @@ def test_the_status_line_shows_trained_samples_and_warns_of_drops(zenoh_pair):
             "samples_consumed": 4_000.0 * i,
             "dropped": {"old_epoch": 6_000.0 * i, "policy_lag": 0.0},
         }
-        learner.publish(learner_status_key(RUN), status_message(body))
+        learner.publish(keys.learner_status(RUN), status_message(body))
         time.sleep(0.5)
         text = line.refresh()
     assert line.trained.value > 1000 and "samples/s trained" in text
@@ -213,7 +215,7 @@ def test_the_status_line_shows_trained_samples_and_warns_of_drops(zenoh_pair):
 
 def test_a_put_on_a_wildcard_key_is_dropped_and_counted(tmp_path, zenoh_pair):
     endpoint, bus, _ = zenoh_pair
-    evaluator = EvaluatorService(bus, tmp_path, RUN, EvaluatorConfig(config_retry_seconds=60))
+    evaluator = EvaluatorService(bus, evaluator_config(tmp_path, config_retry_seconds=60))
     evaluator.start()
     before = value("bobmimic_messages_rejected_total", kind="any", cause="wildcard_key")
     cfg = zenoh.Config()
@@ -245,10 +247,10 @@ def entry(version: int, **extra) -> dict:
 
 def test_a_bad_history_never_stops_the_evaluator(tmp_path, zenoh_pair):
     _, bus, _ = zenoh_pair
-    path = tmp_path / HISTORY_FILE
+    path = RunDir(tmp_path).eval_history
     huge = entry(1, dropped={f"cause-{i}": i for i in range(300_000)})  # over the message limit
     path.write_text(json.dumps(entry(0)) + "\n" + json.dumps(huge) + "\n")
-    evaluator = EvaluatorService(bus, tmp_path, RUN, EvaluatorConfig(config_retry_seconds=60))
+    evaluator = EvaluatorService(bus, evaluator_config(tmp_path, config_retry_seconds=60))
     evaluator.start()  # before the fix: the history did not fit its message and start raised
     assert [e["evaluated_version"] for e in evaluator.history] == [0]
     evaluator.close()
@@ -256,7 +258,7 @@ def test_a_bad_history_never_stops_the_evaluator(tmp_path, zenoh_pair):
 
 def test_a_huge_learner_status_never_reaches_the_history(tmp_path, zenoh_pair):
     _, bus, _ = zenoh_pair
-    evaluator = EvaluatorService(bus, tmp_path, RUN)
+    evaluator = EvaluatorService(bus, evaluator_config(tmp_path))
     huge = {"weights_version": 3, "dropped": {f"c{i}": i for i in range(100_000)}}
     evaluator.on_learner_status(status_message(huge))
     assert len(evaluator.system()["dropped"]) <= 16
@@ -264,7 +266,7 @@ def test_a_huge_learner_status_never_reaches_the_history(tmp_path, zenoh_pair):
 
 
 def test_a_torn_last_line_costs_only_itself(tmp_path):
-    path = tmp_path / HISTORY_FILE
+    path = RunDir(tmp_path).eval_history
     path.write_text(json.dumps(entry(1)) + "\n" + json.dumps(entry(2))[:25])  # killed mid-write
     append_history(path, entry(3))
     assert [e["evaluated_version"] for e in load_history(path)] == [1, 3]
@@ -272,7 +274,7 @@ def test_a_torn_last_line_costs_only_itself(tmp_path):
 
 def test_temporary_files_of_killed_saves_are_removed(tmp_path, zenoh_pair):
     _, bus, _ = zenoh_pair
-    checkpoints = tmp_path / "run" / "checkpoints"
+    checkpoints = RunDir(tmp_path / "run").checkpoints
     checkpoints.mkdir(parents=True)
     stale = checkpoints / ".ckpt-000000000007.safetensors.4242.tmp"
     stale.write_bytes(b"\x00" * 1000)
@@ -287,7 +289,7 @@ def test_a_checkpoint_that_cannot_be_written_does_not_stop_the_learner(tmp_path,
     run = tmp_path / "run"
     learner = LearnerService(bus, LearnerConfig(run=RUN, run_dir=str(run), resume=False), "l")
     learner.start()
-    (run / "checkpoints").write_text("not a directory")  # every save now fails with OSError
+    RunDir(run).checkpoints.write_text("not a directory")  # every save now fails with OSError
     assert not learner.checkpoint()
     learner.close()
 
@@ -311,7 +313,9 @@ def episode(actor: str, length: int) -> Delivery:
 
 def curriculum(tmp_path: Path, bus: ZenohBus) -> CurriculumService:
     """Return a started curriculum service with the paper's rule (longest episode)."""
-    service = CurriculumService(bus, tmp_path, RUN, CurriculumConfig(rule="longest"), "c")
+    rules = CurriculumConfig(rule="longest")
+    config = CurriculumServiceConfig(run=RUN, run_dir=str(tmp_path), rules=rules)
+    service = CurriculumService(bus, config, "c")
     service.start()
     return service
 

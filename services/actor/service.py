@@ -24,43 +24,52 @@ from prometheus_client import Counter, Gauge, Histogram
 from services.common import (
     add_bus_arguments,
     connect,
-    default_instance_id,
+    instance_id,
     start_service,
 )
-from services.flags import Flag, add_config_flags, add_layer_flags, build_config
+from services.flags import add_config_flags, add_layer_flags, build_config
+from shared.chunk import TrajectoryChunk
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
-from shared.rl.chunk import ChunkBuilder, TrajectoryChunk
+from shared.rl.chunk import ChunkBuilder
 from shared.rl.inference import NumpyPolicy
 from shared.rl.model import ActorCritic
 from shared.rl.serialize import WeightsError, load_weights, model_from_bytes
 from shared.wire import keys
-from shared.wire.bus import Bus
+from shared.wire.bus import Bus, drain
 from shared.wire.messages import Message, encode, reject, validate, weights_rank
-from shared.wire.metrics import REGISTRY
+from shared.wire.metrics import REGISTRY, registered
 
 SERVICE = "actor"
 _log = logging.getLogger(__name__)
 
-ENV_STEPS = Counter("bobmimic_actor_env_steps", "Environment steps simulated.", registry=REGISTRY)
-EPISODES = Counter("bobmimic_actor_episodes", "Episodes finished.", registry=REGISTRY)
-TRAJ_BYTES = Counter("bobmimic_traj_bytes", "Trajectory bytes published.", registry=REGISTRY)
-STEPS_PER_S = Gauge(
-    "bobmimic_actor_steps_per_second", "Env steps/s, last chunk.", registry=REGISTRY
-)
-POLICY_VERSION = Gauge(
-    "bobmimic_actor_policy_version", "Weights version in use.", registry=REGISTRY
-)
-CURRICULUM_VERSION = Gauge(
-    "bobmimic_actor_curriculum_version", "Curriculum version applied.", registry=REGISTRY
-)
-BROADCAST_LATENCY = Histogram(
-    "bobmimic_weight_broadcast_latency_seconds",
-    "From the learner's publish of a weights version to this actor's first use of it.",
-    buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0),
-    registry=REGISTRY,
-)
-MASS_SCALE = Gauge("bobmimic_actor_mass_scale", "Mass scale simulated.", registry=REGISTRY)
+
+class ActorMetrics:
+    """The actor's Prometheus metrics."""
+
+    def __init__(self) -> None:
+        r = REGISTRY
+        self.env_steps = Counter(
+            "bobmimic_actor_env_steps", "Environment steps simulated.", registry=r
+        )
+        self.episodes = Counter("bobmimic_actor_episodes", "Episodes finished.", registry=r)
+        self.traj_bytes = Counter("bobmimic_traj_bytes", "Trajectory bytes published.", registry=r)
+        self.steps_per_s = Gauge(
+            "bobmimic_actor_steps_per_second", "Env steps/s, last chunk.", registry=r
+        )
+        self.policy_version = Gauge(
+            "bobmimic_actor_policy_version", "Weights version in use.", registry=r
+        )
+        self.curriculum_version = Gauge(
+            "bobmimic_actor_curriculum_version", "Curriculum version applied.", registry=r
+        )
+        self.broadcast_latency = Histogram(
+            "bobmimic_weight_broadcast_latency_seconds",
+            "From the learner's publish of a weights version to this actor's first use of it.",
+            buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0),
+            registry=r,
+        )
+        self.mass_scale = Gauge("bobmimic_actor_mass_scale", "Mass scale simulated.", registry=r)
 
 
 @dataclass(frozen=True)
@@ -75,8 +84,6 @@ class ActorConfig:
     """Steps per trajectory chunk."""
     seed: int | None = None
     """Environment seed (None: drawn from the OS)."""
-    instance: str = ""
-    """Instance id (liveliness, status, keys)."""
     startup_timeout_s: float = 120.0
     """How long to wait for the learner's config and weights before giving up."""
     curriculum_wait_s: float = 5.0
@@ -86,15 +93,15 @@ class ActorConfig:
 class ActorService:
     """Run one actor on a bus until stopped."""
 
-    def __init__(self, bus: Bus, config: ActorConfig):
+    def __init__(self, bus: Bus, config: ActorConfig, instance: str | None = None) -> None:
         self.bus, self.config = bus, config
-        self.instance = config.instance or default_instance_id()
+        self.instance = instance_id(instance)
+        self.metrics = registered(ActorMetrics)
         self.policy_version = -1
         self.policy_epoch = -1
         self.curriculum_version = -1
         self.env_steps = 0
         self.episodes = 0
-        self.chunks = 0
         self.steps_per_s = 0.0
         self.env: BobVecEnv | None = None
         self.model: ActorCritic | None = None
@@ -162,13 +169,11 @@ class ActorService:
         obs = env.reset()
         while not stop.is_set():
             started = time.perf_counter()
-            motions = np.empty((cfg.chunk, cfg.envs), dtype=np.int32)
-            for t in range(cfg.chunk):
-                motions[t] = env.state.motion
+            for _ in range(cfg.chunk):
                 obs = self._step(builder, obs)
             chunk = builder.build(obs)
             self.steps_per_s = cfg.chunk * cfg.envs / (time.perf_counter() - started)
-            self._publish_chunk(chunk, motions)
+            self._publish_chunk(chunk)
             self._apply_updates()
             self._publish_status()
 
@@ -182,31 +187,25 @@ class ActorService:
             self._publish_episode(info, i, bool(terminated[i]))
         return next_obs
 
-    def _publish_chunk(self, chunk: TrajectoryChunk, motions: np.ndarray) -> None:
+    def _publish_chunk(self, chunk: TrajectoryChunk) -> None:
         """Send a chunk with its behaviour version (BLOCK: trajectories are never dropped)."""
-        self.chunks += 1
         self.env_steps += chunk.num_transitions
         payload = {
             **chunk.as_dict(),
             "actor_id": self.instance,
-            "chunk_id": self.chunks,
             "policy_version": self.policy_version,
             "policy_epoch": self.policy_epoch,
-            "env_steps": self.env_steps,
-            "mass_scale": self.env.mass_scale,
-            "curriculum_version": max(self.curriculum_version, 0),
-            "motion_ids": motions,
         }
         data = encode("traj_chunk", payload)
         self.bus.publish(keys.traj(self.config.run, self.instance), data, block=True)
-        ENV_STEPS.inc(chunk.num_transitions)
-        TRAJ_BYTES.inc(len(data))
-        STEPS_PER_S.set(self.steps_per_s)
+        self.metrics.env_steps.inc(chunk.num_transitions)
+        self.metrics.traj_bytes.inc(len(data))
+        self.metrics.steps_per_s.set(self.steps_per_s)
 
     def _publish_episode(self, info: dict, i: int, terminated: bool) -> None:
         """Send one finished episode's summary (to the curriculum service and the evaluator)."""
         self.episodes += 1
-        EPISODES.inc()
+        self.metrics.episodes.inc()
         payload = {
             "actor_id": self.instance,
             "length": int(info["episode_length"][i]),
@@ -224,26 +223,27 @@ class ActorService:
 
     def _apply_updates(self) -> None:
         """Apply the newest valid weights and every newer curriculum update received."""
-        newest = _drain(self._weights, "weights", (self.policy_epoch, self.policy_version))
+        newest = _newest(self._weights, "weights", (self.policy_epoch, self.policy_version))
         if newest is not None:
             try:
                 self.policy_version = load_weights(self.model, newest.payload["blob"])
                 self.policy_epoch = weights_rank(newest.payload)[0]
                 self.policy.load(self.model)
-                BROADCAST_LATENCY.observe(max(0.0, time.time() - newest.payload["published_at"]))
+                latency = time.time() - newest.payload["published_at"]
+                self.metrics.broadcast_latency.observe(max(0.0, latency))
             except WeightsError as error:
                 reject("weights", "decode", f"v{newest.payload['version']}: {error}")
-        update = _drain(self._curriculum, "curriculum", (0, self.curriculum_version))
+        update = _newest(self._curriculum, "curriculum", (0, self.curriculum_version))
         if update is not None:
             self._apply_curriculum(update)
-        POLICY_VERSION.set(self.policy_version)
+        self.metrics.policy_version.set(self.policy_version)
 
     def _apply_curriculum(self, message: Message) -> None:
         """Set the mass scale of every environment at once."""
         self.env.set_mass_scale(float(message.payload["mass_scale"]))
         self.curriculum_version = int(message.payload["version"])
-        CURRICULUM_VERSION.set(self.curriculum_version)
-        MASS_SCALE.set(self.env.mass_scale)
+        self.metrics.curriculum_version.set(self.curriculum_version)
+        self.metrics.mass_scale.set(self.env.mass_scale)
 
     def _publish_status(self) -> None:
         """Keep this actor's status as its queryable's answer (what it runs, how fast)."""
@@ -267,30 +267,27 @@ def _rank(kind: str, payload: dict) -> tuple[int, int]:
     return weights_rank(payload) if kind == "weights" else (0, int(payload.get("version", 0)))
 
 
-def _drain(sink: queue.Queue, kind: str, current: tuple[int, int]) -> Message | None:
-    """Empty a subscription queue; return its newest valid message ranked above ``current``.
+def _newest(sink: queue.Queue, kind: str, current: tuple[int, int]) -> Message | None:
+    """Drain a subscription queue; return its newest valid message ranked above ``current``.
 
     Weights rank by (learner epoch, version): a restarted learner's weights win over those of
     an older incarnation even when their version is lower (it resumed from an older checkpoint).
     """
     newest = None
-    while True:
-        try:
-            delivery = sink.get_nowait()
-        except queue.Empty:
-            return newest
+    for delivery in drain(sink):
         message = validate(kind, delivery.data)
         if message is None or _rank(kind, message.payload) <= current:
             continue  # invalid (counted by validate) or already applied (a repeat: fine)
         if newest is None or _rank(kind, message.payload) > _rank(kind, newest.payload):
             newest = message
+    return newest
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the actor's options: the bus's, --config and --set, and one per config field."""
-    add_bus_arguments(parser, without=("run", "id"))
+    """Add the actor's options: the bus's (--id too), --config and --set, one per config field."""
+    add_bus_arguments(parser, without=("run",))
     add_layer_flags(parser, SERVICE)
-    add_config_flags(parser, ActorConfig(), {"instance": Flag(("--id",))}, title=SERVICE)
+    add_config_flags(parser, ActorConfig(), title=SERVICE)
 
 
 def config_from_args(args: argparse.Namespace) -> ActorConfig:
@@ -304,7 +301,7 @@ def main(args: argparse.Namespace) -> int:
     stop = start_service(args)
     config = config_from_args(args)
     with connect(args) as bus:
-        actor = ActorService(bus, config)
+        actor = ActorService(bus, config, args.id)
         actor.start(stop)
         actor.run(stop)
     return 0

@@ -7,8 +7,8 @@ liveliness tokens. Every ``every_versions`` new weight versions or ``every_secon
 whichever comes first, and only when a version newer than the last evaluated one exists, a
 spawned worker process evaluates every motion at full mass and, while the curriculum scale is
 below 1, at that scale too. The latest metrics document is the answer of ``metrics/latest``; the
-evaluations so far (bounded) answer ``metrics/history`` and are appended to
-``<run_dir>/eval_history.jsonl``, reloaded on restart. Prometheus: bobmimic_eval_*{motion},
+evaluations so far (bounded) answer ``metrics/history`` and are appended to the run directory's
+``eval_history.jsonl``, reloaded on restart. Prometheus: bobmimic_eval_*{motion},
 bobmimic_weights_version, bobmimic_live_actors, bobmimic_env_steps, bobmimic_samples_consumed.
 """
 
@@ -30,13 +30,11 @@ from prometheus_client import Counter, Gauge
 from services.common import (
     add_bus_arguments,
     connect,
-    default_instance_id,
-    run_dir,
+    instance_id,
     start_service,
     write_json_atomic,
 )
 from services.evaluator.history import (
-    HISTORY_FILE,
     append_history,
     entry_problem,
     fit_history,
@@ -45,46 +43,54 @@ from services.evaluator.history import (
     number,
 )
 from services.evaluator.worker import EvalWorker, Job, Outcome
-from services.flags import add_config_flags, add_layer_flags, build_config
+from services.flags import Flag, add_config_flags, add_layer_flags, build_config
 from shared.env.config import EnvConfig
 from shared.rl import model_from_bytes
 from shared.rl.tblog import UpdateLogger
+from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import Bus, Delivery
+from shared.wire.bus import Bus, Delivery, drain
 from shared.wire.messages import Message, WireError, encode, reject, validate, weights_rank
-from shared.wire.metrics import REGISTRY
+from shared.wire.metrics import REGISTRY, registered
 
 SERVICE = "evaluator"
-CONFIG_FILE = "evaluator_config.json"
-TB_DIR = "tb_eval"
 SYSTEM_FIELDS = ("env_steps", "samples_consumed", "policy_lag", "updates")
 GAUGED_FIGURES = ("success_rate", "episode_fraction", "body_pos_error_mm", "return")
 
-EVAL_GAUGES = {
-    name: Gauge(
-        f"bobmimic_eval_{name}",
-        f"Evaluation {name.replace('_', ' ')} per motion at full mass (latest evaluation).",
-        ["motion"],
-        registry=REGISTRY,
-    )
-    for name in GAUGED_FIGURES
-}
-WEIGHTS_VERSION = Gauge(
-    "bobmimic_weights_version", "Newest policy weights version seen.", registry=REGISTRY
-)
-LIVE_ACTORS = Gauge("bobmimic_live_actors", "Actors holding a liveliness token.", registry=REGISTRY)
-ENV_STEPS = Gauge(
-    "bobmimic_env_steps", "Env steps the learner reports (mirror of its total).", registry=REGISTRY
-)
-SAMPLES_CONSUMED = Gauge(
-    "bobmimic_samples_consumed", "Samples the learner reports consumed.", registry=REGISTRY
-)
-EVALUATIONS = Counter(
-    "bobmimic_evaluations",
-    "Evaluation jobs finished, by outcome (ok, error).",
-    ["outcome"],
-    registry=REGISTRY,
-)
+
+class EvaluatorMetrics:
+    """The evaluator's Prometheus metrics."""
+
+    def __init__(self) -> None:
+        r = REGISTRY
+        self.eval = {
+            name: Gauge(
+                f"bobmimic_eval_{name}",
+                f"Evaluation {name.replace('_', ' ')} per motion at full mass (latest evaluation).",
+                ["motion"],
+                registry=r,
+            )
+            for name in GAUGED_FIGURES
+        }
+        self.weights_version = Gauge(
+            "bobmimic_weights_version", "Newest policy weights version seen.", registry=r
+        )
+        self.live_actors = Gauge(
+            "bobmimic_live_actors", "Actors holding a liveliness token.", registry=r
+        )
+        self.env_steps = Gauge(
+            "bobmimic_env_steps", "Env steps the learner reports (mirror of its total).", registry=r
+        )
+        self.samples_consumed = Gauge(
+            "bobmimic_samples_consumed", "Samples the learner reports consumed.", registry=r
+        )
+        self.evaluations = Counter(
+            "bobmimic_evaluations",
+            "Evaluation jobs finished, by outcome (ok, error).",
+            ["outcome"],
+            registry=r,
+        )
+
 
 _log = logging.getLogger(__name__)
 
@@ -93,6 +99,10 @@ _log = logging.getLogger(__name__)
 class EvaluatorConfig:
     """How often and how much the evaluator evaluates, and its housekeeping periods."""
 
+    run: str = "default"
+    """Run name (key prefix)."""
+    run_dir: str | None = None
+    """The history, TensorBoard events and the resolved config go here (None: runs/<run>)."""
     episodes: int = 8
     """Evaluation episodes per motion and mass scale (one batched env)."""
     every_versions: int = 20
@@ -112,28 +122,16 @@ class EvaluatorConfig:
     """Bound of the subscription queue (weights, curriculum, learner status)."""
 
 
-def learner_status_key(run: str) -> str:
-    """Return the key the learner publishes its status on."""
-    return f"{keys.root(run)}/status/learner"
-
-
 class EvaluatorService:
     """The I/O shell around evaluate_weights: bus, worker process, history, metrics."""
 
-    def __init__(
-        self,
-        bus: Bus,
-        run_dir: Path,
-        run: str,
-        config: EvaluatorConfig | None = None,
-        instance_id: str | None = None,
-    ) -> None:
-        self.bus = bus
-        self.run_dir = Path(run_dir)
-        self.run_name = run
-        self.config = config or EvaluatorConfig()
-        self.instance_id = keys.chunk(instance_id or default_instance_id())
-        self.history = load_history(self.run_dir / HISTORY_FILE)[-self.config.history_limit :]
+    def __init__(self, bus: Bus, config: EvaluatorConfig, instance: str | None = None) -> None:
+        self.bus, self.config = bus, config
+        self.instance = instance_id(instance)
+        self.metrics = registered(EvaluatorMetrics)
+        self.run_dir = RunDir.of(config.run, config.run_dir)
+        run = config.run
+        self.history = load_history(self.run_dir.eval_history)[-self.config.history_limit :]
         self.run_config: dict[str, Any] | None = None
         self.weights: tuple[int, bytes] | None = None
         self.weights_rank: tuple[int, int] | None = None
@@ -153,7 +151,7 @@ class EvaluatorService:
             # (subscribed key, key queried at start for the current value, handler)
             (keys.weights(run), keys.weights(run), self.on_weights),
             (keys.curriculum(run), keys.curriculum(run), self.on_curriculum),
-            (learner_status_key(run), keys.status_all(run, "learner"), self.on_learner_status),
+            (keys.learner_status(run), keys.status_all(run, "learner"), self.on_learner_status),
         )
         self._handlers = {key: handler for key, _, handler in self._inputs}
 
@@ -161,15 +159,15 @@ class EvaluatorService:
 
     def start(self) -> None:
         """Subscribe, serve the metrics queryables, declare liveliness, catch up on state."""
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(self.run_dir / CONFIG_FILE, asdict(self.config))
-        self._tb = UpdateLogger(self.run_dir / TB_DIR, prefix="eval")
+        self.run_dir.root.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.run_dir.config(SERVICE), asdict(self.config))
+        self._tb = UpdateLogger(self.run_dir.tb_eval, prefix="eval")
         self._sink = queue.Queue(self.config.queue_size)
         for key in self._handlers:
             self.bus.subscribe(key, sink=self._sink)
-        self.bus.declare_queryable(keys.metrics(self.run_name, "latest"))
-        self.bus.declare_queryable(keys.metrics(self.run_name, "history"))
-        self.bus.declare_token(keys.alive(self.run_name, SERVICE, self.instance_id))
+        self.bus.declare_queryable(keys.metrics(self.config.run, "latest"))
+        self.bus.declare_queryable(keys.metrics(self.config.run, "history"))
+        self.bus.declare_token(keys.alive(self.config.run, SERVICE, self.instance))
         if self.history:
             self._gauge_eval(self.history[-1]["eval"])
         self._publish_history()
@@ -183,7 +181,7 @@ class EvaluatorService:
     def poll(self, timeout: float) -> int:
         """Do one round of work: messages, config, actors, evaluation; return messages handled."""
         assert self._sink is not None, "start() first"
-        handled = self._drain(timeout)
+        handled = self._take_inputs(timeout)
         now = time.monotonic()
         retry = now - self._config_asked_at >= self.config.config_retry_seconds
         if self.run_config is None and retry:
@@ -200,9 +198,8 @@ class EvaluatorService:
         return handled
 
     def run(self, stop: threading.Event, poll_s: float = 0.2) -> None:
-        """Start and work until stop is set, then stop the worker."""
+        """Work until stop is set, then stop the worker (after `start`)."""
         try:
-            self.start()
             while not stop.is_set():
                 self.poll(poll_s)
         finally:
@@ -216,13 +213,9 @@ class EvaluatorService:
 
     # ---- inputs ---------------------------------------------------------------------------
 
-    def _drain(self, timeout: float) -> int:
+    def _take_inputs(self, timeout: float) -> int:
         handled = 0
-        while handled < self.config.queue_size:
-            try:
-                delivery = self._sink.get(timeout=timeout if handled == 0 else 0.0)
-            except queue.Empty:
-                break
+        for delivery in drain(self._sink, timeout):
             handler = self._handlers.get(delivery.key)
             if handler is None:  # a key the subscriptions match but no input is (e.g. a typo)
                 reject("metrics", "unknown_key", f"nothing handles {delivery.key!r}")
@@ -233,7 +226,7 @@ class EvaluatorService:
 
     def fetch_config(self) -> bool:
         """Ask the learner's queryable for the run config; return whether one was accepted."""
-        for data in self.bus.get(keys.config(self.run_name), timeout=1.0):
+        for data in self.bus.get(keys.config(self.config.run), timeout=1.0):
             msg = validate("run_config", data)
             if msg is not None and self._accept_config(msg):
                 return True
@@ -267,7 +260,7 @@ class EvaluatorService:
             return
         self.weights = (msg.payload["version"], blob)
         self.weights_rank = weights_rank(msg.payload)
-        WEIGHTS_VERSION.set(self.weights[0])
+        self.metrics.weights_version.set(self.weights[0])
         self._dirty = True
 
     def on_curriculum(self, data: bytes) -> None:
@@ -284,17 +277,20 @@ class EvaluatorService:
         if msg is None:
             return
         self.learner = learner_figures(msg.payload["body"])
-        for gauge, name in ((ENV_STEPS, "env_steps"), (SAMPLES_CONSUMED, "samples_consumed")):
+        for gauge, name in (
+            (self.metrics.env_steps, "env_steps"),
+            (self.metrics.samples_consumed, "samples_consumed"),
+        ):
             if (v := number(self.learner.get(name))) is not None:
                 gauge.set(v)
         self._dirty = True
 
     def refresh_actors(self) -> None:
         """Count the actors holding a liveliness token."""
-        count = len(self.bus.alive(keys.alive_all(self.run_name, "actor")))
+        count = len(self.bus.alive(keys.alive_all(self.config.run, "actor")))
         if count != self.live_actors:
             self.live_actors = count
-            LIVE_ACTORS.set(count)
+            self.metrics.live_actors.set(count)
             self._dirty = True
 
     # ---- evaluation -----------------------------------------------------------------------
@@ -338,10 +334,10 @@ class EvaluatorService:
             return
         pending, self._pending = self._pending, None
         if outcome.figures is None:
-            EVALUATIONS.labels(outcome="error").inc()
+            self.metrics.evaluations.labels(outcome="error").inc()
             _log.error("evaluation of v%s failed: %s", pending["evaluated_version"], outcome.error)
             return
-        EVALUATIONS.labels(outcome="ok").inc()
+        self.metrics.evaluations.labels(outcome="ok").inc()
         entry = {
             **pending,
             "eval": outcome.figures[0],
@@ -353,7 +349,7 @@ class EvaluatorService:
         if problem is not None:  # never persist what would fail every later start
             _log.warning("evaluation of v%d not kept: %s", entry["evaluated_version"], problem)
             return
-        append_history(self.run_dir / HISTORY_FILE, entry)
+        append_history(self.run_dir.eval_history, entry)
         self.history = [*self.history, entry][-self.config.history_limit :]
         self._gauge_eval(entry["eval"])
         self._log_tensorboard(entry)
@@ -363,7 +359,7 @@ class EvaluatorService:
 
     def _gauge_eval(self, figures: dict[str, dict[str, float]]) -> None:
         for motion, figs in figures.items():
-            for name, gauge in EVAL_GAUGES.items():
+            for name, gauge in self.metrics.eval.items():
                 if (v := number(figs.get(name))) is not None:
                     gauge.labels(motion=motion).set(v)
 
@@ -418,11 +414,11 @@ class EvaluatorService:
         except WireError as err:  # a learner body we cannot re-serve: keep the previous answer
             _log.warning("metrics document not served: %s", err)
             return
-        self.bus.set_latest(keys.metrics(self.run_name, "latest"), data)
+        self.bus.set_latest(keys.metrics(self.config.run, "latest"), data)
         self._dirty = False
 
     def _publish_history(self) -> None:
-        self.bus.set_latest(keys.metrics(self.run_name, "history"), fit_history(self.history))
+        self.bus.set_latest(keys.metrics(self.config.run, "history"), fit_history(self.history))
 
 
 def _evaluated_rank(entry: dict[str, Any]) -> tuple[int, int]:
@@ -439,10 +435,10 @@ def _reported_rank(body: dict[str, Any]) -> tuple[int, int] | None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the evaluator's options: the bus's, --config and --set, and one per config field."""
-    add_bus_arguments(parser)
-    parser.add_argument("--run-dir", type=Path, help="history directory (default runs/<run>)")
+    add_bus_arguments(parser, without=("run",))  # --run and --run-dir are config fields
     add_layer_flags(parser, "evaluator")
-    add_config_flags(parser, EvaluatorConfig(), title="evaluator")
+    flags = {"run_dir": Flag(parse=lambda text: str(Path(text)))}
+    add_config_flags(parser, EvaluatorConfig(), flags, title="evaluator")
 
 
 def config_from_args(args: argparse.Namespace) -> EvaluatorConfig:
@@ -455,5 +451,7 @@ def main(args: argparse.Namespace) -> int:
     stop = start_service(args)
     config = config_from_args(args)
     with connect(args) as bus:
-        EvaluatorService(bus, run_dir(args), args.run, config, args.id).run(stop)
+        evaluator = EvaluatorService(bus, config, args.id)
+        evaluator.start()
+        evaluator.run(stop)
     return 0

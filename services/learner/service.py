@@ -14,7 +14,6 @@ import copy
 import dataclasses
 import errno
 import logging
-import queue
 import threading
 import time
 from collections import deque
@@ -30,8 +29,7 @@ from services.common import (
     RunDirLocked,
     add_bus_arguments,
     connect,
-    default_instance_id,
-    default_run_dir,
+    instance_id,
     lock_run_dir,
     next_epoch,
     start_service,
@@ -52,6 +50,7 @@ from services.learner.guard import (
     finite_stats,
     weights_finite,
 )
+from shared.chunk import TrajectoryChunk
 from shared.configs import replace_fields
 from shared.env.config import EnvConfig
 from shared.env.observation import observation_dim
@@ -61,7 +60,6 @@ from shared.rl import (
     ActorCritic,
     PPOConfig,
     RolloutStorage,
-    TrajectoryChunk,
     UpdateLogger,
     load_latest,
     save_checkpoint,
@@ -72,38 +70,46 @@ from shared.rl.config import ACTIVATIONS
 from shared.rl.warmstart import warm_start
 from shared.robot.actuation import MODES
 from shared.robot.constants import NUM_DRIVEN
+from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import Bus
+from shared.wire.bus import Bus, drain
 from shared.wire.messages import WireError, encode, reject, validate
-from shared.wire.metrics import REGISTRY, value
+from shared.wire.metrics import REGISTRY, registered, value
 
 SERVICE = "learner"
-LOCK_FILE = "learner.lock"
-EPOCH_FILE = "learner_epoch.json"
-CHUNK_FIELDS = tuple(f.name for f in dataclasses.fields(TrajectoryChunk))
 _log = logging.getLogger(__name__)
 
-SAMPLES = Counter("bobmimic_learner_samples_consumed", "Transitions trained on.", registry=REGISTRY)
-DROPPED = Counter(
-    "bobmimic_samples_dropped", "Transitions dropped, by cause.", ["cause"], registry=REGISTRY
-)
-UPDATES = Counter("bobmimic_learner_updates", "PPO updates.", registry=REGISTRY)
-VERSION = Gauge("bobmimic_learner_weights_version", "Newest weights version.", registry=REGISTRY)
-ENV_STEPS = Gauge(
-    "bobmimic_learner_env_steps", "Env steps reported by all actors.", registry=REGISTRY
-)
-LAG = Histogram(
-    "bobmimic_policy_lag",
-    "Versions between a chunk's policy and the learner's.",
-    buckets=(0, 1, 2, 3, 4, 6, 8, 16),
-    registry=REGISTRY,
-)
-EPISODE_LENGTH = Gauge(
-    "bobmimic_train_episode_length", "Mean recent training episode length.", registry=REGISTRY
-)
-EPISODE_RETURN = Gauge(
-    "bobmimic_train_episode_return", "Mean recent training episode return.", registry=REGISTRY
-)
+
+class LearnerMetrics:
+    """The learner's Prometheus metrics."""
+
+    def __init__(self) -> None:
+        r = REGISTRY
+        self.samples = Counter(
+            "bobmimic_learner_samples_consumed", "Transitions trained on.", registry=r
+        )
+        self.dropped = Counter(
+            "bobmimic_samples_dropped", "Transitions dropped, by cause.", ["cause"], registry=r
+        )
+        self.updates = Counter("bobmimic_learner_updates", "PPO updates.", registry=r)
+        self.version = Gauge(
+            "bobmimic_learner_weights_version", "Newest weights version.", registry=r
+        )
+        self.env_steps = Gauge(
+            "bobmimic_learner_env_steps", "Env steps reported by all actors.", registry=r
+        )
+        self.lag = Histogram(
+            "bobmimic_policy_lag",
+            "Versions between a chunk's policy and the learner's.",
+            buckets=(0, 1, 2, 3, 4, 6, 8, 16),
+            registry=r,
+        )
+        self.episode_length = Gauge(
+            "bobmimic_train_episode_length", "Mean recent training episode length.", registry=r
+        )
+        self.episode_return = Gauge(
+            "bobmimic_train_episode_return", "Mean recent training episode return.", registry=r
+        )
 
 
 @dataclass(frozen=True)
@@ -112,8 +118,8 @@ class LearnerConfig:
 
     run: str = "default"
     """Run name (key prefix)."""
-    run_dir: str = "runs/default"
-    """Checkpoints, TensorBoard events and the resolved config go here."""
+    run_dir: str | None = None
+    """Checkpoints, TensorBoard events and the resolved config go here (None: runs/<run>)."""
     recipe: str = "paper"
     """The named recipe (shared/recipes.py) that env and ppo started from."""
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -152,10 +158,11 @@ class LearnerConfig:
 class LearnerService:
     """The learner's loop around ``shared.rl.PPO``."""
 
-    def __init__(self, bus: Bus, config: LearnerConfig, instance: str | None = None):
+    def __init__(self, bus: Bus, config: LearnerConfig, instance: str | None = None) -> None:
         self.bus, self.config = bus, config
-        self.instance = instance or default_instance_id()
-        self.run_dir = Path(config.run_dir)
+        self.instance = instance_id(instance)
+        self.metrics = registered(LearnerMetrics)
+        self.run_dir = RunDir.of(config.run, config.run_dir)
         self.obs_dim = observation_dim(config.env.commands.enabled, len(config.env.motions))
         self.act_dim = NUM_DRIVEN
         torch.manual_seed(config.seed)
@@ -171,7 +178,7 @@ class LearnerService:
         self._lock: IO[str] | None = None
         self.episodes: deque[tuple[int, float]] = deque(maxlen=200)
         self.last_stats: dict[str, float] = {}
-        self.tb = UpdateLogger(self.run_dir / "tb")
+        self.tb = UpdateLogger(self.run_dir.tb)
         self._traj = bus.subscribe(
             keys.traj_all(config.run), maxsize=config.queue_chunks, max_bytes=config.queue_bytes
         )
@@ -186,15 +193,15 @@ class LearnerService:
         Raise RunDirLocked if another learner holds the run directory. Each start is a new
         epoch: its weights supersede all that earlier learners published (`weights_rank`).
         """
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self._lock = lock_run_dir(self.run_dir / LOCK_FILE)
-        self.epoch = next_epoch(self.run_dir / EPOCH_FILE)
-        if removed := remove_stale_temporaries(self.run_dir / "checkpoints"):
+        self.run_dir.root.mkdir(parents=True, exist_ok=True)
+        self._lock = lock_run_dir(self.run_dir.lock(SERVICE))
+        self.epoch = next_epoch(self.run_dir.epoch(SERVICE))
+        if removed := remove_stale_temporaries(self.run_dir.checkpoints):
             _log.warning("removed %d temporary file(s) of interrupted checkpoint saves", removed)
-        write_json_atomic(self.run_dir / "learner_config.json", dataclasses.asdict(self.config))
+        write_json_atomic(self.run_dir.config(SERVICE), dataclasses.asdict(self.config))
         checkpoint = None
         if self.config.resume:
-            checkpoint = load_latest(self.run_dir / "checkpoints", self.model, self.ppo.optimizer)
+            checkpoint = load_latest(self.run_dir.checkpoints, self.model, self.ppo.optimizer)
             if checkpoint is not None:
                 self.version = checkpoint.version
                 self.counters.update(checkpoint.counters)
@@ -245,12 +252,8 @@ class LearnerService:
 
     def poll(self, timeout: float) -> None:
         """Take what arrived (one queue's worth at most), train when a batch is full, report."""
-        try:
-            self.consume(self._traj.get(timeout=timeout).data)
-            for _ in range(self.config.queue_chunks - 1):  # bounded: a flood cannot starve updates
-                self.consume(self._traj.get_nowait().data)
-        except queue.Empty:
-            pass
+        for delivery in drain(self._traj, timeout):  # bounded: a flood cannot starve updates
+            self.consume(delivery.data)
         self._read_episodes()
         if len(self.storage) >= self.config.batch_samples:
             self.update()
@@ -280,13 +283,13 @@ class LearnerService:
             reject("traj_chunk", "stale", detail)
             return self._drop("old_epoch", transitions)
         lag = self.version - p["policy_version"]
-        LAG.observe(max(lag, 0))
+        self.metrics.lag.observe(max(lag, 0))
         if lag > self.config.max_policy_lag or lag < 0:
             reject("traj_chunk", "stale", f"policy lag {lag} beyond {self.config.max_policy_lag}")
             return self._drop("policy_lag", transitions)
-        chunk = TrajectoryChunk(**{name: np.array(p[name]) for name in CHUNK_FIELDS})
+        chunk = TrajectoryChunk.from_arrays(p)
         if transitions > self.storage.free:  # cannot happen below 4 batches; never raise
-            DROPPED.labels("storage_full").inc(transitions)
+            self.metrics.dropped.labels("storage_full").inc(transitions)
             return False
         self.storage.add_chunk(chunk)
         self.consumed_by_actor.add(p["actor_id"], transitions)
@@ -294,7 +297,7 @@ class LearnerService:
 
     def _drop(self, cause: str, transitions: int) -> bool:
         """Count a valid chunk's transitions as dropped for cause; return False."""
-        DROPPED.labels(cause).inc(transitions)
+        self.metrics.dropped.labels(cause).inc(transitions)
         self.dropped_by_cause[cause] += transitions
         return False
 
@@ -306,14 +309,14 @@ class LearnerService:
         stats = self.ppo.learn(self.storage)
         if not weights_finite(self.model):  # never publish or checkpoint non-finite weights
             self._restore(saved)
-            DROPPED.labels("nonfinite_update").inc(samples)
+            self.metrics.dropped.labels("nonfinite_update").inc(samples)
             _log.error("update gave non-finite weights: %d samples discarded, rolled back", samples)
             return {}
         self.version += 1
         self.counters["samples_consumed"] += samples
         self.counters["updates"] += 1
-        SAMPLES.inc(samples)
-        UPDATES.inc()
+        self.metrics.samples.inc(samples)
+        self.metrics.updates.inc()
         stats["update_seconds"] = time.perf_counter() - started
         stats.update(self._episode_means())
         self.last_stats = stats
@@ -354,7 +357,7 @@ class LearnerService:
         counters = {**self.counters, "env_steps_base": self.env_steps()}
         try:
             save_checkpoint(
-                self.run_dir / "checkpoints", self.model, self.ppo.optimizer, self.version, counters
+                self.run_dir.checkpoints, self.model, self.ppo.optimizer, self.version, counters
             )
         except OSError as err:
             level = "disk full" if err.errno == errno.ENOSPC else "OS error"
@@ -370,11 +373,8 @@ class LearnerService:
 
     def _read_episodes(self) -> None:
         """Collect training episode summaries for the learning curves."""
-        while True:
-            try:
-                message = validate("episode", self._episodes.get_nowait().data)
-            except queue.Empty:
-                return
+        for delivery in drain(self._episodes):
+            message = validate("episode", delivery.data)
             if message is not None:
                 self.episodes.append((message.payload["length"], message.payload["return"]))
 
@@ -383,8 +383,8 @@ class LearnerService:
         if not self.episodes:
             return {}
         lengths, returns = zip(*self.episodes, strict=True)
-        EPISODE_LENGTH.set(float(np.mean(lengths)))
-        EPISODE_RETURN.set(float(np.mean(returns)))
+        self.metrics.episode_length.set(float(np.mean(lengths)))
+        self.metrics.episode_return.set(float(np.mean(returns)))
         return {
             "train_episode_length": float(np.mean(lengths)),
             "train_episode_return": float(np.mean(returns)),
@@ -424,12 +424,12 @@ class LearnerService:
         key = keys.weights(self.config.run)
         self.bus.set_latest(key, data)
         self.bus.publish(key, data, block=True)
-        VERSION.set(self.version)
+        self.metrics.version.set(self.version)
 
     def _publish_status(self) -> None:
         """Publish the learner's figures for the evaluator and `bobmimic up`'s status line."""
         self._last_status = time.monotonic()
-        ENV_STEPS.set(self.env_steps())
+        self.metrics.env_steps.set(self.env_steps())
         body = {
             "instance": self.instance,
             "consumed_by_actor": self.consumed_by_actor.as_dict(),
@@ -439,7 +439,7 @@ class LearnerService:
             "samples_consumed": self.counters["samples_consumed"],
             "updates": self.counters["updates"],
             "dropped": self.dropped(),
-            "policy_lag": _histogram_mean(LAG),
+            "policy_lag": _histogram_mean(self.metrics.lag),
             "stored": len(self.storage),
             "update": finite_stats(self.last_stats),
         }
@@ -450,7 +450,7 @@ class LearnerService:
             return
         key = keys.status(self.config.run, SERVICE, self.instance)
         self.bus.set_latest(key, data)
-        self.bus.publish(f"{keys.root(self.config.run)}/status/learner", data, block=False)
+        self.bus.publish(keys.learner_status(self.config.run), data, block=False)
 
 
 def _histogram_mean(histogram: Histogram) -> float:
@@ -520,7 +520,7 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         env, ppo = RECIPES[recipe].apply(config.env, config.ppo)
         config = dataclasses.replace(config, env=env, ppo=ppo)
     if "run" in flags and "run_dir" not in flags:  # a run of another name keeps its own files
-        flags["run_dir"] = str(default_run_dir(flags["run"]))
+        flags["run_dir"] = str(RunDir.of(flags["run"]).root)
     return with_settings(replace_fields(config, flags), args)  # --set wins over every flag
 
 
