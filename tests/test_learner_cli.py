@@ -184,9 +184,10 @@ def test_help_has_every_fields_docstring(name):
     module, cls = SERVICES[name]
     parser = argparse.ArgumentParser()
     module.add_arguments(parser)
-    text = " ".join(parser.format_help().split())
+    unbreak = lambda text: text.replace("- ", "-")  # noqa: E731 (argparse wraps at hyphens)
+    text = unbreak(" ".join(parser.format_help().split()))
     for path, owner, _, _ in _leaves(cls()):
-        doc = field_docs(owner)[path.rpartition(".")[2]]
+        doc = unbreak(field_docs(owner)[path.rpartition(".")[2]])
         assert f"--{path.replace('_', '-')}" in text and doc in text, path
 
 
