@@ -196,7 +196,7 @@ class RewardTables:
     groups: JointGroups
     velocity_columns: np.ndarray  # qvel columns of r_v: driven joints (and root under no command)
     effectors: np.ndarray  # body_pos rows of EFFECTORS
-    mass_fractions: np.ndarray | None  # m_b / sum m of the bodies (true_com); None: the pelvis
+    mass_fractions: np.ndarray | None  # m_b / sum m (true_com; scaling keeps it); None: pelvis
     include_root_rotation: bool  # the root orientation counts as a joint of r_p
 
 
