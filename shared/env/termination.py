@@ -84,9 +84,8 @@ class Terminations:
         ``relative``: the pelvis rotation relative to the reference's, q_ref^-1 q.
         """
         cfg = self.config
-        fell = root_below(sim, cfg.min_root_height) | far_from_reference(
-            body_error, cfg.max_body_error_m
-        )
+        fell = root_below(sim, cfg.min_root_height)
+        fell |= far_from_reference(body_error, cfg.max_body_error_m)
         fell |= tilted(relative, self.min_tilt_cos)
         if cfg.fall_contact:
             fell |= touches_floor(sim, self.fall_height)
