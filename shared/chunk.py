@@ -81,8 +81,9 @@ class TrajectoryChunk:
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, Any]) -> TrajectoryChunk:
-        """Return the chunk of the fields in arrays (other keys ignored), as writable copies."""
-        return cls(**{f.name: np.array(arrays[f.name]) for f in fields(cls)})
+        """Return the chunk of the fields in arrays (other keys ignored), without copies: the
+        decoded arrays are read-only views of the message, and storage copies them once."""
+        return cls(**{f.name: np.asarray(arrays[f.name]) for f in fields(cls)})
 
 
 CHUNK_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(TrajectoryChunk))

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from tests.golden import CASES, FILE, run_case, run_learning
+from shared.env.vec_env import BobVecEnv
+from tests.golden import CASES, FILE, NUM_ENVS, STEPS, case_config, run_case, run_learning
 
 
 @pytest.fixture(scope="module")
@@ -22,11 +23,20 @@ def test_the_same_seed_gives_the_recorded_trajectory(name, recorded):
         np.testing.assert_allclose(now[key], value, rtol=1e-9, atol=1e-9, err_msg=key)
 
 
-def test_the_cases_see_falls_resets_and_pushes(recorded):
-    """The record is worth replaying only if it crosses episode ends and pushes."""
-    ended = sum(recorded[f"{n}/terminated"].sum() + recorded[f"{n}/truncated"].sum() for n in CASES)
-    assert ended > 0
+def test_the_cases_see_falls_resets_pushes_and_their_optional_parts(recorded):
+    """The record is worth replaying only if it crosses what a refactor could break."""
+    ended = {n: recorded[f"{n}/terminated"].sum() + recorded[f"{n}/truncated"].sum() for n in CASES}
+    assert ended["paper-walk"] > 0 and ended["skills"] > 0  # falls, and resets after them
     assert recorded["commands/obs"].shape[-1] != recorded["paper-walk/obs"].shape[-1]
+    assert "info.reward_goal" in {k.split("/", 1)[1] for k in recorded if k.startswith("commands/")}
+    assert "perturbed/info.reward_end_effector" in recorded
+    env = BobVecEnv(case_config("perturbed"), num_envs=NUM_ENVS, seed=11)
+    env.reset()
+    pushed = 0
+    for _ in range(STEPS):
+        env.step(np.zeros((NUM_ENVS, env.act_dim)))
+        pushed += int((env.state.push_left > 0).sum())
+    assert pushed > 0
 
 
 def test_acting_storing_and_two_ppo_updates_give_the_recorded_numbers(recorded):

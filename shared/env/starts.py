@@ -21,29 +21,38 @@ RATE = 0.05
 
 
 class StartSampler:
-    """Draw each episode's start as a fraction of its clip, and learn where starts fail."""
+    """Draw each episode's start as a fraction of its clip, and learn where starts fail.
 
-    def __init__(self, motions: int, weighting: float) -> None:
-        """``weighting``: share of starts drawn by fall rate (0: the paper's uniform RSI)."""
+    A `wrap` clip starts anywhere in its loop, a `none` clip in its first half (so that an
+    episode has some of it left to play).
+    """
+
+    def __init__(self, looping: np.ndarray, weighting: float) -> None:
+        """``looping`` [motions]: which clips wrap; ``weighting``: share of starts drawn by
+        fall rate (0: the paper's uniform RSI)."""
         if not 0.0 <= weighting <= 1.0:
             raise ValueError(f"start_weighting must lie in [0, 1], got {weighting}")
         self.weighting = weighting
-        self.fall_rate = np.zeros((motions, BINS))
+        self.top = np.where(looping, 1.0, 0.5)  # starts lie in [0, top) of each clip
+        self.fall_rate = np.zeros((len(self.top), BINS))
 
-    def draw(self, rng: np.random.Generator, motion: int, top: float) -> float:
+    def draw(self, rng: np.random.Generator, motion: int) -> float:
         """Return a start fraction in [0, top) of motion's clip.
 
         Off, or before any fall, this is one uniform draw: the paper's RSI, draw for draw.
         """
-        rates = self.fall_rate[motion]
+        rates, top = self.fall_rate[motion], self.top[motion]
         if self.weighting == 0.0 or rates.sum() == 0.0 or rng.random() >= self.weighting:
             return rng.uniform(0.0, top)
         b = rng.choice(BINS, p=rates / rates.sum())
         return (b + rng.random()) / BINS * top
 
-    def record(self, motion: int, fraction: float, top: float, fell: bool) -> None:
-        """Fold one episode's outcome (did it fall?) into the fall rate of its start's bin."""
-        b = min(int(fraction / top * BINS), BINS - 1)
+    def record(self, motion: int, fraction: float, fell: bool) -> None:
+        """Fold one episode's outcome (did it fall?) into the fall rate of its start's bin
+        (``fraction``: where in the clip it started); nothing to learn while weighting is 0."""
+        if self.weighting == 0.0:
+            return
+        b = min(int(fraction / self.top[motion] * BINS), BINS - 1)
         self.fall_rate[motion, b] += RATE * (float(fell) - self.fall_rate[motion, b])
 
 

@@ -60,8 +60,7 @@ class BobVecEnv:
         ]
         self._durations = np.array([r.duration for r in self.references])
         self._looping = np.array([r.loop == "wrap" for r in self.references])
-        self._start_top = np.where(self._looping, 1.0, 0.5)  # starts span a loop, or half a clip
-        self.starts = StartSampler(len(self.references), config.start_weighting)
+        self.starts = StartSampler(self._looping, config.start_weighting)
         self._leveller = FootLeveller(self.model) if config.level_feet else None
         self.rewards = R.RewardTable(config, R.reward_tables(self.model, config))
         self.groups = self.rewards.tables.groups
@@ -175,7 +174,7 @@ class BobVecEnv:
         for i in rows:
             m = self.state.motion[i]
             start = self.state.start_time[i] / self._durations[m]
-            self.starts.record(m, start, self._start_top[m], bool(info["fell"][i]))
+            self.starts.record(m, start, bool(info["fell"][i]))
         obs[rows] = self._observe(self.sim, self._reset_rows(rows), rows=rows)
 
     def _reset_rows(self, rows: np.ndarray) -> np.ndarray:
@@ -188,8 +187,7 @@ class BobVecEnv:
             drawn = self._draw_motion()
             st.motion[i] = drawn if self.pinned_motion is None else self.pinned_motion
             ref = self.references[st.motion[i]]
-            top = self._start_top[st.motion[i]]
-            st.start_time[i] = self.starts.draw(self.rng, st.motion[i], top) * ref.duration
+            st.start_time[i] = self.starts.draw(self.rng, st.motion[i]) * ref.duration
             clip_speed = np.linalg.norm(ref.cycle_offset[:2]) / ref.duration
             if cfg.commands.enabled:
                 st.heading[i] = self.rng.uniform(*cfg.commands.heading_range)
