@@ -44,6 +44,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--mass-scale", type=float, default=1.0, help="mass scale to run at")
     parser.add_argument("--seed", type=int, default=0, help="seed of the start phases")
+    parser.add_argument(
+        "--by-start",
+        type=int,
+        default=0,
+        metavar="BINS",
+        help="also count episodes and successes per start phase, in BINS equal bins of the clip",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
@@ -56,6 +63,8 @@ def evaluate(args: argparse.Namespace) -> dict:
         raise PolicyError(f"the policy was trained on {list(env.motions)}, not {unknown}")
     if args.episodes < 1:
         raise PolicyError("--episodes must be at least 1")
+    if args.by_start < 0:
+        raise PolicyError("--by-start must be 0 (off) or a number of bins")
     push = Push(args.push) if args.push > 0 else None
     results = {}
     for motion in motions:
@@ -66,7 +75,15 @@ def evaluate(args: argparse.Namespace) -> dict:
                 bar.update(done - bar.n)
 
             figures = evaluate_policy(
-                model, env, motion, args.mass_scale, args.episodes, args.seed, push, follow
+                model,
+                env,
+                motion,
+                args.mass_scale,
+                args.episodes,
+                args.seed,
+                push,
+                follow,
+                args.by_start,
             )
         if "heading_error_rad" in figures:
             figures["heading_error_deg"] = math.degrees(figures["heading_error_rad"])
@@ -92,7 +109,19 @@ def table(report: dict) -> str:
     body = [
         "  ".join(cell.rjust(w) for cell, w in zip(line, widths, strict=True)) for line in lines
     ]
-    return "\n".join([title, *body])
+    starts = [_start_line(m, f["by_start_phase"]) for m, f in rows.items() if "by_start_phase" in f]
+    return "\n".join([title, *body, *starts])
+
+
+def _start_line(motion: str, by_start: dict) -> str:
+    """Format one motion's successes per start-phase bin as 'lo-hi k/n' cells."""
+    width = 1.0 / by_start["bins"]
+    cells = [
+        f"{i * width:.2f}-{(i + 1) * width:.2f} {k}/{n}"
+        for i, (k, n) in enumerate(zip(by_start["successes"], by_start["episodes"], strict=True))
+        if n
+    ]
+    return f"{motion} successes by start phase: " + ", ".join(cells)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -41,3 +41,15 @@ def test_a_missing_policy_or_motion_is_a_clear_error(tmp_path, capsys):
     assert "no checkpoint" in capsys.readouterr().err
     assert main(["evaluate", WALK, "--motion", "backflip"]) == 2
     assert "not ['backflip']" in capsys.readouterr().err
+
+
+def test_successes_by_start_phase_add_up_to_the_success_rate(capsys):
+    argv = ["evaluate", WALK, "--episodes", "6", "--push", "2000", "--by-start", "4", "--json"]
+    assert main(argv) == 0
+    figures = json.loads(capsys.readouterr().out)["eval"]["walk"]
+    by_start = figures["by_start_phase"]
+    assert by_start["bins"] == 4 and sum(by_start["episodes"]) == 6
+    assert sum(by_start["successes"]) == round(figures["success_rate"] * 6) < 6
+    assert all(k <= n for k, n in zip(by_start["successes"], by_start["episodes"], strict=True))
+    assert main(["evaluate", WALK, "--episodes", "2", "--by-start", "5"]) == 0
+    assert "walk successes by start phase: " in capsys.readouterr().out

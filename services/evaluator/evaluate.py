@@ -168,10 +168,12 @@ def evaluate_policy(
     seed: int,
     push: Push | None = None,
     on_step=None,
+    start_bins: int = 0,
 ) -> dict[str, float]:
     """Run deterministic first episodes of one motion at one mass scale; return its figures.
 
-    ``push``: one push per episode; ``on_step(done, total)`` follows the episodes' progress.
+    ``push``: one push per episode; ``on_step(done, total)`` follows the episodes' progress;
+    ``start_bins`` > 0 adds ``by_start_phase``: episodes and successes per start-phase bin.
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
@@ -187,6 +189,7 @@ def evaluate_policy(
     if not (env.state.motion == index).all():
         raise RuntimeError(f"could not pin the environments to motion {motion!r}")
     full_steps = max_episode_steps(env)
+    start_phase = env.phase()
     commands = env_config.commands.enabled
     travel = _Travel(env, env.state.speed.copy(), env.state.heading.copy()) if commands else None
     pushes = None
@@ -210,7 +213,19 @@ def evaluate_policy(
     figures = _figures(tally, full_steps, env_config.control_dt, commands)
     if push is not None:
         figures["push_force_n"] = push.force
+    if start_bins > 0:
+        figures["by_start_phase"] = _by_start_phase(start_phase, ~tally.failed, start_bins)
     return {**figures, "mass_scale": mass_scale}
+
+
+def _by_start_phase(phase: np.ndarray, succeeded: np.ndarray, bins: int) -> dict[str, list]:
+    """Return the episodes and successes per bin of their start phase over [0, 1)."""
+    index = np.minimum((phase * bins).astype(int), bins - 1)
+    return {
+        "bins": bins,
+        "episodes": np.bincount(index, minlength=bins).tolist(),
+        "successes": np.bincount(index, weights=succeeded, minlength=bins).astype(int).tolist(),
+    }
 
 
 def _start_pushes(env: BobVecEnv, tally: _Tally, start, end, force) -> None:
