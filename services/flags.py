@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from shared.configs import field_docs, merge, parse_setting, replace_fields
+from shared.configs import field_docs, merge, nest, parse_setting, replace_fields
 
 Config = TypeVar("Config")
 DEST = "field:"
@@ -102,11 +102,8 @@ def given(args: argparse.Namespace) -> dict[str, Any]:
     """Return the fields that flags on the command line set, as a nested mapping."""
     values: dict[str, Any] = {}
     for dest, value in vars(args).items():
-        if dest.startswith(DEST):
-            path = dest[len(DEST) :].split(".")
-            for name in reversed(path):
-                value = {name: tuple(value) if isinstance(value, list) else value}
-            values = merge(values, value)
+        if dest.startswith(DEST):  # lists become tuples in replace_fields
+            values = merge(values, nest(dest[len(DEST) :], value))
     return values
 
 

@@ -52,6 +52,11 @@ def parse_setting(text: str) -> dict[str, Any]:
         value = json.loads(raw)
     except json.JSONDecodeError:
         value = raw
+    return nest(path, value)
+
+
+def nest(path: str, value: Any) -> dict[str, Any]:
+    """Return ``a.b.c`` and VALUE as {"a": {"b": {"c": VALUE}}}."""
     for name in reversed(path.split(".")):
         value = {name: value}
     return value
