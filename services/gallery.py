@@ -15,6 +15,7 @@ import re
 import sys
 from pathlib import Path
 
+from services.evaluate import add_arguments as add_evaluate_arguments
 from services.evaluate import evaluate
 from services.play import render_policy
 from shared.policy import PolicyError, load_policy
@@ -75,11 +76,9 @@ def env_steps(folder: Path) -> float | None:
 def policy_rows(folder: Path, args: argparse.Namespace, media: Path) -> list[dict]:
     """Evaluate and render one policy folder; return one row per motion."""
     _, version, env_config = load_policy(folder)
-    report = evaluate(
-        argparse.Namespace(
-            policy=folder, motion=None, episodes=args.episodes, push=0.0, mass_scale=1.0, seed=0
-        )
-    )
+    parser = argparse.ArgumentParser()
+    add_evaluate_arguments(parser)  # evaluate's own defaults, whatever options it gains
+    report = evaluate(parser.parse_args([str(folder), "--episodes", str(args.episodes)]))
     rows = []
     for motion in env_config.motions:
         gif = media / f"{folder.name}_{motion}.gif"
