@@ -9,6 +9,7 @@ stop is set and cleans up.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import fcntl
 import json
 import logging
@@ -20,10 +21,13 @@ import threading
 import time
 from collections.abc import Collection
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 from shared.wire import keys
-from shared.wire.bus import ZenohBus, default_endpoint
+from shared.wire.bus import Bus, ZenohBus, default_endpoint
+from shared.wire.runs import RunChoiceError, wait_for_run
+
+C = TypeVar("C")
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
@@ -133,6 +137,23 @@ def add_bus_arguments(parser: argparse.ArgumentParser, without: Collection[str] 
     parser.add_argument("--metrics-port", type=int, help="serve Prometheus metrics on this port")
     if "id" not in without:
         parser.add_argument("--id", help="instance id for liveliness and status (default host-pid)")
+
+
+def join_run(config: C, bus: Bus, stop: threading.Event, timeout: float = 120.0) -> C | None:
+    """Return ``config`` with its run named: as given, else the one run on the router whose
+    learner is up (waiting up to ``timeout`` s for one). None, with the reason logged (it lists
+    the live runs), when none or several fit."""
+    if config.run:
+        return config
+    log = logging.getLogger(__name__)
+    log.info("no run named: waiting for the one run on the router with a live learner")
+    try:
+        run = wait_for_run(bus, "learner", timeout, stop)
+    except RunChoiceError as err:
+        log.error("not starting: %s", err)
+        return None
+    log.info("joining run %r", run)
+    return dataclasses.replace(config, run=run)
 
 
 def connect(args: argparse.Namespace) -> ZenohBus:

@@ -1,8 +1,10 @@
 """`bobmimic metrics` without --run finds the one run on a real router, and lists several."""
 
+import argparse
 import contextlib
 import io
 import json
+import threading
 import time
 from collections import Counter
 
@@ -73,3 +75,37 @@ def test_choose_run_names_what_is_missing():
     with pytest.raises(RunChoiceError, match="no run here has a live evaluator"):
         choose_run(runs, "evaluator")
     assert choose_run({**runs, "skills": Counter(evaluator=1)}, "evaluator") == "skills"
+
+
+def test_services_without_a_run_join_the_one_whose_learner_is_up(router):
+    """An actor, evaluator or curriculum started with no --run waits for a learner's token on
+    the router and takes its run; with none it gives up, with two it refuses to guess."""
+    from services.actor.service import ActorConfig
+    from services.common import join_run
+
+    stop = threading.Event()
+    with ZenohBus(connect=[router]) as bus, ZenohBus(connect=[router]) as learner:
+        assert join_run(ActorConfig(run="named"), bus, stop).run == "named"  # given: kept
+        assert join_run(ActorConfig(), bus, stop, timeout=1.5) is None  # nobody up
+        serve(learner, "walk", "evaluator")  # an evaluator alone is no learner
+        late = threading.Timer(1.0, serve, (learner, "walk", "learner"))
+        late.start()
+        started = time.monotonic()
+        assert join_run(ActorConfig(), bus, stop, timeout=20.0).run == "walk"
+        assert time.monotonic() - started >= 0.9  # it waited for the token
+        serve(learner, "skills", "learner")
+        wait_for(lambda: "skills" in live_runs(bus), what="the second learner's token")
+        started = time.monotonic()
+        assert join_run(ActorConfig(), bus, stop, timeout=20.0) is None
+        assert time.monotonic() - started < 5.0  # two runs: no waiting will choose
+
+
+def test_a_learner_without_a_run_is_named_after_its_motions_as_up_names_it():
+    from services.learner.service import add_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert config_from_args(parser.parse_args([])).run == "walk"
+    flags = ["--motion", "walk", "--motion", "run", "--motion", "jump"]
+    assert config_from_args(parser.parse_args(flags)).run == "walk-run-jump"
+    assert config_from_args(parser.parse_args([*flags, "--run", "x"])).run == "x"

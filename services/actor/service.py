@@ -25,6 +25,7 @@ from services.common import (
     add_bus_arguments,
     connect,
     instance_id,
+    join_run,
     start_service,
 )
 from services.flags import add_config_flags, add_layer_flags, build_config
@@ -76,8 +77,8 @@ class ActorMetrics:
 class ActorConfig:
     """What one actor process runs."""
 
-    run: str = "default"
-    """Run name (key prefix)."""
+    run: str = ""
+    """Run name (key prefix); empty: the one run on the router whose learner is up."""
     envs: int = 16
     """Environments per process (one core's worth at the default chunk)."""
     chunk: int = 64
@@ -299,8 +300,11 @@ def main(args: argparse.Namespace) -> int:
     """Run one actor until SIGINT or SIGTERM."""
     torch.set_num_threads(1)
     stop = start_service(args)
-    config = config_from_args(args)
     with connect(args) as bus:
+        config = config_from_args(args)
+        config = join_run(config, bus, stop, timeout=config.startup_timeout_s)
+        if config is None:
+            return 2
         actor = ActorService(bus, config, args.id)
         actor.start(stop)
         actor.run(stop)

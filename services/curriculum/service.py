@@ -29,6 +29,7 @@ from services.common import (
     add_bus_arguments,
     connect,
     instance_id,
+    join_run,
     start_service,
     write_json_atomic,
 )
@@ -78,8 +79,8 @@ def load_state(path: Path) -> CurriculumState | None:
 class CurriculumServiceConfig:
     """Everything the curriculum service runs with; written resolved into the run directory."""
 
-    run: str = "default"
-    """Run name (key prefix)."""
+    run: str = ""
+    """Run name (key prefix); empty: the one run on the router whose learner is up."""
     run_dir: str | None = None
     """The state and the resolved config go here (None: runs/<run>)."""
     rules: CurriculumConfig = field(default_factory=CurriculumConfig)
@@ -235,8 +236,10 @@ def config_from_args(args: argparse.Namespace) -> CurriculumServiceConfig:
 def main(args: argparse.Namespace) -> int:
     """Run the curriculum service until SIGINT or SIGTERM."""
     stop = start_service(args)
-    config = config_from_args(args)
     with connect(args) as bus:
+        config = join_run(config_from_args(args), bus, stop)
+        if config is None:
+            return 2
         curriculum = CurriculumService(bus, config, args.id)
         curriculum.start()
         curriculum.run(stop)

@@ -31,6 +31,7 @@ from services.common import (
     add_bus_arguments,
     connect,
     instance_id,
+    join_run,
     start_service,
     write_json_atomic,
 )
@@ -99,8 +100,8 @@ _log = logging.getLogger(__name__)
 class EvaluatorConfig:
     """How often and how much the evaluator evaluates, and its housekeeping periods."""
 
-    run: str = "default"
-    """Run name (key prefix)."""
+    run: str = ""
+    """Run name (key prefix); empty: the one run on the router whose learner is up."""
     run_dir: str | None = None
     """The history, TensorBoard events and the resolved config go here (None: runs/<run>)."""
     episodes: int = 8
@@ -449,8 +450,10 @@ def config_from_args(args: argparse.Namespace) -> EvaluatorConfig:
 def main(args: argparse.Namespace) -> int:
     """Run the evaluator service until SIGINT or SIGTERM."""
     stop = start_service(args)
-    config = config_from_args(args)
     with connect(args) as bus:
+        config = join_run(config_from_args(args), bus, stop)
+        if config is None:
+            return 2
         evaluator = EvaluatorService(bus, config, args.id)
         evaluator.start()
         evaluator.run(stop)

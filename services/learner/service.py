@@ -116,8 +116,9 @@ class LearnerMetrics:
 class LearnerConfig:
     """Everything the learner service runs with; written resolved into the run directory."""
 
-    run: str = "default"
-    """Run name (key prefix)."""
+    run: str = ""
+    """Run name (key prefix); empty: the motions' names joined by '-', as `bobmimic up` names
+    its runs."""
     run_dir: str | None = None
     """Checkpoints, TensorBoard events and the resolved config go here (None: runs/<run>)."""
     recipe: str = "paper"
@@ -521,7 +522,10 @@ def config_from_args(args: argparse.Namespace) -> LearnerConfig:
         config = dataclasses.replace(config, env=env, ppo=ppo)
     if "run" in flags and "run_dir" not in flags:  # a run of another name keeps its own files
         flags["run_dir"] = str(RunDir.of(flags["run"]).root)
-    return with_settings(replace_fields(config, flags), args)  # --set wins over every flag
+    config = with_settings(replace_fields(config, flags), args)  # --set wins over every flag
+    if not config.run:
+        config = dataclasses.replace(config, run="-".join(config.env.motions))
+    return config
 
 
 def main(args: argparse.Namespace) -> int:

@@ -157,8 +157,15 @@ def _visuals(body_el: ET.Element, name: str, child_offsets: list[np.ndarray], co
     if "_tmp" in name:  # link bodies between hinges: only the bone to the next joint
         for end in child_offsets:
             if np.linalg.norm(end) > 1e-6:
-                ET.SubElement(body_el, "geom", type="capsule", fromto=fmt(np.r_[0, 0, 0, mj(end)]),
-                              size=fmt(_visual_radius(name)), rgba="0.85 0.85 0.9 1", **visual)
+                ET.SubElement(
+                    body_el,
+                    "geom",
+                    type="capsule",
+                    fromto=fmt(np.r_[0, 0, 0, mj(end)]),
+                    size=fmt(_visual_radius(name)),
+                    rgba="0.85 0.85 0.9 1",
+                    **visual,
+                )
         return
     shapes = {
         "head": dict(type="sphere", size="0.1", pos=fmt(mj(com))),

@@ -341,8 +341,10 @@ def credentials() -> dict[str, str]:
     if password is None:
         file = os.environ.get("BOBMIMIC_ZENOH_PASSWORD_FILE")
         if not file:
-            raise ValueError("BOBMIMIC_ZENOH_USER is set but neither BOBMIMIC_ZENOH_PASSWORD "
-                             "nor BOBMIMIC_ZENOH_PASSWORD_FILE is")
+            raise ValueError(
+                "BOBMIMIC_ZENOH_USER is set but neither BOBMIMIC_ZENOH_PASSWORD "
+                "nor BOBMIMIC_ZENOH_PASSWORD_FILE is"
+            )
         password = Path(file).read_text().strip()
     return {"transport/auth/usrpwd/user": user, "transport/auth/usrpwd/password": password}
 

@@ -7,6 +7,8 @@ the service it needs (the evaluator, for `bobmimic metrics`).
 
 from __future__ import annotations
 
+import threading
+import time
 from collections import Counter
 
 from shared.wire import keys
@@ -15,6 +17,10 @@ from shared.wire.bus import Bus
 
 class RunChoiceError(RuntimeError):
     """No run, or more than one, fits; the message lists the live runs."""
+
+
+class AmbiguousRun(RunChoiceError):
+    """More than one run fits: waiting will not choose between them."""
 
 
 def live_runs(bus: Bus, timeout: float = 1.0) -> dict[str, Counter[str]]:
@@ -47,4 +53,19 @@ def choose_run(runs: dict[str, Counter[str]], needs: str) -> str:
     if not fitting:
         raise RunChoiceError(f"no run here has a live {needs}; runs: {describe(runs)}")
     listed = describe({run: runs[run] for run in fitting})
-    raise RunChoiceError(f"{len(fitting)} runs have a live {needs}: {listed}; pick one with --run")
+    raise AmbiguousRun(f"{len(fitting)} runs have a live {needs}: {listed}; pick one with --run")
+
+
+def wait_for_run(bus: Bus, needs: str, timeout: float, stop: threading.Event | None = None) -> str:
+    """Return the only run with a live ``needs`` service, asking the router once a second
+    until one is up; raise RunChoiceError (the last reason, which lists the runs) after
+    ``timeout`` seconds or once ``stop`` is set."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return choose_run(live_runs(bus), needs)
+        except AmbiguousRun:
+            raise
+        except RunChoiceError:
+            if time.monotonic() >= deadline or (stop is not None and stop.wait(1.0)):
+                raise
