@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import queue
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -189,3 +190,27 @@ def test_drain_takes_one_queue_worth_and_waits_only_for_the_first() -> None:
     assert [d.data for d in drain(sink, limit=5)] == [b"\x03"]
     with pytest.raises(ValueError, match="unbounded"):
         next(drain(queue.Queue()))
+
+
+def test_a_flooded_queryable_holds_back_no_other_key(router_endpoint: str) -> None:
+    """Queries on one key that is slow to answer (or flooded) wait on that key's worker only:
+    the weights and config of a learner stay answerable while its status is hammered."""
+    endpoint = [router_endpoint]
+    with ZenohBus(connect=endpoint) as server, ZenohBus(connect=endpoint) as flood:
+        server.declare_queryable(f"{RUN}/slow", lambda: time.sleep(0.3) or b"slow")
+        server.declare_queryable(f"{RUN}/weights")
+        server.set_latest(f"{RUN}/weights", b"w")
+        time.sleep(0.3)
+        floods = [
+            threading.Thread(target=flood.get, args=(f"{RUN}/slow",), kwargs={"timeout": 8.0})
+            for _ in range(24)  # 7 s of answers on one key
+        ]
+        for thread in floods:
+            thread.start()
+        time.sleep(0.3)
+        started = time.monotonic()
+        with ZenohBus(connect=endpoint) as client:
+            assert client.get(f"{RUN}/weights", timeout=2.0) == [b"w"]
+        assert time.monotonic() - started < 2.0
+        for thread in floods:
+            thread.join()

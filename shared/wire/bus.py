@@ -42,7 +42,9 @@ from shared.wire.metrics import (
 
 DEFAULT_PORT = 7447
 QUEUE_SIZE = 1024
-QUERY_QUEUE_SIZE = 256
+QUERY_QUEUE_SIZE = 64
+"""Queries waiting per queryable key; more are dropped and counted (per key: a flood of queries
+on one key cannot hold back the answers of another)."""
 
 Handler = Callable[[], bytes | None]
 
@@ -391,10 +393,8 @@ class ZenohBus(Bus):
         self._lock = threading.Lock()
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
         self._entities: list[Any] = []
-        self._queries: queue.Queue[tuple[zenoh.Query, str, Handler | None] | None] = queue.Queue(
-            QUERY_QUEUE_SIZE
-        )
-        self._worker: threading.Thread | None = None
+        self._query_queues: list[queue.Queue[zenoh.Query | None]] = []
+        self._workers: list[threading.Thread] = []
         self._closed = False
 
     def _publisher(self, key: str, block: bool) -> zenoh.Publisher:
@@ -442,26 +442,33 @@ class ZenohBus(Bus):
         return sink
 
     def declare_queryable(self, key: str, handler: Handler | None = None) -> None:
-        """Answer queries on a concrete key with handler() run on the bus's worker thread."""
+        """Answer queries on a concrete key with handler() (or its latest value), on a worker
+        thread of this key's own: Zenoh's callback only queues the query, and a key flooded
+        with queries, or slow to answer, delays no other key's answers."""
+        pending: queue.Queue[zenoh.Query | None] = queue.Queue(QUERY_QUEUE_SIZE)
 
         def on_query(query: zenoh.Query) -> None:
             try:
-                self._queries.put_nowait((query, key, handler))
+                pending.put_nowait(query)
             except queue.Full:
                 BUS_DROPPED.labels(key=key).inc()
+                _rate_log.warning(("queries", key), "query queue full on %s: dropping", key)
 
-        queryable = self._session.declare_queryable(_key_expr(_concrete(key)), on_query)
+        worker = threading.Thread(
+            target=self._serve_queries, args=(key, handler, pending), name=f"query {key}"
+        )
+        worker.daemon = True
         with self._lock:
+            queryable = self._session.declare_queryable(_key_expr(_concrete(key)), on_query)
             self._entities.append(queryable)
-            if self._worker is None:
-                self._worker = threading.Thread(
-                    target=self._serve_queries, name="bus-queries", daemon=True
-                )
-                self._worker.start()
+            self._query_queues.append(pending)
+            self._workers.append(worker)
+        worker.start()
 
-    def _serve_queries(self) -> None:
-        while (job := self._queries.get()) is not None:
-            query, key, handler = job
+    def _serve_queries(
+        self, key: str, handler: Handler | None, pending: queue.Queue[zenoh.Query | None]
+    ) -> None:
+        while (query := pending.get()) is not None:
             answer = self._answer(key, handler)
             try:
                 with query:
@@ -489,13 +496,19 @@ class ZenohBus(Bus):
         return sorted({str(reply.ok.key_expr) for reply in replies if reply.ok is not None})
 
     def close(self) -> None:
-        """Close the session (undeclaring everything) and stop the query worker."""
+        """Close the session (undeclaring everything) and stop the query workers."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-            worker = self._worker
         self._session.close()
-        if worker is not None:
-            self._queries.put(None)
+        for pending in self._query_queues:  # what waits goes unanswered; then each worker ends
+            while True:
+                list(drain(pending))  # type: ignore[arg-type]
+                try:
+                    pending.put_nowait(None)
+                    break
+                except queue.Full:
+                    continue
+        for worker in self._workers:
             worker.join(timeout=5.0)
