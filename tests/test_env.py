@@ -371,3 +371,33 @@ def test_a_push_acts_for_its_steps_and_then_lets_go():
     )
     assert not np.any(forces[2]) and not np.any(forces[3])  # let go after two steps
     assert not np.any(forces[0][[0, 2]])  # only the pushed environment
+
+
+@pytest.mark.parametrize("mass_scale", [0.01, 1.0])
+def test_stiffer_held_springs_keep_the_unmapped_hinges_still(mass_scale):
+    """Random actions bend the held hinges (the lower back most) 0.2 rad and more on the
+    default springs at full mass; ten times stiffer springs hold them within 0.1 rad, and stay
+    stable at the curriculum's smallest mass."""
+
+    def largest_bend(stiffness: float) -> float:
+        config = EnvConfig(held_stiffness=stiffness, mass_scale=mass_scale)
+        env = BobVecEnv(config, 8, seed=1)
+        env.reset()
+        rng = np.random.default_rng(0)
+        held, default = env.table.held, env.table.default[env.table.held]
+        bend = 0.0
+        for _ in range(200):
+            obs = env.step(rng.uniform(-1, 1, (8, env.act_dim)))[0]
+            assert np.isfinite(obs).all()
+            angles = np.array([d.qpos[7:][held] for d in env.datas])
+            bend = max(bend, float(np.abs(angles - default).max()))
+        return bend
+
+    stiff = BobVecEnv(EnvConfig(held_stiffness=3000.0), 1).model
+    assert stiff.jnt_stiffness[stiff.joint("lowerback_x").id] == 3000.0
+    assert stiff.dof_damping[stiff.joint("lowerback_x").dofadr[0]] == 300.0
+    if mass_scale == 1.0:
+        assert largest_bend(C.HOLD_STIFFNESS) > 0.2
+    assert largest_bend(3000.0) < 0.1
+    with pytest.raises(ValueError, match="held_stiffness"):
+        BobVecEnv(EnvConfig(held_stiffness=0.0), 1)

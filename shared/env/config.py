@@ -6,7 +6,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 
-from shared.robot.constants import CONTROL_DT, SIM_DT
+from shared.robot.constants import CONTROL_DT, HOLD_STIFFNESS, SIM_DT
 
 
 @dataclass(frozen=True)
@@ -118,6 +118,11 @@ class EnvConfig:
     floor (shared/env/starts.py) before lifting Bob out of what is left. Off: all of Bob is
     lifted, onto the tips of his toes (held straight), up to 5 cm above the clip in the jump's
     crouch."""
+    held_stiffness: float = HOLD_STIFFNESS
+    """Stiffness (N m/rad) of the springs that hold the 18 unmapped hinges at their default
+    angles (the paper holds them still; damping is a tenth of it). At 300 a run or jump bends
+    the lower back up to 0.64 rad, a pose no reset starts from; 3000 keeps it within 0.1 rad
+    (stable at every mass scale: MuJoCo integrates the damping implicitly)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)

@@ -21,7 +21,7 @@ from shared.env.observation import build_observation, observation_dim
 from shared.env.starts import FootLeveller, StartSampler
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
-from shared.robot.actuation import set_torque_limits, torque_limits
+from shared.robot.actuation import set_held_stiffness, set_torque_limits, torque_limits
 from shared.robot.model import joint_table, load_model, set_mass_scale
 
 _QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
@@ -46,6 +46,7 @@ class BobVecEnv:
         self.state = EpisodeState.zeros(num_envs)
         self.model = load_model()
         self.model.opt.timestep = config.sim_dt
+        set_held_stiffness(self.model, config.held_stiffness)
         set_torque_limits(
             self.model, torque_limits(self.model, config.torque_limits, config.assets)
         )

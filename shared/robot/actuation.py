@@ -13,7 +13,14 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from shared.robot.constants import REVOLUTE_JOINTS, SPHERICAL_CHAINS, TORQUE_LIMIT
+from shared.robot.constants import (
+    HOLD_DAMPING,
+    HOLD_STIFFNESS,
+    MAPPED_JOINTS,
+    REVOLUTE_JOINTS,
+    SPHERICAL_CHAINS,
+    TORQUE_LIMIT,
+)
 
 MODES = ("paper", "deepmimic")
 
@@ -43,3 +50,14 @@ def set_torque_limits(model: mujoco.MjModel, limits: np.ndarray) -> None:
     """Clamp every actuator's force to +-limits."""
     model.actuator_forcerange[:, 0] = -limits
     model.actuator_forcerange[:, 1] = limits
+
+
+def set_held_stiffness(model: mujoco.MjModel, stiffness: float) -> None:
+    """Give the springs that hold the unmapped hinges at their default angles this stiffness
+    (N m/rad), and damping in the MJCF's proportion (HOLD_DAMPING / HOLD_STIFFNESS)."""
+    if not stiffness > 0:
+        raise ValueError(f"held_stiffness must be positive, got {stiffness}")
+    for j in range(1, model.njnt):
+        if model.joint(j).name not in MAPPED_JOINTS:
+            model.jnt_stiffness[j] = stiffness
+            model.dof_damping[model.jnt_dofadr[j]] = stiffness * (HOLD_DAMPING / HOLD_STIFFNESS)
