@@ -84,6 +84,7 @@ def evaluate(args: argparse.Namespace) -> dict:
                 push,
                 follow,
                 args.by_start,
+                causes=True,
             )
         if "heading_error_rad" in figures:
             figures["heading_error_deg"] = math.degrees(figures["heading_error_rad"])
@@ -109,8 +110,13 @@ def table(report: dict) -> str:
     body = [
         "  ".join(cell.rjust(w) for cell, w in zip(line, widths, strict=True)) for line in lines
     ]
+    failures = [
+        f"{motion} failures: " + ", ".join(f"{n} {cause}" for cause, n in f["failures"].items())
+        for motion, f in rows.items()
+        if f.get("failures")
+    ]
     starts = [_start_line(m, f["by_start_phase"]) for m, f in rows.items() if "by_start_phase" in f]
-    return "\n".join([title, *body, *starts])
+    return "\n".join([title, *body, *failures, *starts])
 
 
 def _start_line(motion: str, by_start: dict) -> str:

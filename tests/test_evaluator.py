@@ -18,6 +18,7 @@ from services.evaluator.evaluate import (
 )
 from shared.env import BobVecEnv
 from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
+from shared.env.termination import FALL_CAUSES
 from shared.rl import ActorCritic, weights_to_bytes
 
 SHORT = EnvConfig(termination=TerminationConfig(episode_seconds=1.0))
@@ -136,3 +137,15 @@ def test_travel_is_measured_over_whole_gait_cycles() -> None:
     heading_error = tally.sums["heading"] / tally.windows
     np.testing.assert_allclose(speed_error, [0.2, 0.0], atol=0.02)
     np.testing.assert_allclose(np.degrees(heading_error), [0.0, 10.0], atol=0.5)
+
+
+def test_failures_are_counted_by_their_first_cause(model: ActorCritic) -> None:
+    """Every failed episode has one cause; a tight distance limit makes it the cause of all."""
+    figures = evaluate_policy(model, SHORT, "walk", 1.0, 4, seed=1, causes=True)
+    failed = round((1.0 - figures["success_rate"]) * 4)
+    assert sum(figures["failures"].values()) == failed > 0
+    assert set(figures["failures"]) <= set(FALL_CAUSES)
+    tight = replace(SHORT, termination=replace(SHORT.termination, max_body_error_m=0.01))
+    figures = evaluate_policy(model, tight, "walk", 1.0, 4, seed=1, causes=True)
+    assert figures["failures"] == {"far_from_reference": 4}
+    assert "failures" not in evaluate_policy(model, SHORT, "walk", 1.0, 2, seed=1)

@@ -19,6 +19,7 @@ import torch
 
 from shared.env import BobVecEnv
 from shared.env.config import EnvConfig, PerturbationConfig
+from shared.env.termination import FALL_CAUSES
 from shared.rl import ActorCritic, model_from_bytes
 
 FAIL_BODY_ERROR_M = 0.5
@@ -32,6 +33,7 @@ class _Tally:
     n: int
     running: np.ndarray = field(init=False)
     failed: np.ndarray = field(init=False)
+    cause: np.ndarray = field(init=False)
     steps: np.ndarray = field(init=False)
     sums: dict[str, np.ndarray] = field(init=False)
     windows: np.ndarray = field(init=False)
@@ -39,6 +41,7 @@ class _Tally:
     def __post_init__(self) -> None:
         self.running = np.ones(self.n, dtype=bool)
         self.failed = np.zeros(self.n, dtype=bool)
+        self.cause = np.full(self.n, -1)  # index into FALL_CAUSES of why each episode failed
         self.steps = np.zeros(self.n, dtype=int)
         names = ("return", "body", "relative", "joint", "speed", "heading")
         self.sums = {name: np.zeros(self.n) for name in names}
@@ -112,7 +115,14 @@ def _record(
 ) -> None:
     """Add one step of every running environment to the tally."""
     tally.steps += tally.running
-    tally.failed |= tally.running & (info["fell"] | (info["body_error_m"] > FAIL_BODY_ERROR_M))
+    far = info["body_error_m"] > FAIL_BODY_ERROR_M
+    failing = tally.running & ~tally.failed & (info["fell"] | far)
+    if failing.any():
+        causes = info["fall_causes"]
+        held = np.stack([causes.get(c, np.zeros_like(far)) for c in FALL_CAUSES])
+        held[FALL_CAUSES.index("far_from_reference")] |= far
+        tally.cause[failing] = np.argmax(held[:, failing], axis=0)  # the first cause in order
+    tally.failed |= failing
     tally.add("return", reward)
     tally.add("body", info["body_error_m"])
     tally.add("relative", info["body_error_relative_m"])
@@ -169,11 +179,15 @@ def evaluate_policy(
     push: Push | None = None,
     on_step=None,
     start_bins: int = 0,
+    causes: bool = False,
 ) -> dict[str, float]:
     """Run deterministic first episodes of one motion at one mass scale; return its figures.
 
     ``push``: one push per episode; ``on_step(done, total)`` follows the episodes' progress;
-    ``start_bins`` > 0 adds ``by_start_phase``: episodes and successes per start-phase bin.
+    ``start_bins`` > 0 adds ``by_start_phase``: episodes and successes per start-phase bin;
+    ``causes`` adds ``failures``: failed episodes per cause (FALL_CAUSES, the first that held;
+    an episode the evaluator fails beyond the training's own distance limit counts as
+    far_from_reference).
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
@@ -215,6 +229,10 @@ def evaluate_policy(
         figures["push_force_n"] = push.force
     if start_bins > 0:
         figures["by_start_phase"] = _by_start_phase(start_phase, ~tally.failed, start_bins)
+    if causes:
+        counts = np.bincount(tally.cause[tally.failed], minlength=len(FALL_CAUSES))
+        failures = zip(FALL_CAUSES, counts, strict=True)
+        figures["failures"] = {cause: int(n) for cause, n in failures if n}
     return {**figures, "mass_scale": mass_scale}
 
 

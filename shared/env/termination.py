@@ -68,6 +68,15 @@ def clip_ended(times: np.ndarray, durations: np.ndarray, looping: np.ndarray) ->
     return ~looping & (times >= durations)
 
 
+FALL_CAUSES = ("pelvis_low", "far_from_reference", "tilted", "floor_contact")
+"""Why an episode ends early, in the order `Terminations.causes` tests them."""
+
+
+def fell_by(causes: dict[str, np.ndarray]) -> np.ndarray:
+    """Return where any of ``causes`` holds."""
+    return np.logical_or.reduce(list(causes.values()))
+
+
 class Terminations:
     """A config's fall conditions and time limit over the batch."""
 
@@ -78,18 +87,26 @@ class Terminations:
         self.min_tilt_cos = float(np.cos(config.max_tilt_rad))
         self.max_steps = int(round(config.episode_seconds / control_dt))
 
-    def fell(self, sim: SimState, relative: np.ndarray, body_error: np.ndarray) -> np.ndarray:
-        """Return where the episode ends early: too low, too far, tilted or on the ground.
+    def causes(
+        self, sim: SimState, relative: np.ndarray, body_error: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """Return, per cause of an early end (FALL_CAUSES), where it holds.
 
         ``relative``: the pelvis rotation relative to the reference's, q_ref^-1 q.
         """
         cfg = self.config
-        fell = root_below(sim, cfg.min_root_height)
-        fell |= far_from_reference(body_error, cfg.max_body_error_m)
-        fell |= tilted(relative, self.min_tilt_cos)
+        causes = {
+            "pelvis_low": root_below(sim, cfg.min_root_height),
+            "far_from_reference": far_from_reference(body_error, cfg.max_body_error_m),
+            "tilted": tilted(relative, self.min_tilt_cos),
+        }
         if cfg.fall_contact:
-            fell |= touches_floor(sim, self.fall_height)
-        return fell
+            causes["floor_contact"] = touches_floor(sim, self.fall_height)
+        return causes
+
+    def fell(self, sim: SimState, relative: np.ndarray, body_error: np.ndarray) -> np.ndarray:
+        """Return where the episode ends early: too low, too far, tilted or on the ground."""
+        return fell_by(self.causes(sim, relative, body_error))
 
     def timed_out(self, steps: np.ndarray) -> np.ndarray:
         """Return where an episode has reached the time limit (truncation)."""

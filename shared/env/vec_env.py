@@ -123,7 +123,8 @@ class BobVecEnv:
         st.returns += reward
         errors = R.tracking_errors(sim, ref, self._driven_qpos, self.diagnostics)
         relative = quat.conj_mul(ref.qpos[:, 3:7], sim.qpos[:, 3:7])  # pelvis vs reference
-        fell = self.terminations.fell(sim, relative, errors["body_error_m"])
+        causes = self.terminations.causes(sim, relative, errors["body_error_m"])
+        fell = termination.fell_by(causes)
         clock = self._clock()
         terminated = fell | termination.clip_ended(*clock)
         truncated = ~terminated & self.terminations.timed_out(st.steps)
@@ -137,6 +138,8 @@ class BobVecEnv:
             "motion": st.motion.copy(),
             "mass_scale": self._mass_scale,
         }
+        if self.diagnostics:
+            info["fall_causes"] = causes
         done = terminated | truncated
         if done.any():
             self._restart(np.flatnonzero(done), obs, info)
