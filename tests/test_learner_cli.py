@@ -175,7 +175,9 @@ def test_every_field_is_a_flag_that_reaches_it_and_changes_nothing_else(name):
         if hint is not bool:
             argv += _other(hint, value, choices[path])
         config = module.config_from_args(_parse(module, *argv))
-        moved = {"run": {"run", "run_dir"}} if name == "learner" else {}
+        # a run of another name keeps its own files; an unnamed run is named after its motions
+        moved = {"run": {"run", "run_dir"}, "env.motions": {"env.motions", "run"}}
+        moved = moved if name == "learner" else {}
         assert _changes(base, config) == moved.get(path, {path}), argv
 
 

@@ -132,3 +132,28 @@ def test_a_new_term_is_a_function_and_a_table_entry():
     values = on.terms(env.sim, ref, env.state)
     assert np.all(values["reward_pelvis_height"] > 0.99)  # Bob starts on the reference
     assert on.active[-1].weight == 0.2
+
+
+def test_the_path_term_joins_the_goal_term_under_commands_only():
+    """path_weight adds a centre-of-mass term toward the commanded reference beside the goal
+    term; without commands (where r_c is on anyway) it stays out."""
+    model = load_model()
+    reward = RewardConfig(path_weight=0.1)
+    commanded = EnvConfig(commands=CommandConfig(enabled=True), reward=reward)
+    table = R.RewardTable(commanded, R.reward_tables(model, commanded))
+    assert [(t.name, t.weight, t.scale) for t in table.active[2:]] == [
+        ("reward_goal", 0.11, 2.5),
+        ("reward_path", 0.1, 10.0),
+    ]
+    plain = EnvConfig(reward=reward)
+    names = [t.name for t in R.RewardTable(plain, R.reward_tables(model, plain)).active]
+    assert "reward_path" not in names and "reward_com" in names
+    env = BobVecEnv(commanded, 4, seed=0)
+    env.reset()
+    info = env.step(env.reference_actions())[4]
+    assert np.all(info["reward_path"] > 0.9)  # one step after a start on the reference
+    lowest = np.ones(4)
+    for _ in range(40):
+        info = env.step(np.zeros((4, env.act_dim)))[4]
+        lowest = np.minimum(lowest, info["reward_path"])
+    assert np.all(lowest < 0.9)  # a limp Bob falls behind his path before his episode ends

@@ -21,6 +21,10 @@ class RewardConfig:
     """Weight of the centre-of-mass term r_c (replaced by the goal term under commands)."""
     end_effector_weight: float = 0.0
     """Weight of DeepMimic's end-effector term on Bob's own FK reference (off: the paper's)."""
+    path_weight: float = 0.0
+    """Under commands, weight of a centre-of-mass term toward the reference moved along the
+    commanded heading at the commanded speed (0: the paper, where only the goal term, a speed
+    reward, stands in for r_c, and nothing brings a Bob who fell behind back onto his path)."""
     pose_scale: float = 2.0
     """r_p = exp(-pose_scale * sum of squared joint rotation errors)."""
     velocity_scale: float = 0.1

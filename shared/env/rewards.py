@@ -295,6 +295,11 @@ def without_commands(config: EnvConfig, weight: float) -> bool:
     return not config.commands.enabled
 
 
+def weighted_with_commands(config: EnvConfig, weight: float) -> bool:
+    """Turn a term on under commands while its weight is positive."""
+    return config.commands.enabled and weight > 0
+
+
 @dataclass(frozen=True)
 class RewardTerm:
     """A term of the reward: its function, its `RewardConfig` weight and scale, when it is on."""
@@ -311,6 +316,8 @@ REWARD_TERMS: dict[str, RewardTerm] = {
     # the goal term takes the centre of mass term's place and weight (paper 3.5)
     "reward_goal": RewardTerm(goal_term, "com_weight", "goal_scale", when=with_commands),
     "reward_com": RewardTerm(com_term, "com_weight", "com_scale", when=without_commands),
+    # beside the goal term: the pelvis kept on the commanded path (the paper has none)
+    "reward_path": RewardTerm(com_term, "path_weight", "com_scale", when=weighted_with_commands),
     "reward_end_effector": RewardTerm(
         end_effector_term, "end_effector_weight", "end_effector_scale", when=weighted
     ),
