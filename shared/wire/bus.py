@@ -455,9 +455,11 @@ class ZenohBus(Bus):
                 _rate_log.warning(("queries", key), "query queue full on %s: dropping", key)
 
         worker = threading.Thread(
-            target=self._serve_queries, args=(key, handler, pending), name=f"query {key}"
+            target=self._serve_queries,
+            args=(key, handler, pending),
+            name=f"query {key}",
+            daemon=True,
         )
-        worker.daemon = True
         with self._lock:
             queryable = self._session.declare_queryable(_key_expr(_concrete(key)), on_query)
             self._entities.append(queryable)
