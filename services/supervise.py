@@ -3,8 +3,9 @@
 Each child gets a parent-death signal (Linux ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` set between fork
 and exec), so a ``kill -9`` of `up` stops every service instead of orphaning it. A child that
 dies is restarted after a back-off that doubles with each consecutive fast failure and resets
-once a run lasted `RestartPolicy.healthy_s`; after `max_fast_failures` fast failures in a row
-`check` raises `GaveUp`, and `up` stops everything and exits non-zero.
+once a run lasted `RestartPolicy.healthy_s`; after `max_fast_failures` fast failures in a row,
+or at once when a child exits with REFUSED, `check` raises `GaveUp`, and `up` stops everything
+and exits non-zero.
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 PR_SET_PDEATHSIG = 1
+REFUSED = 2
+"""Exit status of a service that refuses to start as it is configured (its log says why):
+restarting it cannot help, so `up` stops at once."""
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,8 @@ class Child:
     def _died(self, now: float) -> str:
         """Count a death, schedule the restart and return the note; raise GaveUp if hopeless."""
         policy, code = self.policy, self.process.returncode
+        if code == REFUSED:
+            raise GaveUp(f"{self.name} refused to start: {last_line(self.log)} (see {self.log})")
         ran = now - (self.started[-1] if self.started else now)
         self.fast_failures = 0 if ran >= policy.healthy_s else self.fast_failures
         self.fast_failures += ran < policy.healthy_s
@@ -125,3 +131,14 @@ class Child:
         except subprocess.TimeoutExpired:
             self.process.kill()
             self.process.wait()
+
+
+def last_line(log: Path) -> str:
+    """Return the last non-empty line of a log (its last 4 kB), or a note that there is none."""
+    try:
+        with open(log, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - 4096))
+            lines = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return "(no log)"
+    return next((line.strip() for line in reversed(lines) if line.strip()), "(empty log)")

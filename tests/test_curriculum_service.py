@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import time
 import signal
 import subprocess
 import sys
@@ -192,3 +193,19 @@ def test_zenoh_end_to_end_through_main(tmp_path: Path) -> None:
             assert proc.wait(timeout=10) == 0
         assert wait_for(lambda: actor.alive(keys.alive_all(RUN), timeout=0.3) == [])
     assert json.loads(RunDir(tmp_path).curriculum_state.read_text())["stage"] == 1
+
+
+def test_the_state_is_announced_again_for_actors_that_missed_it(
+    hub: InProcHub, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An actor that subscribed after the last announcement (it gave up waiting at its start)
+    hears the state within REANNOUNCE_S, without a stage change; before that, nothing."""
+    monkeypatch.setattr("services.curriculum.service.REANNOUNCE_S", 0.3)
+    service = started(hub, tmp_path)
+    late = InProcBus(hub).subscribe(keys.curriculum(RUN))
+    service.poll(0.0)
+    assert updates(late) == []  # just announced by start()
+    time.sleep(0.35)
+    service.poll(0.0)
+    (again,) = updates(late)
+    assert (again.payload["version"], again.payload["mass_scale"]) == (1, 0.01)

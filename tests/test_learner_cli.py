@@ -281,3 +281,32 @@ def test_a_config_file_with_an_unknown_sub_config_field_is_refused(tmp_path):
     bad.write_text(json.dumps({"env": {"reward": {"pose_wieght": 1.0}}}))
     with pytest.raises(ValueError, match="no field 'pose_wieght'"):
         config_from_args(_parse(learner, "--config", str(bad)))
+
+
+def test_a_run_resumes_only_the_problem_its_checkpoints_learnt(tmp_path):
+    """A learner refuses (RunMismatch, exit 2 under `up`) to resume checkpoints learnt under
+    another recipe or action space, and resumes across a changed reward weight."""
+    from services.learner.service import LearnerService, RunMismatch
+    from shared.wire.bus import InProcBus
+
+    def started(*flags: str) -> LearnerService:
+        parser = argparse.ArgumentParser()
+        add_arguments(parser)
+        args = parser.parse_args(["--run", "walk", "--run-dir", str(tmp_path), *flags])
+        return LearnerService(InProcBus(), config_from_args(args), "l1")
+
+    first = started("--recipe", "paper")
+    first.start()
+    assert first.checkpoint()
+    first.close()
+    mismatch = started("--recipe", "strong")
+    with pytest.raises(RunMismatch, match=r"recipe 'paper' -> 'strong'.*env.action_mode"):
+        mismatch.start()
+    mismatch.close()
+    tweaked = started("--recipe", "paper", "--set", "env.reward.com_weight=0.2")
+    tweaked.start()  # a reward weight is not another problem: it resumes
+    assert tweaked.version == first.version
+    tweaked.close()
+    fresh = started("--recipe", "strong", "--no-resume")
+    fresh.start()
+    fresh.close()

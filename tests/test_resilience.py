@@ -386,6 +386,17 @@ def test_a_child_that_keeps_failing_fast_is_given_up(tmp_path):
         supervise_until(child, 30)
 
 
+def test_a_child_that_refuses_its_configuration_is_given_up_at_once(tmp_path):
+    import sys
+
+    code = "print('starting'); print('not resuming: runs/walk holds another setup'); exit(2)"
+    child = Child("learner", [sys.executable, "-c", code], tmp_path / "l.log")
+    child.start()
+    with pytest.raises(GaveUp, match="learner refused to start: not resuming: runs/walk holds"):
+        supervise_until(child, 30)
+    assert child.restarts == 0
+
+
 def test_a_healthy_run_resets_the_back_off(tmp_path):
     import sys
 

@@ -133,6 +133,14 @@ class ActorService:
         )
         if curriculum is not None:
             self._apply_curriculum(curriculum)
+        else:
+            _log.warning(
+                "no curriculum answered within %.0f s: running at the config's mass scale %.2f "
+                "until the curriculum service announces its state (it does every few seconds)",
+                self.config.curriculum_wait_s,
+                self.env.mass_scale,
+            )
+        self.metrics.mass_scale.set(self.env.mass_scale)
         self.bus.declare_queryable(keys.status(run, SERVICE, self.instance))
         self.bus.declare_token(keys.alive(run, SERVICE, self.instance))
         self._publish_status()

@@ -45,6 +45,10 @@ from shared.wire.metrics import REGISTRY, registered
 SERVICE = "curriculum"
 REFRESH_S = 5.0
 """How often the service asks for the run config (until known) and counts live actors."""
+REANNOUNCE_S = 5.0
+"""How long the state goes unannounced at most: an actor that missed the last announcement
+(it gave up waiting at start, or the message was lost) hears it again within this long, where
+nothing else would tell it before the next stage (repeats of a version it has are ignored)."""
 
 
 class CurriculumMetrics:
@@ -105,6 +109,7 @@ class CurriculumService:
         self.episode_limit = episode_limit(EnvConfig())
         self._limit_known = False
         self._refreshed_at = -REFRESH_S
+        self._published_at = 0.0
 
     def start(self) -> None:
         """Subscribe, serve the queryable, announce the current state, declare liveliness."""
@@ -147,8 +152,11 @@ class CurriculumService:
     def poll(self, timeout: float) -> int:
         """Handle the episodes waiting or arriving within timeout s (one queue's worth at most)."""
         assert self._episodes is not None, "start() first"
-        if time.monotonic() - self._refreshed_at >= REFRESH_S:
+        now = time.monotonic()
+        if now - self._refreshed_at >= REFRESH_S:
             self.refresh()
+        if now - self._published_at >= REANNOUNCE_S:
+            self._publish()
         handled = 0
         for delivery in drain(self._episodes, timeout):
             self.handle(delivery)
@@ -176,6 +184,18 @@ class CurriculumService:
         while not stop.is_set():
             self.poll(poll_s)
 
+    def _publish(self) -> None:
+        """Publish the current state and keep it as the queryable's answer."""
+        state = self.curriculum.state
+        data = encode(
+            "curriculum",
+            {"version": state.version, "stage": state.stage, "mass_scale": state.mass_scale},
+        )
+        key = keys.curriculum(self.config.run)
+        self.bus.set_latest(key, data)
+        self.bus.publish(key, data, block=True)
+        self._published_at = time.monotonic()
+
     def _persist(self) -> None:
         state = self.curriculum.state
         if state != self._saved:
@@ -185,14 +205,8 @@ class CurriculumService:
     def _announce(self) -> None:
         """Persist, then publish the state and keep it as the queryable's answer."""
         self._persist()
+        self._publish()
         state = self.curriculum.state
-        data = encode(
-            "curriculum",
-            {"version": state.version, "stage": state.stage, "mass_scale": state.mass_scale},
-        )
-        key = keys.curriculum(self.config.run)
-        self.bus.set_latest(key, data)
-        self.bus.publish(key, data, block=True)
         self.metrics.mass_scale.set(state.mass_scale)
         self.metrics.stage.set(state.stage)
         _log.info(

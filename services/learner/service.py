@@ -13,13 +13,14 @@ import argparse
 import copy
 import dataclasses
 import errno
+import json
 import logging
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 import torch
@@ -50,6 +51,7 @@ from services.learner.guard import (
     finite_stats,
     weights_finite,
 )
+from services.supervise import REFUSED
 from shared.chunk import TrajectoryChunk
 from shared.configs import replace_fields
 from shared.env.config import EnvConfig
@@ -65,7 +67,7 @@ from shared.rl import (
     save_checkpoint,
     weights_to_bytes,
 )
-from shared.rl.checkpoint import remove_stale_temporaries
+from shared.rl.checkpoint import list_checkpoints, remove_stale_temporaries
 from shared.rl.config import ACTIVATIONS
 from shared.rl.warmstart import warm_start
 from shared.robot.actuation import MODES
@@ -156,6 +158,53 @@ class LearnerConfig:
     """Most actor ids whose consumed samples are tallied (the stalest are forgotten)."""
 
 
+SAME_PROBLEM = (
+    "recipe",
+    "env.motions",
+    "env.commands.enabled",
+    "env.action_mode",
+    "env.torque_limits",
+    "env.velocity_feedforward",
+    "env.control_dt",
+    "ppo.hidden_sizes",
+    "ppo.activation",
+)
+"""Settings that define what a run's checkpoints learnt: a resume may change the others
+(reward weights, learning rate, start options), not these."""
+
+
+class RunMismatch(RuntimeError):
+    """A run directory's checkpoints were learnt under other settings than the ones given."""
+
+
+def check_same_problem(saved: Path, config: LearnerConfig) -> None:
+    """Raise RunMismatch if the run config saved at ``saved`` differs from ``config`` in any
+    SAME_PROBLEM setting (`up --motion walk` after a `--recipe paper` run of the same name
+    would otherwise go on training the paper policy under the strong recipe)."""
+    if not saved.is_file():
+        return
+    before, now = json.loads(saved.read_text()), dataclasses.asdict(config)
+    differ = [
+        f"{path} {_at(before, path)!r} -> {_at(now, path)!r}"
+        for path in SAME_PROBLEM
+        if _at(before, path) is not None and _at(before, path) != _at(now, path)
+    ]
+    if differ:
+        raise RunMismatch(
+            f"{saved.parent} holds checkpoints of another setup ({'; '.join(differ)}): pass "
+            "--run NAME for a new run, or --no-resume to start this one over"
+        )
+
+
+def _at(tree: dict, path: str) -> Any:
+    """Return the value at a dotted path of nested dicts (lists as tuples), None if absent."""
+    for part in path.split("."):
+        if not isinstance(tree, dict) or part not in tree:
+            return None
+        tree = tree[part]
+    return tuple(tree) if isinstance(tree, list) else tree
+
+
 class LearnerService:
     """The learner's loop around ``shared.rl.PPO``."""
 
@@ -191,14 +240,17 @@ class LearnerService:
     def start(self) -> None:
         """Lock the run directory, resume if asked, then serve the run config and the weights.
 
-        Raise RunDirLocked if another learner holds the run directory. Each start is a new
-        epoch: its weights supersede all that earlier learners published (`weights_rank`).
+        Raise RunDirLocked if another learner holds the run directory, RunMismatch if its
+        checkpoints learnt another problem (`check_same_problem`). Each start is a new epoch:
+        its weights supersede all that earlier learners published (`weights_rank`).
         """
         self.run_dir.root.mkdir(parents=True, exist_ok=True)
         self._lock = lock_run_dir(self.run_dir.lock(SERVICE))
         self.epoch = next_epoch(self.run_dir.epoch(SERVICE))
         if removed := remove_stale_temporaries(self.run_dir.checkpoints):
             _log.warning("removed %d temporary file(s) of interrupted checkpoint saves", removed)
+        if self.config.resume and list_checkpoints(self.run_dir.checkpoints):
+            check_same_problem(self.run_dir.config(SERVICE), self.config)
         write_json_atomic(self.run_dir.config(SERVICE), dataclasses.asdict(self.config))
         checkpoint = None
         if self.config.resume:
@@ -535,6 +587,9 @@ def main(args: argparse.Namespace) -> int:
         learner = LearnerService(bus, config_from_args(args), args.id)
         try:
             learner.start()
+        except RunMismatch as err:
+            _log.error("not resuming: %s", err)
+            return REFUSED
         except RunDirLocked as err:
             _log.error("not starting: %s", err)
             return 3
