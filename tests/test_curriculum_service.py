@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 import os
 import queue
-import time
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import msgpack
