@@ -1,10 +1,15 @@
 #!/usr/bin/env bash
 # Create .venv at the repository root and install bobmimic with its test tools and the ONNX
 # exporter and runtime (idempotent).
+#
+# TORCH_INDEX_URL: the package index to take torch from. This machine's pip finds the CPU build
+# by itself (DESIGN section 9); where the default index serves the CUDA build (several GB), use
+# TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu ./setup.sh
 set -euo pipefail
 cd "$(dirname "$0")"
 PYTHON=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
-# The CPU build of torch (DESIGN section 9): pinned first so nothing pulls a CUDA build.
-.venv/bin/pip install -q --disable-pip-version-check torch==2.13.0
+echo "setup.sh: installing torch 2.13.0 and bobmimic into .venv (minutes the first time)" >&2
+# torch first and pinned, so that nothing else pulls another build of it.
+.venv/bin/pip install -q --disable-pip-version-check ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} torch==2.13.0
 .venv/bin/pip install -q --disable-pip-version-check -e '.[dev,onnx]'
