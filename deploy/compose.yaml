@@ -34,7 +34,8 @@ x-env: &env
   # The Zenoh user is the role: the router's access control grants rights by user name.
   BOBMIMIC_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-password
   # Signs and checks weights, curriculum and run config (HMAC) where set, from the shell or
-  # deploy/.env: BOBMIMIC_SIGNING_KEY=$(cat deploy/.secrets/signing-key). Empty: no signing.
+  # deploy/.env (plain KEY=value: compose runs no $(...) there): the key's value itself, e.g.
+  # echo "BOBMIMIC_SIGNING_KEY=$(cat deploy/.secrets/signing-key)" >> deploy/.env. Empty: no signing.
   BOBMIMIC_SIGNING_KEY: ${BOBMIMIC_SIGNING_KEY:-}
   OMP_NUM_THREADS: "1"
   MKL_NUM_THREADS: "1"
