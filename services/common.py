@@ -97,6 +97,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def port_in_use(port: int, host: str = "0.0.0.0") -> bool:
+    """Return whether a server could not bind this TCP port on host now (as servers bind it)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Prometheus and Zenoh do
+        try:
+            s.bind((host, port))
+        except OSError:
+            return True
+        return False
+
+
 def start_service(args: argparse.Namespace) -> threading.Event:
     """Do what every service process does first: log, serve its metrics, catch stop signals."""
     from shared.wire.metrics import serve

@@ -2,11 +2,12 @@
 
 Starts a Zenoh router in this process (or joins ``--connect``), then the learner, the curriculum
 service, the evaluator and N actors as child processes with their logs in the run directory.
+Before anything starts, the router port and every metrics port it hands out must be free: a
+second `up` on one machine needs its own ``--port`` and ``--metrics-port`` (exit status 2).
 A child that dies is restarted (with a back-off, `services.supervise`); one that keeps failing
 fast stops the whole run with a message and exit status 1. Children die with `up`, even when it
 is killed with SIGKILL. A live status line (`services.statusline`) shows how training goes.
-Ctrl-C or SIGTERM stops the children cleanly (the learner writes a resumable checkpoint).
-"""
+Ctrl-C or SIGTERM stops the children cleanly (the learner writes a resumable checkpoint)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import threading
 import time
 from pathlib import Path
 
-from services.common import stop_on_signals
+from services.common import port_in_use, stop_on_signals
 from services.statusline import StatusLine
 from services.supervise import Child, GaveUp, RestartPolicy
 from shared.recipes import RECIPES
@@ -110,6 +111,22 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
     return procs
 
 
+def metrics_ports(procs: list[Child]) -> list[int]:
+    """Return the Prometheus ports handed to the children, in their order."""
+    return [int(c.argv[c.argv.index("--metrics-port") + 1]) for c in procs]
+
+
+def port_problem(args: argparse.Namespace, procs: list[Child]) -> str | None:
+    """Return why the run cannot start on its ports (one line), or None when they are free."""
+    hint = "(another `bobmimic up`?): pass"
+    if not args.connect and port_in_use(args.port, "127.0.0.1"):
+        return f"router port {args.port} is in use {hint} --port PORT (and --metrics-port PORT)"
+    for port in metrics_ports(procs):
+        if port_in_use(port):
+            return f"metrics port {port} is in use {hint} --metrics-port PORT (and --port PORT)"
+    return None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of `bobmimic up`."""
     parser.add_argument(
@@ -159,19 +176,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Run the local system until Ctrl-C, SIGTERM or --duration; return 1 if a service gave out."""
+    """Run the local system until Ctrl-C, SIGTERM or --duration; return 1 if a service gave out.
+
+    Return 2, starting nothing, when a port it needs is in use.
+    """
     args.motion = args.motion or ["walk"]
     args.run = args.run or "-".join(args.motion)
     run_dir = RunDir.of(args.run, args.run_dir)
-    stop = stop_on_signals()
-    router = None
-    if args.connect:
-        endpoint = args.connect
-    else:
-        router = start_router([f"tcp/127.0.0.1:{args.port}"])
-        endpoint = f"tcp/127.0.0.1:{args.port}"
+    endpoint = args.connect or f"tcp/127.0.0.1:{args.port}"
     policy = RestartPolicy(max_fast_failures=args.give_up_after)
     procs = [dataclasses.replace(c, policy=policy) for c in children(args, endpoint, run_dir.root)]
+    problem = port_problem(args, procs)
+    if problem:
+        print(f"bobmimic up: {problem}", file=sys.stderr)
+        return 2
+    stop = stop_on_signals()
+    router = None if args.connect else start_router([endpoint])
     print(
         f"bobmimic up: router {endpoint}, run '{args.run}' in {run_dir.root}, "
         f"{args.actors} actor(s) x {args.envs} envs; logs in {run_dir.logs}",

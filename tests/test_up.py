@@ -1,9 +1,14 @@
-"""`bobmimic up`: its live status line (on the in-process bus) and its recipes."""
+"""`bobmimic up`: its live status line (on the in-process bus), its recipes, and its ports."""
 
 import argparse
+import socket
 import time
 
-from services.up import StatusLine, add_arguments, children
+import pytest
+
+from services.common import free_port
+from services.supervise import Child
+from services.up import StatusLine, add_arguments, children, main
 from shared.wire import keys
 from shared.wire.bus import InProcBus
 from shared.wire.messages import encode
@@ -27,10 +32,15 @@ def test_a_resumed_run_shows_its_own_rate_not_the_resumed_count():
     assert 1_000 < line.rate < 10_000  # 2,000 steps in about half a second
 
 
-def _children(tmp_path, *argv):
+def _args(*argv: str) -> argparse.Namespace:
+    """Parse `bobmimic up` options."""
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    args = parser.parse_args(list(argv))
+    return parser.parse_args(list(argv))
+
+
+def _children(tmp_path, *argv):
+    args = _args(*argv)
     args.motion, args.run = ["walk"], "walk"
     return {child.name: child for child in children(args, "tcp/127.0.0.1:1", tmp_path)}
 
@@ -45,3 +55,28 @@ def test_recipes_reach_the_learner_and_decide_the_curriculum(tmp_path):
     learner = strong["learner"].argv
     assert learner[learner.index("--recipe") + 1] == "strong"
     assert learner.index("--gamma") > learner.index("--recipe")  # the user's flags are passed
+
+
+@pytest.mark.parametrize("held", ["router", "learner metrics", "last actor metrics"])
+def test_a_port_in_use_stops_up_with_one_line_before_any_child_starts(
+    tmp_path, monkeypatch, capsys, held
+):
+    started: list[str] = []
+    monkeypatch.setattr(Child, "start", lambda child: started.append(child.name))
+    router, metrics = free_port(), free_port()
+    port, host = {
+        "router": (router, "127.0.0.1"),
+        "learner metrics": (metrics, "0.0.0.0"),
+        "last actor metrics": (metrics + 4, "0.0.0.0"),  # learner, curriculum, evaluator, 2 actors
+    }[held]
+    argv = ["--actors", "2", "--run", "t", "--run-dir", str(tmp_path), "--duration", "1"]
+    args = _args(*argv, "--port", str(router), "--metrics-port", str(metrics))
+    with socket.socket() as other:  # what another `bobmimic up` holds
+        other.bind((host, port))
+        other.listen()
+        code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2 and started == []
+    assert err.count("\n") == 1 and f"port {port} is in use (another `bobmimic up`?)" in err
+    flag = "--port PORT" if held == "router" else "--metrics-port PORT"
+    assert flag in err
