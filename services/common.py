@@ -109,13 +109,29 @@ def port_in_use(port: int, host: str = "0.0.0.0") -> bool:
 
 
 def start_service(args: argparse.Namespace) -> threading.Event:
-    """Do what every service process does first: log, serve its metrics, catch stop signals."""
-    from shared.wire.metrics import serve
+    """Do what every service process does first: log, serve its metrics, catch stop signals.
 
+    Exit with status 2 and one logged line when the metrics port cannot be bound.
+    """
     setup_logging()
     if args.metrics_port:
-        serve(args.metrics_port)
+        serve_metrics(args.metrics_port)
     return stop_on_signals()
+
+
+def serve_metrics(port: int) -> None:
+    """Serve this process's Prometheus metrics on port; exit 2 with one line if it cannot."""
+    from shared.wire.metrics import serve
+
+    try:
+        serve(port)
+    except OSError as err:
+        logging.getLogger(__name__).error(
+            "not starting: metrics port %d: %s (another `bobmimic up`?): pass --metrics-port PORT",
+            port,
+            err.strerror or err,
+        )
+        raise SystemExit(2) from None
 
 
 def instance_id(given: str | None = None) -> str:
