@@ -127,6 +127,15 @@ def port_problem(args: argparse.Namespace, procs: list[Child]) -> str | None:
     return None
 
 
+def banner(args: argparse.Namespace, endpoint: str, run_dir: RunDir) -> str:
+    """Return the start banner: what runs where, and how to ask it for its metrics."""
+    return (
+        f"bobmimic up: router {endpoint}, run '{args.run}' in {run_dir.root}, "
+        f"{args.actors} actor(s) x {args.envs} envs; logs in {run_dir.logs}\n"
+        f"bobmimic up: metrics: bobmimic metrics --connect {endpoint} --run {args.run}"
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of `bobmimic up`."""
     parser.add_argument(
@@ -192,11 +201,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     stop = stop_on_signals()
     router = None if args.connect else start_router([endpoint])
-    print(
-        f"bobmimic up: router {endpoint}, run '{args.run}' in {run_dir.root}, "
-        f"{args.actors} actor(s) x {args.envs} envs; logs in {run_dir.logs}",
-        file=sys.stderr,
-    )
+    print(banner(args, endpoint, run_dir), file=sys.stderr)
     for child in procs:
         child.start()
     try:

@@ -1,4 +1,4 @@
-"""`bobmimic up`: its live status line (on the in-process bus), its recipes, and its ports."""
+"""`bobmimic up`: its status line (on the in-process bus), recipes, ports and banner."""
 
 import argparse
 import socket
@@ -8,7 +8,8 @@ import pytest
 
 from services.common import free_port
 from services.supervise import Child
-from services.up import StatusLine, add_arguments, children, main
+from services.up import StatusLine, add_arguments, banner, children, main
+from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import InProcBus
 from shared.wire.messages import encode
@@ -80,3 +81,11 @@ def test_a_port_in_use_stops_up_with_one_line_before_any_child_starts(
     assert err.count("\n") == 1 and f"port {port} is in use (another `bobmimic up`?)" in err
     flag = "--port PORT" if held == "router" else "--metrics-port PORT"
     assert flag in err
+
+
+def test_the_banner_says_how_to_ask_this_run_for_its_metrics():
+    args = _args("--actors", "2", "--port", "7600")
+    args.motion, args.run = ["walk"], "walk"
+    text = banner(args, "tcp/127.0.0.1:7600", RunDir.of("walk"))
+    assert "router tcp/127.0.0.1:7600" in text and "2 actor(s) x 16 envs" in text
+    assert "metrics: bobmimic metrics --connect tcp/127.0.0.1:7600 --run walk" in text
