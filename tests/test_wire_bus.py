@@ -171,6 +171,9 @@ def test_credentials_come_from_the_environment(tmp_path, monkeypatch):
         "transport/auth/usrpwd/user": "actor",
         "transport/auth/usrpwd/password": "s3cret",
     }
+    monkeypatch.setenv("BOBMIMIC_ZENOH_PASSWORD_FILE", str(tmp_path / "missing"))
+    with pytest.raises(ValueError, match="cannot read BOBMIMIC_ZENOH_PASSWORD_FILE=.*missing"):
+        credentials()
     monkeypatch.delenv("BOBMIMIC_ZENOH_PASSWORD_FILE")
     with pytest.raises(ValueError, match="BOBMIMIC_ZENOH_PASSWORD"):
         credentials()

@@ -15,10 +15,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from services.evaluator.history import load_history
 from shared.rundir import RunDir
 from shared.wire import keys
-from shared.wire.bus import ZenohBus, default_endpoint
+from shared.wire.bus import ZenohBus, credentials, default_endpoint
 from shared.wire.messages import validate
 from shared.wire.runs import RunChoiceError, choose_run, live_runs
 
@@ -94,6 +96,10 @@ def query(
     Without a run name, the run is the only one on the router with a live evaluator.
     """
     try:
+        login = credentials()  # read first: a missing password file is no missing router
+    except ValueError as err:
+        raise NoAnswer(str(err)) from None
+    try:
         with ZenohBus(connect=list(connect), connect_timeout_s=timeout) as bus:
             run = run or find_run(bus, timeout)
             key = keys.metrics(run, name)
@@ -101,13 +107,23 @@ def query(
     except NoAnswer:
         raise
     except Exception as err:  # zenoh raises its ZError when no router is reachable
-        where = ", ".join(connect)
-        raise NoAnswer(f"no router reachable at {where} ({type(err).__name__})") from None
+        raise NoAnswer(unreachable(connect, err, bool(login))) from None
     for data in answers:
         msg = validate("metrics", data)
         if msg is not None:
             return run, msg.payload["body"]
     raise NoAnswer(f"no evaluator answered on {key} within {timeout:g} s")
+
+
+def unreachable(connect: Sequence[str], err: Exception, login: bool) -> str:
+    """Return the one-line reason no session opened; with credentials, they may be the cause."""
+    reason = f"no router reachable at {', '.join(connect)} ({type(err).__name__})"
+    if login and isinstance(err, zenoh.ZError):  # a router refusing a login looks the same
+        reason += (
+            " (or the router refused these credentials: check BOBMIMIC_ZENOH_USER / "
+            "BOBMIMIC_ZENOH_PASSWORD(_FILE))"
+        )
+    return reason
 
 
 def find_run(bus: ZenohBus, timeout: float) -> str:

@@ -334,7 +334,8 @@ def credentials() -> dict[str, str]:
     """Return Zenoh user/password settings from BOBMIMIC_ZENOH_USER and ..._PASSWORD(_FILE).
 
     The router's access control grants rights by user name (deploy/zenoh/router.json), so the
-    user is the service's role; without BOBMIMIC_ZENOH_USER sessions are anonymous.
+    user is the service's role; without BOBMIMIC_ZENOH_USER sessions are anonymous. Raise
+    ValueError, naming the variable, when a user is set but no password can be had.
     """
     user = os.environ.get("BOBMIMIC_ZENOH_USER")
     if not user:
@@ -347,7 +348,12 @@ def credentials() -> dict[str, str]:
                 "BOBMIMIC_ZENOH_USER is set but neither BOBMIMIC_ZENOH_PASSWORD "
                 "nor BOBMIMIC_ZENOH_PASSWORD_FILE is"
             )
-        password = Path(file).read_text().strip()
+        try:
+            password = Path(file).read_text().strip()
+        except OSError as err:
+            raise ValueError(
+                f"cannot read BOBMIMIC_ZENOH_PASSWORD_FILE={file}: {err.strerror or err}"
+            ) from None
     return {"transport/auth/usrpwd/user": user, "transport/auth/usrpwd/password": password}
 
 
