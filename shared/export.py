@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -37,6 +38,8 @@ from shared.robot.model import joint_table
 
 FORMAT = "bobmimic.onnx_policy/1"
 INPUT, OUTPUT = "obs", "action"
+# torch 2.13's FutureWarning from inside its own torch.onnx.export, matched by its start
+LEAFSPEC_WARNING = r"`?isinstance\(treespec, LeafSpec\)`? is deprecated"
 ACTION_DOC = (
     "Gaussian mean action: normalised PD targets of the driven joints (action_joints order); "
     "clip to [-1, 1] before use. action_mode 'range' maps -1..1 over each joint's range, "
@@ -84,12 +87,15 @@ def metadata(model: ActorCritic, env: EnvConfig, version: int) -> dict[str, str]
 
 @contextlib.contextmanager
 def _quiet_exporter() -> Iterator[None]:
-    """Hide the exporter's notes about optional torchvision operators (not used here)."""
+    """Hide the exporter's notes about optional torchvision operators (not used here) and
+    torch's warning about its own use of the deprecated ``LeafSpec`` (nothing a user can do)."""
     logger = logging.getLogger("torch.onnx._internal.exporter._registration")
     level = logger.level
     logger.setLevel(logging.ERROR)
     try:
-        yield
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", LEAFSPEC_WARNING, FutureWarning)
+            yield
     finally:
         logger.setLevel(level)
 

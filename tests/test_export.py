@@ -3,6 +3,7 @@
 import contextlib
 import io
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +16,11 @@ import onnx  # noqa: E402
 from services.cli import main  # noqa: E402
 from services.play import play  # noqa: E402
 from shared.env import observation  # noqa: E402
+from shared.env.config import EnvConfig  # noqa: E402
 from shared.env.vec_env import BobVecEnv  # noqa: E402
-from shared.export import INPUT, OUTPUT, OnnxPolicy  # noqa: E402
+from shared.export import INPUT, OUTPUT, OnnxPolicy, write_onnx  # noqa: E402
 from shared.policy import load_policy  # noqa: E402
+from shared.rl.model import ActorCritic  # noqa: E402
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 
@@ -84,3 +87,12 @@ def test_the_onnx_policy_plays_a_whole_episode_as_the_checkpoint_does(exported):
     assert from_onnx["return"] == pytest.approx(from_torch["return"], rel=0.01)
     assert from_onnx["body_pos_error_mm"] == pytest.approx(from_torch["body_pos_error_mm"], 0.05)
     assert from_onnx["version"] == from_torch["version"]  # the checkpoint's, carried in the file
+
+
+def test_the_export_shows_none_of_torchs_own_deprecation_warnings(tmp_path):
+    """torch's exporter warns about its own LeafSpec use: nothing a user can act on."""
+    model = ActorCritic(observation.observation_dim(False, 1), 26, (16, 16))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        write_onnx(model, EnvConfig(), 1, tmp_path / "small.onnx")
+    assert not [w for w in caught if "LeafSpec" in str(w.message)]
