@@ -2,10 +2,13 @@
 
 import contextlib
 import io
+import json
 
 import pytest
 
 from services.cli import main
+from shared.rl.tblog import UpdateLogger
+from shared.rundir import RunDir
 from tests.support import free_endpoint
 
 
@@ -17,10 +20,10 @@ def anonymous(monkeypatch):
     return monkeypatch
 
 
-def metrics(*flags: str) -> tuple[int, str]:
+def metrics(*flags: str, out: io.StringIO | None = None) -> tuple[int, str]:
     """Run `bobmimic metrics` against a port with no router; return (exit code, stderr)."""
     err = io.StringIO()
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+    with contextlib.redirect_stdout(out or io.StringIO()), contextlib.redirect_stderr(err):
         code = main(["metrics", "--connect", free_endpoint(), "--timeout", "1", *flags])
     return code, err.getvalue()
 
@@ -43,3 +46,21 @@ def test_no_router_says_the_credentials_may_be_refused_only_when_there_are_some(
     code, err = metrics()
     assert code == 1 and err.count("\n") == 1 and "no router reachable at" in err
     assert "or the router refused these credentials: check BOBMIMIC_ZENOH_USER" in err
+
+
+def test_plot_from_a_run_directory_names_both_files_it_writes(anonymous, tmp_path):
+    run = RunDir(tmp_path)
+    walk = {"return": 1.0, "episode_length_s": 2.0, "success_rate": 0.5, "episode_fraction": 0.2}
+    walk |= {"body_pos_error_mm": 300.0, "joint_angle_error_rad": 0.3}
+    entry = {"evaluated_version": 1, "generated_at": 1.0, "env_steps": 1000, "eval": {"walk": walk}}
+    run.eval_history.write_text(json.dumps(entry) + "\n")
+    tb = UpdateLogger(run.tb)
+    for step in (1000, 2000):
+        tb.log(step, {"train_episode_length": step / 100})
+    tb.close()
+    out = io.StringIO()
+    code, err = metrics("--plot", str(tmp_path / "curves.png"), "--run-dir", str(tmp_path), out=out)
+    assert code == 0, err
+    training = tmp_path / "curves_training.png"
+    assert training.exists() and str(training) in out.getvalue()
+    assert str(tmp_path / "curves.png") in out.getvalue()

@@ -310,12 +310,15 @@ def _plot(args: argparse.Namespace, connect: list[str]) -> int:
     if not history:
         raise NoAnswer("the history holds no evaluation yet: nothing to plot")
     out = plot_history(history, args.plot)
+    training = None
     if args.run_dir:  # the learner's own curves sit beside the history in the run directory
-        plot_training(args.run_dir, out.with_name(f"{out.stem}_training{out.suffix}"))
+        training = plot_training(args.run_dir, out.with_name(f"{out.stem}_training{out.suffix}"))
     if args.json:
-        print(json.dumps({"plot": str(out), "evaluations": len(history)}))
+        extra = {"training_plot": str(training)} if training else {}
+        print(json.dumps({"plot": str(out), "evaluations": len(history), **extra}))
     else:
-        print(f"wrote {out} ({len(history)} evaluations)")
+        also = f" and {training} (the learner's training curves)" if training else ""
+        print(f"wrote {out} ({len(history)} evaluations){also}")
     return 0
 
 
