@@ -7,6 +7,7 @@ import json
 import pytest
 
 from services.cli import main
+from services.evaluator.client import format_table
 from shared.rl.tblog import UpdateLogger
 from shared.rundir import RunDir
 from tests.support import free_endpoint
@@ -64,3 +65,10 @@ def test_plot_from_a_run_directory_names_both_files_it_writes(anonymous, tmp_pat
     training = tmp_path / "curves_training.png"
     assert training.exists() and str(training) in out.getvalue()
     assert str(tmp_path / "curves.png") in out.getvalue()
+
+
+def test_counters_print_as_integers_and_figures_with_three_digits():
+    table = format_table({"updates": 1420.0, "env_steps": 11_000_000.0, "policy_lag": 0.4567})
+    rows = dict(line.rsplit(None, 1) for line in table.splitlines() if line and " " in line)
+    assert rows["updates"] == "1420" and rows["env steps"] == "11000000"
+    assert rows["policy lag"] == "0.457" and rows["mass scale"] == "-"

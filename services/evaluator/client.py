@@ -138,6 +138,8 @@ def _cell(v: Any) -> str:
     """Format one value for the table."""
     if v is None:
         return "-"
+    if isinstance(v, float) and v.is_integer():  # counters travel as floats: 1420, not 1.42e+03
+        return str(int(v))
     if isinstance(v, float):
         return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.0f}"
     if isinstance(v, dict):
