@@ -70,6 +70,15 @@ def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
     )
 
 
+def round_line(stats: dict, iterations: int) -> str:
+    """Return the progress line of one round: losses, and mean episode length per motion."""
+    lengths = " ".join(f"{m} {s / 60:.2f} s" for m, s in stats["episode_steps"].items())
+    return (
+        f"round {stats['round']}/{iterations}: action loss {stats['action_loss']:.4f}, "
+        f"value loss {stats['value_loss']:.3f}; episodes {lengths or '-'}"
+    )
+
+
 def main(args: argparse.Namespace) -> int:
     """Distill the teachers into one student and write it as a policy folder."""
     try:
@@ -89,13 +98,7 @@ def main(args: argparse.Namespace) -> int:
     env = BobVecEnv(env_config, config.envs, seed=args.seed, diagnostics=False)
 
     def report(stats: dict) -> None:
-        lengths = " ".join(f"{m} {s / 60:.2f} s" for m, s in stats["episode_steps"].items())
-        print(
-            f"round {stats['round']}/{config.iterations}: action loss {stats['action_loss']:.4f}, "
-            f"value loss {stats['value_loss']:.3f}; episodes {lengths}",
-            file=sys.stderr,
-            flush=True,
-        )
+        print(round_line(stats, config.iterations), file=sys.stderr, flush=True)
 
     history = distill(student, [t for t, _env in teachers], env, config, args.seed, report)
     optimizer = torch.optim.Adam(student.parameters(), lr=ppo.learning_rate, eps=ppo.adam_eps)

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from services.cli import main
-from services.distill import student_env
+from services.distill import round_line, student_env
 from shared.env.config import EnvConfig, PerturbationConfig
 from shared.env.vec_env import BobVecEnv
 from shared.policy import load_policy
@@ -73,3 +73,10 @@ def test_distill_writes_a_policy_folder_that_play_reads(tmp_path, capsys):
     assert version == 2 and env.motions == ("walk",) and model.hidden_sizes == (32, 32)
     assert main(["distill", "--teacher", str(tmp_path / "nothing"), "--out", str(out)]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_a_round_in_which_no_episode_ended_says_so():
+    stats = {"round": 2, "action_loss": 0.01, "value_loss": 0.5, "episode_steps": {}}
+    assert round_line(stats, 4).endswith("; episodes -")
+    stats["episode_steps"] = {"walk": 120.0}
+    assert round_line(stats, 4).endswith("; episodes walk 2.00 s")
