@@ -16,6 +16,8 @@ from collections.abc import Callable
 from shared.assets import AssetError
 
 Handler = Callable[[argparse.Namespace], int]
+POLICY_ARGUMENT = "policy folder (policies/*), run directory, checkpoints folder, ckpt-*.json"
+"""What `play` and `export` accept as a policy (`shared.policy.load_policy`)."""
 
 
 def _assets_flag(parser: argparse.ArgumentParser) -> None:
@@ -267,13 +269,12 @@ def build_parser() -> argparse.ArgumentParser:
     play = sub.add_parser(
         "play",
         help="run a trained policy and render it",
-        description="Run a policy (a run directory, its checkpoints/ folder or an exported "
-        ".onnx file) deterministically; print how long Bob lasted and render a video with the "
-        "reference pose as a ghost and the figures on the frames (and in FILE.json beside it).",
+        description="Run a policy (a policy folder, a run directory, its checkpoints/ folder or "
+        "an exported .onnx file) deterministically; print how long Bob lasted and render a video "
+        "with the reference pose as a ghost and the figures on the frames (and in FILE.json "
+        "beside it).",
     )
-    play.add_argument(
-        "checkpoint", help="run directory, checkpoints folder, ckpt-*.json or exported .onnx"
-    )
+    play.add_argument("checkpoint", help=f"{POLICY_ARGUMENT} or exported .onnx")
     play.add_argument("--motion", help="which of the policy's motions (default: drawn)")
     play.add_argument("--out", metavar="FILE", help="render to .mp4/.gif or a .png sheet")
     play.add_argument("--seconds", type=float, default=10.0, help="longest episode to run")
@@ -300,7 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
         "normaliser and clip baked in and the observation table in its metadata; then check it "
         "in onnxruntime against torch on observations of the policy driving the environment.",
     )
-    export.add_argument("policy", help="run directory, checkpoints folder or ckpt-*.json")
+    export.add_argument("policy", help=POLICY_ARGUMENT)
     export.add_argument("--onnx", required=True, metavar="FILE", help="the .onnx file to write")
     export.add_argument(
         "--motion",
