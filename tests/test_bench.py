@@ -18,3 +18,22 @@ def test_physics_and_env_figures():
 def test_unknown_part_is_a_clear_error():
     with pytest.raises(SystemExit, match="unknown part"):
         run_benchmarks(["warp-drive"])
+
+
+@pytest.mark.parametrize(
+    ("parts", "header"),
+    [
+        (["physics"], "bench: physics ..."),
+        (["env"], "bench: env ..."),
+        (None, "bench: physics and env ..."),
+    ],
+)
+def test_the_header_names_only_the_parts_asked_for(monkeypatch, capsys, parts, header):
+    import services.bench.env
+
+    figures = {"mj_step_per_s": 1.0, "substeps": 4}
+    monkeypatch.setattr(services.bench.env, "bench_env", lambda *_args, **_kw: figures)
+    if parts is None:  # every part: stop after physics and env
+        monkeypatch.setattr("services.bench.PARTS", ("physics", "env"))
+    run_benchmarks(parts, quick=True)
+    assert capsys.readouterr().err.splitlines()[0] == header

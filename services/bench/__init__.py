@@ -28,7 +28,8 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
         raise SystemExit(f"bobmimic bench: unknown part(s) {unknown}; choose from {list(PARTS)}")
     results: dict[str, dict] = {}
     if "physics" in parts or "env" in parts:
-        print("bench: physics and env ...", file=sys.stderr, flush=True)
+        asked = " and ".join(part for part in ("physics", "env") if part in parts)
+        print(f"bench: {asked} ...", file=sys.stderr, flush=True)
         sizes = (1, 8, 32) if "env" in parts else (1,)
         figures = bench_env(sizes, seconds=1.0 if quick else 3.0, rounds=1 if quick else 3)
         _report(results, "physics", {k: figures[k] for k in ("mj_step_per_s", "substeps")})
