@@ -23,6 +23,7 @@ from collections.abc import Collection
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
+from services.supervise import REFUSED
 from shared.wire import keys
 from shared.wire.bus import Bus, ZenohBus, default_endpoint
 from shared.wire.runs import RunChoiceError, wait_for_run
@@ -111,7 +112,8 @@ def port_in_use(port: int, host: str = "0.0.0.0") -> bool:
 def start_service(args: argparse.Namespace) -> threading.Event:
     """Do what every service process does first: log, serve its metrics, catch stop signals.
 
-    Exit with status 2 and one logged line when the metrics port cannot be bound.
+    Exit with REFUSED (`up` stops at once) and one logged line when the metrics port cannot be
+    bound.
     """
     setup_logging()
     if args.metrics_port:
@@ -120,7 +122,7 @@ def start_service(args: argparse.Namespace) -> threading.Event:
 
 
 def serve_metrics(port: int) -> None:
-    """Serve this process's Prometheus metrics on port; exit 2 with one line if it cannot."""
+    """Serve this process's Prometheus metrics on port; exit REFUSED with one line if it cannot."""
     from shared.wire.metrics import serve
 
     try:
@@ -131,7 +133,7 @@ def serve_metrics(port: int) -> None:
             port,
             err.strerror or err,
         )
-        raise SystemExit(2) from None
+        raise SystemExit(REFUSED) from None
 
 
 def instance_id(given: str | None = None) -> str:

@@ -12,6 +12,7 @@ from services.actor.service import ActorService
 from services.curriculum.service import CurriculumService
 from services.evaluator.service import EvaluatorService
 from services.learner.service import LearnerService
+from services.supervise import REFUSED
 from tests.support import free_endpoint
 
 
@@ -50,7 +51,7 @@ def test_metrics_are_made_by_a_service_not_by_its_import(tmp_path) -> None:
 
 
 def test_a_service_whose_metrics_port_is_taken_exits_with_one_line(tmp_path) -> None:
-    """A Prometheus port in use (another `bobmimic up`): one clear line and exit 2, no traceback."""
+    """A Prometheus port in use (another `bobmimic up`): one line, exit REFUSED, no traceback."""
     with socket.socket() as other:
         other.bind(("0.0.0.0", 0))
         other.listen()
@@ -58,6 +59,6 @@ def test_a_service_whose_metrics_port_is_taken_exits_with_one_line(tmp_path) -> 
         argv = [sys.executable, "-m", "services.cli", "curriculum", "--metrics-port", str(port)]
         argv += ["--connect", free_endpoint(), "--run", "t", "--run-dir", str(tmp_path)]
         done = subprocess.run(argv, capture_output=True, text=True, timeout=60)
-    assert done.returncode == 2, done.stderr
+    assert done.returncode == REFUSED, done.stderr
     assert "Traceback" not in done.stderr and done.stderr.count("\n") == 1
     assert f"metrics port {port}" in done.stderr and "--metrics-port PORT" in done.stderr
