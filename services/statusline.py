@@ -49,12 +49,15 @@ class Rate:
 class StatusLine:
     """Follow the learner's status and the evaluator's figures; print one line."""
 
-    def __init__(self, bus: Bus, run: str):
+    def __init__(self, bus: Bus, run: str, curriculum: bool = True):
+        """Follow ``run``; ``curriculum``: whether a curriculum service will announce the mass
+        (until it does the line says so, instead of a mass no one announced)."""
         self.bus, self.run = bus, run
         self.status = bus.subscribe(keys.learner_status(run), maxsize=16)
         self.curriculum = bus.subscribe(keys.curriculum(run), maxsize=16)
         self.learner: dict = {}
-        self.mass = (1.0, 0.0)
+        self.mass: tuple[float, float] | None = None
+        self.mass_note = "mass - (no curriculum yet)" if curriculum else "mass 1.00 (no curriculum)"
         self.success = ""
         self.steps = Rate()
         self.trained = Rate()
@@ -88,8 +91,12 @@ class StatusLine:
         text = (
             f"v{num(body, 'weights_version'):.0f} | {self.trained.value:,.0f} samples/s trained"
             f" | {self.steps.value:,.0f} steps/s | {num(body, 'env_steps') / 1e6:.2f} M steps"
-            f" | lag {num(body, 'policy_lag'):.1f} | mass {self.mass[0]:.2f} "
-            f"(stage {self.mass[1]:.0f})"
+            f" | lag {num(body, 'policy_lag'):.1f} | "
+            + (
+                self.mass_note
+                if self.mass is None
+                else f"mass {self.mass[0]:.2f} (stage {self.mass[1]:.0f})"
+            )
         )
         if self.success:
             text += f" | {self.success}"

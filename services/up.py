@@ -206,7 +206,8 @@ def main(args: argparse.Namespace) -> int:
         child.start()
     try:
         with ZenohBus(connect=[endpoint]) as bus:
-            supervise(procs, StatusLine(bus, args.run), stop, args.duration)
+            line = StatusLine(bus, args.run, any(c.name == "curriculum" for c in procs))
+            supervise(procs, line, stop, args.duration)
     except GaveUp as err:
         print(f"\nbobmimic up: {err}", file=sys.stderr)
         return 1

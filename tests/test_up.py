@@ -33,6 +33,17 @@ def test_a_resumed_run_shows_its_own_rate_not_the_resumed_count():
     assert 1_000 < line.rate < 10_000  # 2,000 steps in about half a second
 
 
+def test_the_status_line_shows_no_mass_before_the_curriculum_announces_one():
+    bus = InProcBus()
+    waiting, unsupervised = StatusLine(bus, "r"), StatusLine(bus, "r", curriculum=False)
+    _learner_status(bus, 1000.0)
+    assert "mass - (no curriculum yet)" in waiting.refresh()
+    assert "mass 1.00 (no curriculum)" in unsupervised.refresh()
+    update = {"version": 1, "stage": 0, "mass_scale": 0.01}
+    bus.publish(keys.curriculum("r"), encode("curriculum", update))
+    assert "mass 0.01 (stage 0)" in waiting.refresh()
+
+
 def _args(*argv: str) -> argparse.Namespace:
     """Parse `bobmimic up` options."""
     parser = argparse.ArgumentParser()
