@@ -37,3 +37,58 @@ def test_the_header_names_only_the_parts_asked_for(monkeypatch, capsys, parts, h
         monkeypatch.setattr("services.bench.PARTS", ("physics", "env"))
     run_benchmarks(parts, quick=True)
     assert capsys.readouterr().err.splitlines()[0] == header
+
+
+def test_the_ceiling_is_two_cores_shared_between_acting_and_learning():
+    from services.bench import ceiling
+
+    results = {
+        "actor": {"actor_steps_per_s": 9000.0},
+        "learner": {"learner_1_thread_samples_per_s": 18000.0},
+        "system": {"trained_steps_per_s_2_actors": 9000.0},
+    }
+    figures = ceiling(results)
+    assert figures["ceiling_steps_per_s"] == pytest.approx(12000.0)  # 2 / (1/9000 + 1/18000)
+    assert figures["trained_to_ceiling_ratio"] == pytest.approx(0.75)
+
+
+def test_time_to_walk_stops_at_the_first_evaluation_that_walks(tmp_path):
+    """The part reads the evaluator's history as it grows: the first entry at or above the
+    target decides; without one it says so, with the last entry's figures."""
+    import json
+    import subprocess
+    import sys
+    import time
+
+    from services.bench.walk import _follow
+
+    history = tmp_path / "eval_history.jsonl"
+    started = time.time()
+
+    def entry(success: float, steps: float) -> str:
+        figures = {"walk": {"success_rate": success}}
+        return json.dumps(
+            {
+                "evaluated_version": 1,
+                "generated_at": started + 60.0,
+                "eval": figures,
+                "env_steps": steps,
+            }
+        )
+
+    history.write_text(entry(0.5, 1e6) + "\n" + entry(1.0, 2e6) + "\n" + entry(1.0, 3e6) + "\n")
+    up = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        walked = _follow(history, started, 0.9, 10.0, up)
+        assert walked == {
+            "reached": 1.0,
+            "time_to_walk_min": pytest.approx(1.0),
+            "time_to_walk_env_steps": 2e6,
+            "time_to_walk_success": 1.0,
+        }
+        history.write_text(entry(0.5, 1e6) + "\n")
+        slow = _follow(history, started, 0.9, 1.0, up)
+        assert slow["reached"] == 0.0 and slow["time_to_walk_success"] == 0.5
+    finally:
+        up.kill()
+        up.wait()

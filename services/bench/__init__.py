@@ -12,6 +12,9 @@ from __future__ import annotations
 import sys
 
 PARTS = ("physics", "env", "learner", "actor", "system")
+"""The parts `bobmimic bench` runs by default."""
+OPT_IN = ("time-to-walk",)
+"""Parts run only when named: the README's main command until it walks (minutes)."""
 
 
 def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
@@ -21,11 +24,13 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
     from services.bench.env import bench_env
     from services.bench.learner import bench_all
     from services.bench.system import bench_system
+    from services.bench.walk import time_to_walk
 
     parts = list(parts or PARTS)
-    unknown = sorted(set(parts) - set(PARTS))
+    unknown = sorted(set(parts) - set(PARTS) - set(OPT_IN))
     if unknown:
-        raise SystemExit(f"bobmimic bench: unknown part(s) {unknown}; choose from {list(PARTS)}")
+        known = [*PARTS, *OPT_IN]
+        raise SystemExit(f"bobmimic bench: unknown part(s) {unknown}; choose from {known}")
     results: dict[str, dict] = {}
     if "physics" in parts or "env" in parts:
         asked = " and ".join(part for part in ("physics", "env") if part in parts)
@@ -44,11 +49,28 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
         ("learner", lambda: bench_all(seconds=2.0 if quick else 8.0)),
         ("actor", lambda: bench_actor(quick=quick)),
         ("system", lambda: bench_system(quick=quick)),
+        ("time-to-walk", lambda: time_to_walk(limit_s=120.0 if quick else 1200.0)),
     ):
         if part in parts:
             print(f"bench: {part} ...", file=sys.stderr, flush=True)
             _report(results, part, run())
+    if {"actor", "learner", "system"} <= results.keys():
+        _report(results, "ceiling", ceiling(results))
     return results
+
+
+def ceiling(results: dict) -> dict[str, float]:
+    """Return the system's ceiling on two cores and how near `up` came to it (DESIGN 7).
+
+    With P the actor's env steps/s on one core and L the learner's samples/s on one core (both
+    measured in this run, at the same settings), two cores shared between acting and learning
+    can train at most 2 / (1/P + 1/L) steps/s.
+    """
+    actor = results["actor"]["actor_steps_per_s"]
+    learner = results["learner"]["learner_1_thread_samples_per_s"]
+    limit = 2.0 / (1.0 / actor + 1.0 / learner)
+    trained = results["system"]["trained_steps_per_s_2_actors"]
+    return {"ceiling_steps_per_s": limit, "trained_to_ceiling_ratio": trained / limit}
 
 
 def _report(results: dict, part: str, figures: dict) -> None:
