@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Create .venv at the repository root and install bobmimic with its test tools and the ONNX
-# exporter and runtime (idempotent).
+# Create .venv at the repository root and install bobmimic with its test tools, the ONNX
+# exporter and runtime, and stable-baselines3 for `bench sb3` (idempotent).
 #
 # TORCH_INDEX_URL: the package index to take torch from. This machine's pip finds the CPU build
 # by itself (DESIGN section 9); where the default index serves the CUDA build (several GB), use
@@ -12,4 +12,4 @@ PYTHON=${PYTHON:-python3}
 echo "setup.sh: installing torch 2.13.0 and bobmimic into .venv (minutes the first time)" >&2
 # torch first and pinned, so that nothing else pulls another build of it.
 .venv/bin/pip install -q --disable-pip-version-check ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} torch==2.13.0
-.venv/bin/pip install -q --disable-pip-version-check -e '.[dev,onnx]'
+.venv/bin/pip install -q --disable-pip-version-check -e '.[dev,onnx,bench]'

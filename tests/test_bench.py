@@ -92,3 +92,11 @@ def test_time_to_walk_stops_at_the_first_evaluation_that_walks(tmp_path):
     finally:
         up.kill()
         up.wait()
+
+
+def test_the_seed_stack_part_trains_sb3_ppo_on_subprocess_workers():
+    """SB3's PPO really trains BobMimic-v0 on SubprocVecEnv workers and reports its rate."""
+    from services.bench.sb3 import sb3_steps_per_s
+
+    figures = sb3_steps_per_s(seconds=3.0, envs=2)
+    assert figures["envs"] == 2 and 50.0 < figures["sb3_steps_per_s"] < 1e5

@@ -13,8 +13,9 @@ import sys
 
 PARTS = ("physics", "env", "learner", "actor", "system")
 """The parts `bobmimic bench` runs by default."""
-OPT_IN = ("time-to-walk",)
-"""Parts run only when named: the README's main command until it walks (minutes)."""
+OPT_IN = ("time-to-walk", "sb3")
+"""Parts run only when named: the README's main command until it walks (minutes), and the
+seed's stack (stable-baselines3 PPO on SubprocVecEnv, the `bench` extra)."""
 
 
 def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
@@ -23,6 +24,7 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
     from services.bench.actor import bench_actor
     from services.bench.env import bench_env
     from services.bench.learner import bench_all
+    from services.bench.sb3 import sb3_steps_per_s
     from services.bench.system import bench_system
     from services.bench.walk import time_to_walk
 
@@ -50,12 +52,16 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
         ("actor", lambda: bench_actor(quick=quick)),
         ("system", lambda: bench_system(quick=quick)),
         ("time-to-walk", lambda: time_to_walk(limit_s=120.0 if quick else 1200.0)),
+        ("sb3", lambda: sb3_steps_per_s(seconds=20.0 if quick else 90.0)),
     ):
         if part in parts:
             print(f"bench: {part} ...", file=sys.stderr, flush=True)
             _report(results, part, run())
     if {"actor", "learner", "system"} <= results.keys():
         _report(results, "ceiling", ceiling(results))
+    if {"sb3", "system"} <= results.keys():
+        up = results["system"]["trained_steps_per_s_2_actors"]
+        _report(results, "against_sb3", {"up_to_sb3_ratio": up / results["sb3"]["sb3_steps_per_s"]})
     return results
 
 
