@@ -124,11 +124,21 @@ def test_up_gives_up_on_a_service_that_keeps_failing(tmp_path):
         "--give-up-after",
         "2",
         "--learner-args",
-        "--batch",
-        "x",
+        "--init-from",
+        str(tmp_path / "no-such-policy"),  # a crash (exit 1) at each start
         actors=0,
     )
     result = subprocess.run(argv, capture_output=True, text=True, timeout=240)
     assert result.returncode == 1, result.stderr[-2000:]
     assert "learner failed 2 times in a row" in result.stderr
     assert "giving up" in result.stderr
+
+
+def test_up_stops_at_once_on_a_service_that_refuses_its_configuration(tmp_path):
+    """A service that exits 2 (a bad flag, a run directory of another setup) is not restarted:
+    `up` stops at its first exit and shows the reason from its log."""
+    argv = up_argv(tmp_path / "up", "--no-curriculum", "--learner-args", "--batch", "x", actors=0)
+    result = subprocess.run(argv, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 1, result.stderr[-2000:]
+    assert "learner refused to start" in result.stderr and "--batch" in result.stderr
+    assert "restarting" not in result.stderr
