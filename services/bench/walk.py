@@ -17,6 +17,7 @@ from pathlib import Path
 
 from services.common import free_port
 from services.evaluator.history import load_history
+from shared.rundir import RunDir
 
 TARGET = 0.9
 """Walk success (the evaluator's 8 deterministic episodes at full mass) that counts as walking."""
@@ -49,7 +50,7 @@ def time_to_walk(target: float = TARGET, limit_s: float = 1200.0) -> dict[str, f
         started = time.time()
         up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            return _follow(run_dir / "eval_history.jsonl", started, target, limit_s, up)
+            return _follow(RunDir(run_dir).eval_history, started, target, limit_s, up)
         finally:
             up.terminate()
             up.wait(120)
