@@ -29,6 +29,7 @@ from services.common import (
     start_service,
 )
 from services.flags import add_config_flags, add_layer_flags, build_config
+from services.supervise import REFUSED
 from shared.chunk import TrajectoryChunk
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
@@ -312,7 +313,7 @@ def main(args: argparse.Namespace) -> int:
         config = config_from_args(args)
         config = join_run(config, bus, stop, timeout=config.startup_timeout_s)
         if config is None:
-            return 2
+            return REFUSED
         actor = ActorService(bus, config, args.id)
         actor.start(stop)
         actor.run(stop)

@@ -68,25 +68,8 @@ def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
     """Run `bobmimic up` with ``actors`` actors; return samples the learner trained on per s."""
     port = free_port()
     run = f"bench-{actors}"
-    argv = [
-        sys.executable,
-        "-m",
-        "services.cli",
-        "up",
-        "--actors",
-        str(actors),
-        "--run",
-        run,
-        "--run-dir",
-        str(Path(run_dir) / run),
-        "--port",
-        str(port),
-        "--metrics-port",
-        str(free_port()),
-        "--no-curriculum",
-        "--duration",
-        str(seconds + 60),
-    ]
+    flags = ["--actors", str(actors), "--run", run, "--no-curriculum"]
+    argv = up_command(Path(run_dir) / run, port, seconds + 60, *flags)
     up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         with ZenohBus(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=60) as bus:
@@ -99,6 +82,26 @@ def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
     finally:
         up.terminate()
         up.wait(120)
+
+
+def up_command(run_dir: Path, port: int, seconds: float, *flags: str) -> list[str]:
+    """Return the argv of a `bobmimic up` in run_dir on router port ``port`` (free metrics
+    ports) that stops after ``seconds``, with ``flags`` added."""
+    return [
+        sys.executable,
+        "-m",
+        "services.cli",
+        "up",
+        "--run-dir",
+        str(run_dir),
+        "--port",
+        str(port),
+        "--metrics-port",
+        str(free_port()),
+        "--duration",
+        str(seconds),
+        *flags,
+    ]
 
 
 def _consumed_after(sink, condition, timeout: float = 180.0) -> float:

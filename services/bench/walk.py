@@ -10,11 +10,11 @@ user waits for: start-up, training and the evaluator's own lag behind the weight
 from __future__ import annotations
 
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+from services.bench.system import up_command
 from services.common import free_port
 from services.evaluator.history import load_history
 from shared.rundir import RunDir
@@ -28,29 +28,13 @@ def time_to_walk(target: float = TARGET, limit_s: float = 1200.0) -> dict[str, f
     ``reached`` 0 (and the last evaluation's figures) when ``limit_s`` passed or `up` exited
     first."""
     with tempfile.TemporaryDirectory() as tmp:
-        run_dir = Path(tmp) / "walk"
-        argv = [
-            sys.executable,
-            "-m",
-            "services.cli",
-            "up",
-            "--motion",
-            "walk",
-            "--recipe",
-            "strong",
-            "--run-dir",
-            str(run_dir),
-            "--port",
-            str(free_port()),
-            "--metrics-port",
-            str(free_port()),
-            "--duration",
-            str(limit_s + 30),
-        ]
+        run_dir = RunDir(Path(tmp) / "walk")
+        flags = ("--motion", "walk", "--recipe", "strong")  # the README's main command
+        argv = up_command(run_dir.root, free_port(), limit_s + 30, *flags)
         started = time.time()
         up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            return _follow(RunDir(run_dir).eval_history, started, target, limit_s, up)
+            return _follow(run_dir.eval_history, started, target, limit_s, up)
         finally:
             up.terminate()
             up.wait(120)

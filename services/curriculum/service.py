@@ -35,6 +35,7 @@ from services.common import (
 )
 from services.curriculum.rules import Curriculum, CurriculumConfig, CurriculumState
 from services.flags import Flag, add_config_flags, add_layer_flags, build_config
+from services.supervise import REFUSED
 from shared.env.config import EnvConfig
 from shared.rundir import RunDir
 from shared.wire import keys
@@ -253,7 +254,7 @@ def main(args: argparse.Namespace) -> int:
     with connect(args) as bus:
         config = join_run(config_from_args(args), bus, stop)
         if config is None:
-            return 2
+            return REFUSED
         curriculum = CurriculumService(bus, config, args.id)
         curriculum.start()
         curriculum.run(stop)

@@ -45,6 +45,7 @@ from services.evaluator.history import (
 )
 from services.evaluator.worker import EvalWorker, Job, Outcome
 from services.flags import Flag, add_config_flags, add_layer_flags, build_config
+from services.supervise import REFUSED
 from shared.env.config import EnvConfig
 from shared.rl import model_from_bytes
 from shared.rl.tblog import UpdateLogger
@@ -453,7 +454,7 @@ def main(args: argparse.Namespace) -> int:
     with connect(args) as bus:
         config = join_run(config_from_args(args), bus, stop)
         if config is None:
-            return 2
+            return REFUSED
         evaluator = EvaluatorService(bus, config, args.id)
         evaluator.start()
         evaluator.run(stop)
