@@ -50,6 +50,11 @@ def test_the_ceiling_is_two_cores_shared_between_acting_and_learning():
     figures = ceiling(results)
     assert figures["ceiling_steps_per_s"] == pytest.approx(12000.0)  # 2 / (1/9000 + 1/18000)
     assert figures["trained_to_ceiling_ratio"] == pytest.approx(0.75)
+    assert "ceiling_1_epoch_steps_per_s" not in figures  # not measured: not printed
+    results["learner"]["learner_1_thread_1_epoch_samples_per_s"] = 72000.0
+    figures = ceiling(results)
+    assert figures["ceiling_1_epoch_steps_per_s"] == pytest.approx(16000.0)  # 2 / (1/9k + 1/72k)
+    assert figures["trained_to_ceiling_1_epoch_ratio"] == pytest.approx(9000.0 / 16000.0)
 
 
 def test_time_to_walk_stops_at_the_first_evaluation_that_walks(tmp_path):
@@ -100,3 +105,13 @@ def test_the_seed_stack_part_trains_sb3_ppo_on_subprocess_workers():
 
     figures = sb3_steps_per_s(seconds=3.0, envs=2)
     assert figures["envs"] == 2 and 50.0 < figures["sb3_steps_per_s"] < 1e5
+
+
+def test_the_ingest_part_stores_every_chunk_it_times():
+    """The learner's real consume path keeps each encoded chunk (a dropped one stops the part);
+    the figure is transitions per second, with the chunk's size beside it."""
+    from services.bench.learner import bench_ingest
+
+    figures = bench_ingest(seconds=0.5, steps=8, envs=4)
+    assert figures["chunk_steps"] == 32.0 and figures["chunk_bytes"] > 32 * 4 * 100
+    assert 1e3 < figures["steps_per_s"] < 1e8

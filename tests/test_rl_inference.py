@@ -42,3 +42,29 @@ def test_load_follows_new_weights():
     policy.load(model)
     assert np.allclose(policy.mean_action(obs), before + 1.0, atol=1e-6)
     assert np.allclose(policy.std_action, np.exp(model.log_std.detach().numpy()))
+
+
+def _threads_after_a_matrix_product(prelude: str) -> int:
+    """Return the threads of a fresh interpreter after ``prelude`` and one numpy product."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        f"{prelude}; import os, numpy; numpy.ones((400, 400)) @ numpy.ones((400, 400)); "
+        "print(len(os.listdir('/proc/self/task')))"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    return int(done.stdout)
+
+
+def test_bobmimic_processes_run_numpy_on_one_thread():
+    """A process that imports the services (every `bobmimic` command does, before numpy) keeps
+    numpy's BLAS on its own thread: spare BLAS threads busy-wait against MuJoCo on its core."""
+    import os
+
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("one core: OpenBLAS starts no threads either way")
+    assert _threads_after_a_matrix_product("import sys") > 1  # the default, for contrast
+    assert _threads_after_a_matrix_product("import services.cli") == 1

@@ -70,13 +70,22 @@ def ceiling(results: dict) -> dict[str, float]:
 
     With P the actor's env steps/s on one core and L the learner's samples/s on one core (both
     measured in this run, at the same settings), two cores shared between acting and learning
-    can train at most 2 / (1/P + 1/L) steps/s.
+    can train at most 2 / (1/P + 1/L) steps/s. L is taken at 5 full epochs (the learner's
+    worst case) and, where measured, at the one epoch that the KL guard leaves of most updates
+    in the recipes' runs.
     """
     actor = results["actor"]["actor_steps_per_s"]
-    learner = results["learner"]["learner_1_thread_samples_per_s"]
-    limit = 2.0 / (1.0 / actor + 1.0 / learner)
     trained = results["system"]["trained_steps_per_s_2_actors"]
-    return {"ceiling_steps_per_s": limit, "trained_to_ceiling_ratio": trained / limit}
+    figures = {}
+    for name, key in (
+        ("", "learner_1_thread_samples_per_s"),
+        ("_1_epoch", "learner_1_thread_1_epoch_samples_per_s"),
+    ):
+        if key in results["learner"]:
+            limit = 2.0 / (1.0 / actor + 1.0 / results["learner"][key])
+            figures[f"ceiling{name}_steps_per_s"] = limit
+            figures[f"trained_to_ceiling{name}_ratio"] = trained / limit
+    return figures
 
 
 def _report(results: dict, part: str, figures: dict) -> None:

@@ -6,6 +6,7 @@ The networks have the sizes of the learner's default run (`policy_dims`).
 from __future__ import annotations
 
 import os
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -85,13 +86,62 @@ def bench_policy_forward(
     return results
 
 
+def bench_ingest(seconds: float = 3.0, steps: int = 64, envs: int = 16) -> dict[str, float]:
+    """Measure the learner's ingest on one thread: transitions/s through `LearnerService.consume`
+    (decode, schema, bounds, epoch and lag checks, storage) of encoded chunks of the actor's
+    default size, the storage emptied whenever it fills (as an update would).
+
+    The learner runs on a real Zenoh session and router (its subscriptions need one); the
+    chunks are handed to ``consume`` directly, so the figure leaves out only the transport.
+    """
+    # the services register their Prometheus metrics on import: only when this part runs
+    from services.common import free_port
+    from services.learner.service import LearnerConfig, LearnerService
+    from shared.wire.bus import ZenohBus, start_router
+    from shared.wire.messages import encode
+
+    obs_dim, act_dim = policy_dims()
+    rng = np.random.default_rng(0)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with (
+        start_router([endpoint]),
+        ZenohBus(connect=[endpoint]) as bus,
+        tempfile.TemporaryDirectory() as tmp,
+    ):
+        learner = LearnerService(bus, LearnerConfig(run="bench", run_dir=tmp, resume=False))
+        identity = {"actor_id": "bench", "policy_version": 0, "policy_epoch": learner.epoch}
+        chunks = [synthetic_chunk(rng, steps, envs, obs_dim, act_dim) for _ in range(8)]
+        encoded = [encode("traj_chunk", {**chunk.as_dict(), **identity}) for chunk in chunks]
+
+        def consume_all() -> None:
+            for data in encoded:
+                if not learner.consume(data):
+                    raise RuntimeError("the ingest benchmark's chunk was dropped")
+                if learner.storage.free < steps * envs:
+                    learner.storage.clear()
+
+        with _torch_threads(1):
+            calls, elapsed = _repeat(consume_all, seconds)
+    transitions = calls * len(encoded) * steps * envs
+    return {
+        "steps_per_s": transitions / elapsed,
+        "chunk_bytes": float(len(encoded[0])),
+        "chunk_steps": float(steps * envs),
+    }
+
+
 def bench_all(seconds: float = 8.0) -> dict[str, float]:
-    """Bench the learner at 1 thread and at all cores, then the policy (about 2.4 x seconds)."""
+    """Bench the learner at 1 thread and at all cores (5 epochs), at 1 thread and 1 epoch, its
+    ingest, then the policy (about 3.3 x seconds)."""
     one, every = bench_learner(1, seconds), bench_learner(None, seconds)
+    # what the KL guard leaves of an update in the recipes' runs: it stops most after one epoch
+    first_epoch = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", epochs=1))
     return {
         **{f"learner_1_thread_{k}": v for k, v in one.items()},
         **{f"learner_all_threads_{k}": v for k, v in every.items()},
         "learner_thread_speedup": every["samples_per_s"] / one["samples_per_s"],
+        "learner_1_thread_1_epoch_samples_per_s": first_epoch["samples_per_s"],
+        **{f"ingest_{k}": v for k, v in bench_ingest(seconds=seconds / 2).items()},
         **{f"policy_{k}": v for k, v in bench_policy_forward(seconds=seconds / 8).items()},
     }
 

@@ -29,11 +29,25 @@ def bench_system(quick: bool = False) -> dict:
             results[f"trained_steps_per_s_{actors}_actors"] = trained_steps_per_s(
                 actors, seconds=30.0 if quick else 90.0, run_dir=tmp
             )
-    for subscribers in (2, 4, 8):
+    counts = BROADCAST_QUICK if quick else BROADCAST_SUBSCRIBERS
+    for subscribers in counts:
         p50, p99 = broadcast_latency(subscribers, messages=10 if quick else 40)
         results[f"weight_broadcast_p50_ms_{subscribers}"] = 1000 * p50
         results[f"weight_broadcast_p99_ms_{subscribers}"] = 1000 * p99
+    p50s = [results[f"weight_broadcast_p50_ms_{n}"] for n in counts]
+    slope, intercept = np.polyfit(counts, p50s, 1)
+    results["weight_broadcast_p50_ms_per_subscriber"] = float(slope)
+    results[f"weight_broadcast_p50_ms_{EXTRAPOLATED}_extrapolated"] = float(
+        intercept + slope * EXTRAPOLATED
+    )
     return results
+
+
+BROADCAST_SUBSCRIBERS = (2, 4, 8, 16, 32)
+"""Subscriber counts of the broadcast figure (each a process: 32 fit this machine's memory)."""
+BROADCAST_QUICK = (2, 4, 8)
+EXTRAPOLATED = 128
+"""The count the measured slope of p50 latency per subscriber is carried to (issue 12)."""
 
 
 def broadcast_latency(subscribers: int, messages: int = 40) -> tuple[float, float]:
