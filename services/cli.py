@@ -355,9 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PART",
         help="parts to run: physics env learner actor system (default: these five; with actor, "
         "learner and system also the ceiling ratio), and time-to-walk (only when named: the "
-        "README's main command until the evaluator's walk success reaches 0.9, up to 20 min) and "
+        "README's main command until the evaluator's walk success reaches 0.9, up to 20 min), "
         "sb3 (only when named: stable-baselines3 PPO on 16 SubprocVecEnv workers, the seed's "
-        "stack; with system also the ratio of up's rate to it)",
+        "stack; with system also the ratio of up's rate to it) and device (only when named: "
+        "PPO samples/s on cuda at update sizes 8,192, 32,768 and 131,072)",
     )
     bench.add_argument("--quick", action="store_true", help="shorter timings, for smoke tests")
     bench.add_argument("--json", action="store_true", help="print one JSON document")

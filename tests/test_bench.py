@@ -115,3 +115,18 @@ def test_the_ingest_part_stores_every_chunk_it_times():
     figures = bench_ingest(seconds=0.5, steps=8, envs=4)
     assert figures["chunk_steps"] == 32.0 and figures["chunk_bytes"] > 32 * 4 * 100
     assert 1e3 < figures["steps_per_s"] < 1e8
+
+
+def test_the_device_part_times_each_update_size_and_refuses_a_missing_gpu():
+    """The GPU learner's figures come from the same PPO path at each update size (run here on
+    the CPU); asked for cuda on a machine without one, the part says why it cannot run."""
+    import torch
+
+    from services.bench.learner import bench_update_sizes
+
+    figures = bench_update_sizes("cpu", sizes=(512, 2048), seconds=0.2)
+    assert set(figures) == {"cpu_samples_per_s_512", "cpu_samples_per_s_2048"}
+    assert all(v > 100.0 for v in figures.values())
+    if not torch.cuda.is_available():
+        with pytest.raises(SystemExit, match="cuda"):
+            bench_update_sizes("cuda", sizes=(512,), seconds=0.1)

@@ -13,9 +13,10 @@ import sys
 
 PARTS = ("physics", "env", "learner", "actor", "system")
 """The parts `bobmimic bench` runs by default."""
-OPT_IN = ("time-to-walk", "sb3")
-"""Parts run only when named: the README's main command until it walks (minutes), and the
-seed's stack (stable-baselines3 PPO on SubprocVecEnv, the `bench` extra)."""
+OPT_IN = ("time-to-walk", "sb3", "device")
+"""Parts run only when named: the README's main command until it walks (minutes), the seed's
+stack (stable-baselines3 PPO on SubprocVecEnv, the `bench` extra), and the learner on a GPU
+(cuda, per update size; a clear error without one)."""
 
 
 def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
@@ -23,7 +24,7 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
     # each part's module is imported when it runs: torch, MuJoCo and the services load only then
     from services.bench.actor import bench_actor
     from services.bench.env import bench_env
-    from services.bench.learner import bench_all
+    from services.bench.learner import bench_all, bench_update_sizes
     from services.bench.sb3 import sb3_steps_per_s
     from services.bench.system import bench_system
     from services.bench.walk import time_to_walk
@@ -53,6 +54,7 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
         ("system", lambda: bench_system(quick=quick)),
         ("time-to-walk", lambda: time_to_walk(limit_s=120.0 if quick else 1200.0)),
         ("sb3", lambda: sb3_steps_per_s(seconds=20.0 if quick else 90.0)),
+        ("device", lambda: bench_update_sizes("cuda", seconds=1.0 if quick else 4.0)),
     ):
         if part in parts:
             print(f"bench: {part} ...", file=sys.stderr, flush=True)

@@ -71,6 +71,35 @@ def bench_learner(
     }
 
 
+UPDATE_SIZES = (8192, 32768, 131072)
+"""Update sizes of the device part: the default batch, and 4 and 16 times it."""
+
+
+def bench_update_sizes(
+    device: str = "cuda",
+    sizes: tuple[int, ...] = UPDATE_SIZES,
+    seconds: float = 4.0,
+    minibatches: int = 8,
+) -> dict[str, float]:
+    """Measure PPO samples/s on ``device`` per update size (5 epochs of ``minibatches``
+    minibatches each, as the default 8,192 / 1,024): how a GPU learner scales with the batch.
+
+    Refuses a cuda device that this machine lacks, with the reason.
+    """
+    from shared.rl.device import resolve_device
+
+    try:
+        resolve_device(device)
+    except ValueError as error:
+        raise SystemExit(f"bobmimic bench device: {error}") from None
+    results = {}
+    for size in sizes:
+        config = PPOConfig(device=device, minibatch_size=max(1, size // minibatches))
+        figures = bench_learner(1, seconds, batch_size=size, config=config)
+        results[f"{device}_samples_per_s_{size}"] = figures["samples_per_s"]
+    return results
+
+
 def bench_policy_forward(
     batch_sizes: tuple[int, ...] = (1, 8, 64), seconds: float = 1.0, threads: int = 1
 ) -> dict[str, float]:
