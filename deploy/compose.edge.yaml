@@ -44,7 +44,7 @@ services:
       - actor
       - --connect=tcp/edge-router:7447
       - --run=${BOBMIMIC_RUN:-compose}
-      - --envs=${ACTOR_ENVS:-16}
+      - --envs=${ACTOR_ENVS:-32}
       - --metrics-port=9100
     init: true
     restart: unless-stopped

@@ -133,7 +133,7 @@ services:
       - actor
       - --connect=tcp/router:7447
       - --run=${BOBMIMIC_RUN:-compose}
-      - --envs=${ACTOR_ENVS:-16}
+      - --envs=${ACTOR_ENVS:-32}
       - --metrics-port=9100
     environment:
       <<: *env

@@ -30,6 +30,10 @@ from shared.wire.runs import RunChoiceError, wait_for_run
 
 C = TypeVar("C")
 
+ENVS_PER_ACTOR = 32
+"""Environments an actor steps per batch by default: the batch math's fixed costs spread over 32
+rows cost about a third less per step than over 16 (README, Benchmarks)."""
+
 
 def write_json_atomic(path: Path, obj: Any) -> None:
     """Write obj as JSON to path through a temporary file and a rename."""

@@ -20,7 +20,7 @@ import threading
 import time
 from pathlib import Path
 
-from services.common import port_in_use, stop_on_signals
+from services.common import ENVS_PER_ACTOR, port_in_use, stop_on_signals
 from services.statusline import StatusLine
 from services.supervise import Child, GaveUp, RestartPolicy
 from shared.recipes import RECIPES
@@ -149,7 +149,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=os.cpu_count() or 1,
         help="actor processes (default: one per core)",
     )
-    parser.add_argument("--envs", type=int, default=16, help="environments per actor")
+    parser.add_argument("--envs", type=int, default=ENVS_PER_ACTOR, help="environments per actor")
     parser.add_argument("--run", default=None, help="run name (default: the motions' names)")
     parser.add_argument("--run-dir", type=Path, help="checkpoints, logs, history (runs/<run>)")
     parser.add_argument("--connect", help="join this router instead of starting one")

@@ -18,7 +18,10 @@ from shared.env.config import EnvConfig
 from shared.rl.config import PPOConfig
 
 _STRONG_ENV = {"action_mode": "residual", "torque_limits": "deepmimic"}
-_STRONG_PPO = {"gamma": 0.99, "init_log_std": -2.3}
+_STRONG_PPO = {"gamma": 0.99, "init_log_std": -2.3, "target_kl": 0.05}
+# target_kl 0.05: at std 0.1 the KL guard of 0.02 ended nearly every update after its first
+# epoch; at 0.05 updates run two epochs on average and the walk reached success 1.0 after 4.3 M
+# steps instead of 6.0 M (README, Benchmarks: time to walk)
 
 
 @dataclass(frozen=True)
@@ -51,8 +54,9 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             "mass curriculum",
         ),
         "strong": Recipe(
-            "residual actions, gamma 0.99, policy std 0.1, DeepMimic's torque limits scaled to "
-            "Bob's mass, full mass from the start (README, Results: what taught Bob to walk)",
+            "residual actions, gamma 0.99, policy std 0.1, KL target 0.05, DeepMimic's torque "
+            "limits scaled to Bob's mass, full mass from the start (README, Results: what taught "
+            "Bob to walk)",
             env=_STRONG_ENV,
             ppo=_STRONG_PPO,
             curriculum=False,

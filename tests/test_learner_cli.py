@@ -60,7 +60,9 @@ def test_a_recipe_sets_its_fields_and_a_given_flag_wins(tmp_path):
     assert _config(tmp_path, "--recipe", "dynamic", "--gamma", "0.95").ppo.gamma == 0.95
     # a recipe changes nothing it does not name
     strong, paper = _config(tmp_path, "--recipe", "strong"), _config(tmp_path)
-    assert dataclasses.replace(strong.ppo, gamma=0.95, init_log_std=-1.0) == paper.ppo
+    assert strong.ppo.target_kl == 0.05
+    unnamed = dataclasses.replace(strong.ppo, gamma=0.95, init_log_std=-1.0, target_kl=0.02)
+    assert unnamed == paper.ppo
     assert strong.env.commands == paper.env.commands and strong.env.reward == paper.env.reward
 
 

@@ -98,5 +98,5 @@ def test_the_banner_says_how_to_ask_this_run_for_its_metrics():
     args = _args("--actors", "2", "--port", "7600")
     args.motion, args.run = ["walk"], "walk"
     text = banner(args, "tcp/127.0.0.1:7600", RunDir.of("walk"))
-    assert "router tcp/127.0.0.1:7600" in text and "2 actor(s) x 16 envs" in text
+    assert "router tcp/127.0.0.1:7600" in text and "2 actor(s) x 32 envs" in text
     assert "metrics: bobmimic metrics --connect tcp/127.0.0.1:7600 --run walk" in text

@@ -24,7 +24,7 @@ spec:
             - actor
             - --connect=tcp/router:7447
             - --run=compose
-            - --envs=16
+            - --envs=32
             - --metrics-port=9100
           env:
             - { name: BOBMIMIC_ASSETS, value: /assets }

@@ -22,6 +22,7 @@ import torch
 from prometheus_client import Counter, Gauge, Histogram
 
 from services.common import (
+    ENVS_PER_ACTOR,
     add_bus_arguments,
     connect,
     instance_id,
@@ -80,8 +81,8 @@ class ActorConfig:
 
     run: str = ""
     """Run name (key prefix); empty: the one run on the router whose learner is up."""
-    envs: int = 16
-    """Environments per process (one core's worth at the default chunk)."""
+    envs: int = ENVS_PER_ACTOR
+    """Environments per process (one core's worth)."""
     chunk: int = 64
     """Steps per trajectory chunk."""
     seed: int | None = None

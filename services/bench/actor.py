@@ -11,11 +11,11 @@ import threading
 import time
 
 from services.bench.env import bench_env
-from services.common import free_port
+from services.common import ENVS_PER_ACTOR, free_port
 from shared.wire.bus import ZenohBus, start_router
 
 
-def bench_actor(quick: bool = False, envs: int = 16) -> dict:
+def bench_actor(quick: bool = False, envs: int = ENVS_PER_ACTOR) -> dict:
     """Measure one actor's steps/s with inference and publishing, against its own physics.
 
     The ratio is the share of the actor's wall time spent inside ``mj_step`` (steps counted

@@ -115,7 +115,7 @@ def bench_policy_forward(
     return results
 
 
-def bench_ingest(seconds: float = 3.0, steps: int = 64, envs: int = 16) -> dict[str, float]:
+def bench_ingest(seconds: float = 3.0, steps: int = 64, envs: int = 32) -> dict[str, float]:
     """Measure the learner's ingest on one thread: transitions/s through `LearnerService.consume`
     (decode, schema, bounds, epoch and lag checks, storage) of encoded chunks of the actor's
     default size, the storage emptied whenever it fills (as an update would).
