@@ -144,6 +144,16 @@ def test_per_actor_tables_are_bounded(learner):
     learner._publish_status()  # still encodes
 
 
+def test_a_chunk_counts_only_for_the_actor_whose_key_it_came_on(learner):
+    """An actor id in a payload is only as good as the key it arrived on (the router's access
+    control applies to keys): one that names another actor is dropped, counted."""
+    own = keys.traj(RUN, "a")
+    assert learner.consume(chunk_data(learner, actor="a"), own)
+    assert not learner.consume(chunk_data(learner, actor="b"), own)
+    assert learner.dropped()["wrong_sender"] == 8
+    assert learner.consumed_by_actor.as_dict() == {"a": 8}
+
+
 def test_env_steps_count_what_arrived_not_what_payloads_claim(tmp_path, zenoh_pair):
     _, bus, _ = zenoh_pair
     config = LearnerConfig(run=RUN, run_dir=str(tmp_path / "run"), batch_samples=10**6)

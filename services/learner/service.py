@@ -51,6 +51,7 @@ from services.learner.guard import (
     finite_stats,
     weights_finite,
 )
+from services.statusline import TRANSITION_DROPS
 from services.supervise import REFUSED
 from shared.chunk import TrajectoryChunk
 from shared.configs import replace_fields
@@ -224,7 +225,7 @@ class LearnerService:
         self.counters = {"samples_consumed": 0.0, "updates": 0.0, "env_steps_base": 0.0}
         self.steps_received = 0
         self.consumed_by_actor = BoundedTally(config.max_actors)
-        self.dropped_by_cause = {"policy_lag": 0, "old_epoch": 0, "out_of_bounds": 0}
+        self.dropped_by_cause = dict.fromkeys(TRANSITION_DROPS, 0)
         self._lock: IO[str] | None = None
         self.episodes: deque[tuple[int, float]] = deque(maxlen=200)
         self.last_stats: dict[str, float] = {}
@@ -306,15 +307,19 @@ class LearnerService:
     def poll(self, timeout: float) -> None:
         """Take what arrived (one queue's worth at most), train when a batch is full, report."""
         for delivery in drain(self._traj, timeout):  # bounded: a flood cannot starve updates
-            self.consume(delivery.data)
+            self.consume(delivery.data, delivery.key)
         self._read_episodes()
         if len(self.storage) >= self.config.batch_samples:
             self.update()
         if time.monotonic() - self._last_status > self.config.status_every_s:
             self._publish_status()
 
-    def consume(self, data: bytes) -> bool:
-        """Validate one chunk and store it, or drop it (counted); return whether it was kept."""
+    def consume(self, data: bytes, key: str | None = None) -> bool:
+        """Validate one chunk and store it, or drop it (counted); return whether it was kept.
+
+        ``key``: the key it arrived on, whose last chunk must be the payload's actor id (the
+        router's access control applies to keys, so an id is only as good as its key).
+        """
         message = validate(
             "traj_chunk",
             data,
@@ -331,6 +336,9 @@ class LearnerService:
             reject("traj_chunk", "range", problem)
             return self._drop("out_of_bounds", transitions)
         self.steps_received += transitions  # counted here, never taken from the payload
+        if key is not None and p["actor_id"] != keys.last_chunk(key):
+            reject("traj_chunk", "unknown_actor", f"actor {p['actor_id']!r} sent on {key!r}")
+            return self._drop("wrong_sender", transitions)
         if p.get("policy_epoch", 0) != self.epoch:
             detail = f"policy epoch {p.get('policy_epoch', 0)}, the learner's is {self.epoch}"
             reject("traj_chunk", "stale", detail)
