@@ -160,16 +160,19 @@ def bench_ingest(seconds: float = 3.0, steps: int = 64, envs: int = 32) -> dict[
 
 
 def bench_all(seconds: float = 8.0) -> dict[str, float]:
-    """Bench the learner at 1 thread and at all cores (5 epochs), at 1 thread and 1 epoch, its
-    ingest, then the policy (about 3.3 x seconds)."""
+    """Bench the learner at 1 thread and at all cores (5 epochs), at 1 thread with 1 epoch and
+    with minibatches of 4,096, its ingest, then the policy (about 3.8 x seconds)."""
     one, every = bench_learner(1, seconds), bench_learner(None, seconds)
     # what the KL guard leaves of an update in the recipes' runs: it stops most after one epoch
     first_epoch = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", epochs=1))
+    # a cheaper update at 5 epochs: 4 times the minibatch, a quarter of the optimiser steps
+    large = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", minibatch_size=4096))
     return {
         **{f"learner_1_thread_{k}": v for k, v in one.items()},
         **{f"learner_all_threads_{k}": v for k, v in every.items()},
         "learner_thread_speedup": every["samples_per_s"] / one["samples_per_s"],
         "learner_1_thread_1_epoch_samples_per_s": first_epoch["samples_per_s"],
+        "learner_1_thread_minibatch_4096_samples_per_s": large["samples_per_s"],
         **{f"ingest_{k}": v for k, v in bench_ingest(seconds=seconds / 2).items()},
         **{f"policy_{k}": v for k, v in bench_policy_forward(seconds=seconds / 8).items()},
     }
