@@ -6,7 +6,8 @@ over Zenoh, and every ``--interval`` seconds sends SIGKILL to one of up's childr
 (learner, curriculum, evaluator or an actor). At the end it stops `up` and prints one JSON report:
 kills per service, the longest time the weights (epoch, version) stood still, the versions, the
 evaluator's last success rate, and whether every checkpoint left on disk is intact. It exits 1
-when the weights stood still for longer than ``--max-stall`` or a checkpoint is corrupt.
+when `up` stopped before the end (it gave up on a service, or crashed), the weights stood still
+for longer than ``--max-stall`` or a checkpoint is corrupt.
 """
 
 from __future__ import annotations
@@ -155,7 +156,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     port, rng, kills = args.port or free_port(), random.Random(args.seed), {}
     log = open(args.run_dir.with_suffix(".up.log"), "ab")  # noqa: SIM115 (the up child's log)
     up = subprocess.Popen(up_command(args, port), stdout=log, stderr=log)
-    started = time.monotonic()
+    started, ended_early = time.monotonic(), False
     try:
         with ZenohBus(connect=[f"tcp/127.0.0.1:{port}"], connect_timeout_s=60) as bus:
             watch, next_kill = Watch(bus, args.run), started + args.warmup
@@ -166,6 +167,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
                     kill_one(up, rng, kills)
                     next_kill += args.interval
             success = final_success(bus, args.run, args.motion)
+            ended_early = up.poll() is not None  # `up` stopped by itself: gave up, or crashed
     finally:
         up.send_signal(signal.SIGINT)
         up.wait(120)
@@ -173,6 +175,7 @@ def soak(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "seconds": round(time.monotonic() - started),
         "up_exit_code": up.returncode,
+        "up_ended_early": ended_early,
         "kills": kills,
         "max_stall_s": round(watch.max_stall, 1),
         "first_rank": watch.first,
@@ -199,14 +202,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the soak, print its JSON report; return 1 if the weights stalled or data broke."""
+    """Run the soak, print its JSON report; return 1 if `up` stopped before the end, the weights
+    stalled or data broke."""
     parser = argparse.ArgumentParser(prog="python -m services.chaos", description=__doc__)
     add_arguments(parser)
     args = parser.parse_args(argv)
     args.run_dir.mkdir(parents=True, exist_ok=True)
     report = soak(args)
     print(json.dumps(report, indent=2))
-    failed = report["max_stall_s"] > args.max_stall or report["checkpoint_problems"]
+    failed = (
+        report["up_ended_early"]
+        or report["max_stall_s"] > args.max_stall
+        or report["checkpoint_problems"]
+    )
     return 1 if failed else 0
 
 

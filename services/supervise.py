@@ -34,8 +34,12 @@ class RestartPolicy:
     """Delay before the first restart; it doubles with each further consecutive fast failure."""
     max_backoff_s: float = 60.0
     """Longest delay between two restarts."""
-    healthy_s: float = 120.0
-    """A run at least this long was healthy: its death resets the back-off and the count."""
+    healthy_s: float = 30.0
+    """A run at least this long was healthy: its death resets the back-off and the count.
+    A crash loop fails within seconds of each start (a refused config, a missing asset, the
+    first update); a service killed from outside once a minute, as the chaos soak does, has
+    run longer than this before each kill and is restarted for good (at 120 s, five such kills
+    of one actor stopped the first soak after 6 minutes)."""
     max_fast_failures: int = 5
     """Give up after this many consecutive deaths, each within healthy_s of its start."""
 
