@@ -34,14 +34,18 @@ class RestartPolicy:
     """Delay before the first restart; it doubles with each further consecutive fast failure."""
     max_backoff_s: float = 60.0
     """Longest delay between two restarts."""
-    healthy_s: float = 30.0
-    """A run at least this long was healthy: its death resets the back-off and the count.
-    A crash loop fails within seconds of each start (a refused config, a missing asset, the
-    first update); a service killed from outside once a minute, as the chaos soak does, has
-    run longer than this before each kill and is restarted for good (at 120 s, five such kills
-    of one actor stopped the first soak after 6 minutes)."""
+    healthy_s: float = 120.0
+    """A run at least this long was healthy: its death resets the back-off and the count."""
     max_fast_failures: int = 5
     """Give up after this many consecutive deaths, each within healthy_s of its start."""
+
+
+KILLED = (-signal.SIGKILL, -signal.SIGTERM, -signal.SIGINT)
+"""Return codes of a child stopped by a signal from outside (an operator, the chaos soak, the
+OOM killer): restarted, never counted toward giving up. A crash loop exits with an error code
+or dies by its own fault (SIGSEGV, SIGABRT) within seconds of each start, and is counted. The
+first chaos soak stopped after 6 minutes when five kills of one actor, each within healthy_s of
+its restart, were counted as its failures."""
 
 
 class GaveUp(RuntimeError):
@@ -112,8 +116,8 @@ class Child:
         if code == REFUSED:
             raise GaveUp(f"{self.name} refused to start: {last_line(self.log)} (see {self.log})")
         ran = now - (self.started[-1] if self.started else now)
-        self.fast_failures = 0 if ran >= policy.healthy_s else self.fast_failures
-        self.fast_failures += ran < policy.healthy_s
+        own_failure = ran < policy.healthy_s and code not in KILLED
+        self.fast_failures = self.fast_failures + 1 if own_failure else 0
         if self.fast_failures >= policy.max_fast_failures:
             raise GaveUp(
                 f"{self.name} failed {self.fast_failures} times in a row, each within "

@@ -418,3 +418,23 @@ def test_a_healthy_run_resets_the_back_off(tmp_path):
     supervise_until(child, 60, lambda: child.restarts >= 3)
     assert child.restarts >= 3 and child.fast_failures == 0
     child.stop()
+
+
+def test_a_child_killed_from_outside_is_restarted_and_never_given_up(tmp_path):
+    """SIGKILL from outside (an operator, the chaos soak) is not the child's failure: killed
+    again and again within healthy_s of each start, it is restarted every time."""
+    import os
+    import signal
+    import sys
+
+    policy = RestartPolicy(backoff_s=0.05, healthy_s=30.0, max_fast_failures=2)
+    argv = [sys.executable, "-c", "import time; time.sleep(60)"]
+    child = Child("victim", argv, tmp_path / "v.log", policy=policy)
+    child.start()
+    for _ in range(4):
+        killed = child.process
+        os.kill(killed.pid, signal.SIGKILL)
+        killed.wait()
+        supervise_until(child, 10, lambda killed=killed: child.process is not killed)
+    assert child.restarts == 4 and child.fast_failures == 0
+    child.stop()
