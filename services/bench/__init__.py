@@ -73,8 +73,8 @@ def ceiling(results: dict) -> dict[str, float]:
     With P the actor's env steps/s on one core and L the learner's samples/s on one core (both
     measured in this run, at the same settings), two cores shared between acting and learning
     can train at most 2 / (1/P + 1/L) steps/s. L is taken at 5 full epochs (the learner's
-    worst case) and, where measured, at the one epoch that the KL guard leaves of most updates
-    in the recipes' runs.
+    worst case) and, where measured, at one epoch (an update the KL guard stops after its
+    first).
     """
     actor = results["actor"]["actor_steps_per_s"]
     trained = results["system"]["trained_steps_per_s_2_actors"]

@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from services.common import ENVS_PER_ACTOR, free_port
 from shared.env.config import EnvConfig
 from shared.env.observation import observation_dim
 from shared.rl.config import PPOConfig
@@ -115,7 +116,9 @@ def bench_policy_forward(
     return results
 
 
-def bench_ingest(seconds: float = 3.0, steps: int = 64, envs: int = 32) -> dict[str, float]:
+def bench_ingest(
+    seconds: float = 3.0, steps: int = 64, envs: int = ENVS_PER_ACTOR
+) -> dict[str, float]:
     """Measure the learner's ingest on one thread: transitions/s through `LearnerService.consume`
     (decode, schema, bounds, epoch and lag checks, storage) of encoded chunks of the actor's
     default size, the storage emptied whenever it fills (as an update would).
@@ -124,7 +127,6 @@ def bench_ingest(seconds: float = 3.0, steps: int = 64, envs: int = 32) -> dict[
     chunks are handed to ``consume`` directly, so the figure leaves out only the transport.
     """
     # the services register their Prometheus metrics on import: only when this part runs
-    from services.common import free_port
     from services.learner.service import LearnerConfig, LearnerService
     from shared.wire.bus import ZenohBus, start_router
     from shared.wire.messages import encode
@@ -163,7 +165,8 @@ def bench_all(seconds: float = 8.0) -> dict[str, float]:
     """Bench the learner at 1 thread and at all cores (5 epochs), at 1 thread with 1 epoch and
     with minibatches of 4,096, its ingest, then the policy (about 3.8 x seconds)."""
     one, every = bench_learner(1, seconds), bench_learner(None, seconds)
-    # what the KL guard leaves of an update in the recipes' runs: it stops most after one epoch
+    # an update the KL guard stops after its first epoch (at 0.02 and std 0.1 it stopped nearly
+    # all of them; the strong and dynamic recipes' 0.05 leaves about two)
     first_epoch = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", epochs=1))
     # a cheaper update at 5 epochs: 4 times the minibatch, a quarter of the optimiser steps
     large = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", minibatch_size=4096))
