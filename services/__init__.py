@@ -16,7 +16,8 @@ import os
 
 # One process per core (an actor is one core's worth of work): numpy's OpenBLAS must not start
 # threads of its own. They busy-wait after every matrix product (the actor's policy) and take
-# the core from MuJoCo: one actor of 16 environments ran about 12 % faster with one BLAS thread,
-# with the same trajectories. OpenBLAS reads this once, when numpy first loads; every `bobmimic`
-# process imports this package first, and the processes it starts inherit the setting.
+# the core from MuJoCo: one actor of 16 environments ran about 12 % faster with one BLAS thread
+# in a scratch profile, with the same trajectories (at 32, `bench actor` shows no difference).
+# OpenBLAS reads this once, when numpy first loads; every `bobmimic` process imports this
+# package first, and the processes it starts inherit the setting.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -31,8 +31,8 @@ from shared.wire.runs import RunChoiceError, wait_for_run
 C = TypeVar("C")
 
 ENVS_PER_ACTOR = 32
-"""Environments an actor steps per batch by default: the batch math's fixed costs spread over 32
-rows cost about a third less per step than over 16 (README, Benchmarks)."""
+"""Environments an actor steps per batch by default: the batch math's fixed costs spread over
+more rows (`bobmimic bench env`: 0.60 of the time in `mj_step` at 8 rows, 0.74 at 32)."""
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:

@@ -91,6 +91,8 @@ class Child:
                 stderr=subprocess.STDOUT,
                 start_new_session=True,  # Ctrl-C reaches `up` only, which stops children in order
                 preexec_fn=die_with_parent(),
+                # torch's pools at one thread for the services; numpy's OpenBLAS is capped for
+                # every bobmimic process where the package loads (services/__init__.py)
                 env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
             )
         self.started = [*self.started[-9:], time.monotonic()]
