@@ -36,7 +36,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     from shared.motion.retarget import build_reference
 
     clip = load_clip(args.motion, args.assets)
-    reference = build_reference(clip)
+    reference = build_reference(clip, limit_ik=args.limit_ik)
     if args.save:
         reference.save(args.save)
     if args.out:
@@ -259,6 +259,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     retarget.add_argument("--save", metavar="FILE.npz", help="write the reference trajectory")
     retarget.add_argument("--json", action="store_true", help="print the retarget figures as JSON")
+    retarget.add_argument(
+        "--limit-ik",
+        action="store_true",
+        help="solve the frames past Bob's joint limits by whole-body IK instead of clamping them "
+        "(what env.limit_ik does for the motions it names)",
+    )
     retarget.add_argument("--cycles", type=int, default=1, help="loops of a wrap clip to render")
     retarget.add_argument("--stride", type=int, default=2, help="render every Nth control step")
     retarget.add_argument("--width", type=int, default=480, help="frame width in pixels")

@@ -122,6 +122,13 @@ class EnvConfig:
     floor (shared/env/starts.py) before lifting Bob out of what is left. Off: all of Bob is
     lifted, onto the tips of his toes (held straight), up to 5 cm above the clip in the jump's
     crouch."""
+    limit_ik: tuple[str, ...] = ()
+    """Motions whose frames past Bob's joint limits are solved by whole-body IK instead of
+    clamped (shared/motion/limit_ik.py): the root and the legs and chest move, within their
+    limits, to put every body, and the feet above all, where the unclamped angles put them,
+    with no foot in the floor. The jump's crouch clamps ankles by up to 0.58 rad, which leaves
+    its feet 15-20 cm from the clip's and its toes 5 cm in the floor. Empty: clamped, as in the
+    paper."""
     held_stiffness: float = HOLD_STIFFNESS
     """Stiffness (N m/rad) of the springs that hold the 18 unmapped hinges at their default
     angles (the paper holds them still; damping is a tenth of it). At 300 a run or jump bends
@@ -173,7 +180,7 @@ class EnvConfig:
                 kwargs[key] = sub(
                     **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
                 )
-            elif key == "motions":
+            elif key in ("motions", "limit_ik"):
                 kwargs[key] = tuple(value)
             else:
                 kwargs[key] = value

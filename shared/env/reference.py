@@ -16,14 +16,15 @@ from shared.motion import quat
 from shared.motion.clip import load_clip
 from shared.motion.retarget import Reference, build_reference
 
-_REFERENCES: dict[tuple[str, float, str | None], Reference] = {}
+_REFERENCES: dict[tuple[str, float, str | None, bool], Reference] = {}
 
 
-def reference_for(motion: str, dt: float, assets: str | None) -> Reference:
-    """Return the (cached, per process) reference trajectory of a motion."""
-    key = (motion, dt, assets)
+def reference_for(motion: str, dt: float, assets: str | None, limit_ik: bool = False) -> Reference:
+    """Return the (cached, per process) reference trajectory of a motion; ``limit_ik``: its
+    clamped frames solved by IK (`build_reference`)."""
+    key = (motion, dt, assets, limit_ik)
     if key not in _REFERENCES:
-        _REFERENCES[key] = build_reference(load_clip(motion, assets), dt)
+        _REFERENCES[key] = build_reference(load_clip(motion, assets), dt, limit_ik=limit_ik)
     return _REFERENCES[key]
 
 

@@ -57,7 +57,8 @@ class BobVecEnv:
         self.act_dim = len(self.table.driven)
         # the parts: reference, reward table (masses as loaded), terminations
         self.references = [
-            reference.reference_for(m, config.control_dt, config.assets) for m in config.motions
+            reference.reference_for(m, config.control_dt, config.assets, m in config.limit_ik)
+            for m in config.motions
         ]
         self._durations = np.array([r.duration for r in self.references])
         self._looping = np.array([r.loop == "wrap" for r in self.references])

@@ -40,6 +40,7 @@ class HingeAngles:
     """Bob's 44 hinge angles for each clip frame, and how exact the mapping was."""
 
     angles: np.ndarray  # [N, 44] radians, clamped to Bob's limits
+    unclamped: np.ndarray  # [N, 44] the same before clamping
     max_rotation_error: float  # 3-hinge chains, before clamping
     ankle_projection_error: float  # largest rotation the 2-hinge ankles cannot follow
     limit_violation_fraction: float  # of mapped values beyond Bob's limits (then clamped)
@@ -83,6 +84,7 @@ def hinge_angles(model: mujoco.MjModel, clip: Clip) -> HingeAngles:
     clamped = int(outside[:, mapped].sum())
     return HingeAngles(
         angles=np.clip(angles, table.lower, table.upper),
+        unclamped=angles,
         max_rotation_error=rotation_error,
         ankle_projection_error=projection_error,
         limit_violation_fraction=clamped / (clip.frames * int(mapped.sum())),
@@ -187,13 +189,15 @@ def bob_qpos(clip: Clip, angles: np.ndarray, scale: float, height: float) -> np.
     return np.concatenate([root, clip.root_quat, angles], axis=1)
 
 
-def close_the_loop(model: mujoco.MjModel, clip: Clip, tau: np.ndarray, qpos: np.ndarray) -> None:
+def close_the_loop(
+    model: mujoco.MjModel, clip: Clip, tau: np.ndarray, qpos: np.ndarray, clamp: bool = True
+) -> None:
     """Make a `wrap` clip exactly periodic: spread its end-to-start mismatch over the cycle.
 
     Mocap loops do not end where they start (the walk's root yaw drifts by 7 degrees): the hinge
     angles, root height and root orientation get a correction ramped by tau / duration, so the
     pose at the end of a cycle equals the pose at its start (the root xy is carried by the
-    cycle offset instead).
+    cycle offset instead). ``clamp``: clamp the corrected hinges to Bob's limits.
     """
     ends = interpolate(clip, np.array([0.0, clip.duration]))
     end_angles = hinge_angles(model, ends).angles
@@ -205,8 +209,9 @@ def close_the_loop(model: mujoco.MjModel, clip: Clip, tau: np.ndarray, qpos: np.
     qpos[:, 3:7] = quat.mul(
         quat.slerp(identity, np.broadcast_to(delta, (len(tau), 4)), weight[:, 0]), qpos[:, 3:7]
     )
-    table = joint_table()
-    qpos[:, 7:] = np.clip(qpos[:, 7:], table.lower, table.upper)
+    if clamp:
+        table = joint_table()
+        qpos[:, 7:] = np.clip(qpos[:, 7:], table.lower, table.upper)
 
 
 def _cycle_offset(clip: Clip, scale: float) -> np.ndarray:
@@ -229,9 +234,13 @@ def _sample_times(clip: Clip, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_reference(
-    clip: Clip, dt: float = CONTROL_DT, model: mujoco.MjModel | None = None
+    clip: Clip, dt: float = CONTROL_DT, model: mujoco.MjModel | None = None, limit_ik: bool = False
 ) -> Reference:
-    """Retarget ``clip`` onto Bob and precompute its reference trajectory every ``dt``."""
+    """Retarget ``clip`` onto Bob and precompute its reference trajectory every ``dt``.
+
+    ``limit_ik``: solve the frames that hit Bob's joint limits by whole-body IK instead of
+    leaving them clamped (`shared.motion.limit_ik`), after the height rule.
+    """
     model = model or load_model()
     data = mujoco.MjData(model)
     scale = leg_scale()
@@ -239,11 +248,13 @@ def build_reference(
 
     cycles, tau = _sample_times(clip, dt)
     samples = interpolate(clip, tau)
-    angles = hinge_angles(model, samples).angles
+    angles = hinge_angles(model, samples)
     offset = _cycle_offset(clip, scale)
-    qpos = bob_qpos(samples, angles, scale, 0.0)
+    qpos = bob_qpos(samples, angles.angles, scale, 0.0)
+    unclamped = bob_qpos(samples, angles.unclamped, scale, 0.0)
     if clip.loop == "wrap":
         close_the_loop(model, clip, tau, qpos)
+        close_the_loop(model, clip, tau, unclamped, clamp=False)
     qpos[:, :3] += cycles[:, None] * offset
 
     # Height rule: Bob's lowest foot point meets the humanoid's where the humanoid stands.
@@ -253,6 +264,12 @@ def build_reference(
     height = float(np.median((dm_low - bob_low)[contact])) if contact.any() else 0.0
     qpos[:, 2] += height
     bob_low += height
+    if limit_ik:
+        from shared.motion.limit_ik import solve_clamped_frames
+
+        unclamped[:, :3] = qpos[:, :3]  # the same root: the loop's correction, cycles, height
+        qpos = solve_clamped_frames(model, qpos, unclamped)
+        bob_low = _lowest_points(model, data, qpos)
 
     qpos[:, 3:7] = _sign_continuous(qpos[:, 3:7])
     qvel = _velocities(model, qpos, dt, clip.loop)
@@ -273,6 +290,7 @@ def build_reference(
         "clamped_values": raw.clamped,
         "root_scale": scale,
         "height_offset_m": height,
+        "limit_ik": limit_ik,
         "foot_penetration_m": float(max(0.0, -bob_low.min())),
         "foot_float_m": float(np.mean(np.maximum(bob_low[contact], 0.0))) if contact.any() else 0.0,
         "fk_agreement_m": fk.agreement(qpos[table], body_pos[table], data),
