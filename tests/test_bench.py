@@ -55,6 +55,11 @@ def test_the_ceiling_is_two_cores_shared_between_acting_and_learning():
     figures = ceiling(results)
     assert figures["ceiling_1_epoch_steps_per_s"] == pytest.approx(16000.0)  # 2 / (1/9k + 1/72k)
     assert figures["trained_to_ceiling_1_epoch_ratio"] == pytest.approx(9000.0 / 16000.0)
+    assert "ceiling_run_epochs_steps_per_s" not in figures  # the run's epochs not recorded
+    # updates that ran 3 epochs: per sample 1/72k + (3 - 1)/4 (1/18k - 1/72k) = 1/28.8k
+    results["system"]["epochs_run_2_actors"] = 3.0
+    figures = ceiling(results)
+    assert figures["ceiling_run_epochs_steps_per_s"] == pytest.approx(2 / (1 / 9000 + 1 / 28800))
 
 
 def test_time_to_walk_stops_at_the_first_evaluation_that_walks(tmp_path):
@@ -130,3 +135,22 @@ def test_the_device_part_times_each_update_size_and_refuses_a_missing_gpu():
     if not torch.cuda.is_available():
         with pytest.raises(SystemExit, match="cuda"):
             bench_update_sizes("cuda", sizes=(512,), seconds=0.1)
+
+
+def test_the_system_part_collects_the_epochs_each_update_ran():
+    """Learner statuses as the bus delivers them: one entry per update count, the newest
+    status' samples returned."""
+    import queue
+    from types import SimpleNamespace
+
+    from services.bench.system import _consumed_after
+    from shared.wire.messages import encode
+
+    sink = queue.Queue()
+    for updates, epochs, consumed in ((1, 2.0, 8192.0), (1, 2.0, 8192.0), (2, 4.0, 16384.0)):
+        body = {"samples_consumed": consumed, "updates": updates, "update": {"epochs_run": epochs}}
+        data = encode("metrics", {"generated_at": 0.0, "body": body})
+        sink.put(SimpleNamespace(data=data))
+    seen = {}
+    assert _consumed_after(sink, lambda body: True, epochs=seen) == 16384.0
+    assert seen == {1: 2.0, 2: 4.0}

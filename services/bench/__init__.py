@@ -9,6 +9,7 @@ the command line and the tests.
 
 from __future__ import annotations
 
+import math
 import sys
 
 PARTS = ("physics", "env", "learner", "actor", "system")
@@ -73,18 +74,31 @@ def ceiling(results: dict) -> dict[str, float]:
     With P the actor's env steps/s on one core and L the learner's samples/s on one core (both
     measured in this run, at the same settings), two cores shared between acting and learning
     can train at most 2 / (1/P + 1/L) steps/s. L is taken at 5 full epochs (the learner's
-    worst case) and, where measured, at one epoch (an update the KL guard stops after its
-    first).
+    worst case), where measured at one epoch (an update the KL guard stops after its first),
+    and, where the system part recorded how many epochs its updates ran, at those epochs: an
+    update's cost per sample is a fixed part plus one per epoch, drawn through the 1- and
+    5-epoch figures.
     """
     actor = results["actor"]["actor_steps_per_s"]
-    trained = results["system"]["trained_steps_per_s_2_actors"]
+    system = results["system"]
+    trained = system["trained_steps_per_s_2_actors"]
+    learner = dict(results["learner"])
+    one, five = (
+        learner.get("learner_1_thread_1_epoch_samples_per_s"),
+        learner["learner_1_thread_samples_per_s"],
+    )
+    epochs = system.get("epochs_run_2_actors")
+    if one is not None and epochs is not None and math.isfinite(epochs):
+        per_sample = 1.0 / one + (epochs - 1.0) / 4.0 * (1.0 / five - 1.0 / one)
+        learner["learner_1_thread_run_epochs_samples_per_s"] = 1.0 / per_sample
     figures = {}
     for name, key in (
         ("", "learner_1_thread_samples_per_s"),
         ("_1_epoch", "learner_1_thread_1_epoch_samples_per_s"),
+        ("_run_epochs", "learner_1_thread_run_epochs_samples_per_s"),
     ):
-        if key in results["learner"]:
-            limit = 2.0 / (1.0 / actor + 1.0 / results["learner"][key])
+        if key in learner:
+            limit = 2.0 / (1.0 / actor + 1.0 / learner[key])
             figures[f"ceiling{name}_steps_per_s"] = limit
             figures[f"trained_to_ceiling{name}_ratio"] = trained / limit
     return figures

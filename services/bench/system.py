@@ -26,9 +26,9 @@ def bench_system(quick: bool = False) -> dict:
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for actors in (1, 2):
-            results[f"trained_steps_per_s_{actors}_actors"] = trained_steps_per_s(
-                actors, seconds=30.0 if quick else 90.0, run_dir=tmp
-            )
+            rate, epochs = trained_steps_per_s(actors, seconds=30.0 if quick else 90.0, run_dir=tmp)
+            results[f"trained_steps_per_s_{actors}_actors"] = rate
+            results[f"epochs_run_{actors}_actors"] = epochs
     counts = BROADCAST_QUICK if quick else BROADCAST_SUBSCRIBERS
     for subscribers in counts:
         p50, p99 = broadcast_latency(subscribers, messages=10 if quick else 40)
@@ -78,8 +78,9 @@ def broadcast_latency(subscribers: int, messages: int = 40) -> tuple[float, floa
     return float(np.percentile(latencies, 50)), float(np.percentile(latencies, 99))
 
 
-def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
-    """Run `bobmimic up` with ``actors`` actors; return samples the learner trained on per s."""
+def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> tuple[float, float]:
+    """Run `bobmimic up` with ``actors`` actors; return the samples the learner trained on per
+    s, and the mean epochs its updates ran (the KL guard ends an update early) over that time."""
     port = free_port()
     run = f"bench-{actors}"
     flags = ["--actors", str(actors), "--run", run, "--no-curriculum"]
@@ -90,9 +91,13 @@ def trained_steps_per_s(actors: int, seconds: float, run_dir: str) -> float:
             status = bus.subscribe(keys.learner_status(run), maxsize=100)
             first = _consumed_after(status, lambda body: body["samples_consumed"] > 0)
             started = time.monotonic()
-            time.sleep(seconds)
-            last = _consumed_after(status, lambda body: True)
-            return (last - first) / (time.monotonic() - started)
+            epochs: dict[float, float] = {}  # per update count: that update's epochs
+            while time.monotonic() < started + seconds:  # read on, so no update is missed
+                _consumed_after(status, lambda body: True, epochs=epochs)
+                time.sleep(1.0)
+            last = _consumed_after(status, lambda body: True, epochs=epochs)
+            rate = (last - first) / (time.monotonic() - started)
+            return rate, float(np.mean(list(epochs.values()))) if epochs else float("nan")
     finally:
         up.terminate()
         up.wait(120)
@@ -118,8 +123,9 @@ def up_command(run_dir: Path, port: int, seconds: float, *flags: str) -> list[st
     ]
 
 
-def _consumed_after(sink, condition, timeout: float = 180.0) -> float:
-    """Return samples_consumed from the newest learner status satisfying ``condition``."""
+def _consumed_after(sink, condition, timeout: float = 180.0, epochs=None) -> float:
+    """Return samples_consumed from the newest learner status satisfying ``condition``;
+    ``epochs`` (a dict) collects each status' last update's epochs_run under its update count."""
     deadline = time.monotonic() + timeout
     newest = None
     while time.monotonic() < deadline:
@@ -127,6 +133,9 @@ def _consumed_after(sink, condition, timeout: float = 180.0) -> float:
             message = validate("metrics", sink.get_nowait().data)
             if message is not None:
                 newest = message.payload["body"]
+                run = newest.get("update", {}).get("epochs_run")
+                if epochs is not None and run is not None:
+                    epochs[newest["updates"]] = float(run)
         if newest is not None and condition(newest):
             return float(newest["samples_consumed"])
         time.sleep(0.5)
