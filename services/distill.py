@@ -29,7 +29,14 @@ from shared.rl.distill import DistillConfig, DistillError, distill
 from shared.rl.model import ActorCritic
 from shared.rundir import RunDir
 
-_SAME = ("action_mode", "torque_limits", "velocity_feedforward", "control_dt", "sim_dt")
+_SAME = (
+    "action_mode",
+    "torque_limits",
+    "velocity_feedforward",
+    "held_stiffness",
+    "control_dt",
+    "sim_dt",
+)
 """Environment fields on which every teacher must agree: the student acts in one environment."""
 
 
@@ -64,9 +71,15 @@ def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
     motions = tuple(env.motions[0] for _model, env in teachers)
     if len(set(motions)) != len(motions):
         raise DistillError(f"one teacher per motion, got {motions}")
+    # each motion's reference as its teacher learnt it: solved by IK where the teacher's was
+    limit_ik = tuple(env.motions[0] for _model, env in teachers if env.motions[0] in env.limit_ik)
     # no pushes or noise: the teachers label the states of their own, unperturbed clips
     return dataclasses.replace(
-        first, motions=motions, balance_motions=True, perturbations=PerturbationConfig()
+        first,
+        motions=motions,
+        limit_ik=limit_ik,
+        balance_motions=True,
+        perturbations=PerturbationConfig(),
     )
 
 

@@ -62,6 +62,19 @@ def test_teachers_must_share_their_environment_and_know_one_motion_each():
         student_env([walk, walk])
     with pytest.raises(DistillError, match="one motion"):
         student_env([(None, EnvConfig(motions=("walk", "run")))])
+    stiff = (None, EnvConfig(motions=("run",), action_mode="residual", held_stiffness=3000.0))
+    with pytest.raises(DistillError, match="held_stiffness"):
+        student_env([walk, stiff])
+
+
+def test_the_student_imitates_each_reference_as_its_teacher_learnt_it():
+    """A teacher trained on its clip solved by IK (env.limit_ik) teaches on that reference;
+    one that named other motions, or none, on the clamped one."""
+    walk = (None, EnvConfig(motions=("walk",), limit_ik=("jump",)))
+    jump = (None, EnvConfig(motions=("jump",), limit_ik=("jump",)))
+    run = (None, EnvConfig(motions=("run",)))
+    assert student_env([walk, run, jump]).limit_ik == ("jump",)
+    assert student_env([walk, run]).limit_ik == ()
 
 
 def test_distill_writes_a_policy_folder_that_play_reads(tmp_path, capsys):
