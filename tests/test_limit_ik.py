@@ -100,3 +100,4 @@ def test_retarget_reports_the_solved_clip():
     plain, solved = figures[()], figures[("--limit-ik",)]
     assert not plain["limit_ik"] and solved["limit_ik"]
     assert solved["foot_penetration_m"] < 0.6 * plain["foot_penetration_m"]
+    assert plain["feet_off_clip_m"] > 0.15 and solved["feet_off_clip_m"] < 0.05

@@ -264,10 +264,10 @@ def build_reference(
     height = float(np.median((dm_low - bob_low)[contact])) if contact.any() else 0.0
     qpos[:, 2] += height
     bob_low += height
+    unclamped[:, :3] = qpos[:, :3]  # the same root: the loop's correction, cycles, height
     if limit_ik:
         from shared.motion.limit_ik import solve_clamped_frames
 
-        unclamped[:, :3] = qpos[:, :3]  # the same root: the loop's correction, cycles, height
         qpos = solve_clamped_frames(model, qpos, unclamped)
         bob_low = _lowest_points(model, data, qpos)
 
@@ -293,6 +293,7 @@ def build_reference(
         "limit_ik": limit_ik,
         "foot_penetration_m": float(max(0.0, -bob_low.min())),
         "foot_float_m": float(np.mean(np.maximum(bob_low[contact], 0.0))) if contact.any() else 0.0,
+        "feet_off_clip_m": _feet_off(model, data, qpos, unclamped),
         "fk_agreement_m": fk.agreement(qpos[table], body_pos[table], data),
     }
     return Reference(
@@ -324,6 +325,21 @@ def _lowest_points(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray)
         mujoco.mj_kinematics(model, data)
         lows[row] = lowest_foot_point(model, data)
     return lows
+
+
+def _feet_off(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, unclamped) -> float:
+    """Return the largest over frames of the mean distance of Bob's foot spheres from where the
+    unclamped angles put them (what clamping, or the IK after it, leaves of the clip's feet)."""
+    spheres = foot_sphere_geoms(model)
+    worst = 0.0
+    for q, target in zip(qpos, unclamped, strict=True):
+        data.qpos[:] = target
+        mujoco.mj_kinematics(model, data)
+        wanted = data.geom_xpos[spheres].copy()
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        worst = max(worst, float(np.linalg.norm(data.geom_xpos[spheres] - wanted, axis=1).mean()))
+    return worst
 
 
 def _velocities(model: mujoco.MjModel, qpos: np.ndarray, dt: float, loop: str) -> np.ndarray:
