@@ -207,6 +207,14 @@ SERVICES = {
         "Run deterministic evaluation episodes of a policy folder or run directory (full "
         "mass, random start phase, optional pushes) and print the evaluator's figures.",
     ),
+    "starts": (
+        "starts",
+        "which part of a reset state a policy cannot start from",
+        "Roll a policy out from an early phase and start episodes at the asked phases from the "
+        "clip's state, from Bob's own state, and from his own state with one part (root, "
+        "driven or held joints; angles or velocities) taken from the clip's: how long each "
+        "lasted shows which part a failing start phase cannot be started from.",
+    ),
     "distill": (
         "distill",
         "one skill-selector policy from single-skill teachers",

@@ -167,6 +167,26 @@ class BobVecEnv:
         for the next ``steps`` control steps (random pushes and evaluation pushes alike)."""
         events.push(self.state, rows, force, steps)
 
+    def place(
+        self,
+        rows: np.ndarray,
+        times: np.ndarray,
+        qpos: np.ndarray | None = None,
+        qvel: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Start episodes ``rows`` at reference times ``times``, from these states or (None) the
+        reference's, placed as a reset places Bob; return their observations. Their motions and
+        commands stay as drawn (`services.starts` puts Bob's own states at a clip's phases)."""
+        if qpos is None or qvel is None:
+            qpos, qvel, _ = self._reference(times, rows=rows)
+        st = self.state
+        st.start_time[rows] = times
+        st.steps[rows] = 0
+        st.returns[rows] = 0.0
+        st.push_left[rows] = 0
+        self._set_states(rows, qpos, qvel)
+        return self._observe(self.sim, rows=rows)
+
     # ---- episodes ---------------------------------------------------------------------------
 
     def _restart(self, rows: np.ndarray, obs: np.ndarray, info: dict) -> None:
@@ -204,6 +224,12 @@ class BobVecEnv:
         st.returns[rows] = 0.0
         st.push_left[rows] = 0
         qpos, qvel, _ = self._reference(st.start_time[rows], rows=rows)
+        self._set_states(rows, qpos, qvel)
+        return qpos
+
+    def _set_states(self, rows: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Put simulations ``rows`` in these states, servo targets on their poses, feet levelled
+        (level_feet) and all of Bob lifted out of the floor where the pose dips into it."""
         state = np.repeat(self._initial_state[None], len(rows), axis=0)
         nq, nv = self.model.nq, self.model.nv
         state[:, self._state_qpos : self._state_qpos + nq] = qpos
@@ -222,7 +248,6 @@ class BobVecEnv:
                 state[k, self._state_qpos + 2] += sink
                 mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
                 self._read(i, data)
-        return qpos
 
     def _sink(self, i: int) -> float:
         """Return how far simulation ``i``'s lowest collision sphere reaches below the floor."""
