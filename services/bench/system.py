@@ -133,9 +133,9 @@ def _consumed_after(sink, condition, timeout: float = 180.0, epochs=None) -> flo
             message = validate("metrics", sink.get_nowait().data)
             if message is not None:
                 newest = message.payload["body"]
-                run = newest.get("update", {}).get("epochs_run")
-                if epochs is not None and run is not None:
-                    epochs[newest["updates"]] = float(run)
+                ran = newest.get("update", {}).get("epochs_run")
+                if epochs is not None and ran is not None:
+                    epochs[newest["updates"]] = float(ran)
         if newest is not None and condition(newest):
             return float(newest["samples_consumed"])
         time.sleep(0.5)
