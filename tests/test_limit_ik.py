@@ -101,3 +101,7 @@ def test_retarget_reports_the_solved_clip():
     assert not plain["limit_ik"] and solved["limit_ik"]
     assert solved["foot_penetration_m"] < 0.6 * plain["foot_penetration_m"]
     assert plain["feet_off_clip_m"] > 0.15 and solved["feet_off_clip_m"] < 0.05
+    # what clamping did, in the clip's own frames: the ankles most, then the hips
+    largest = plain["largest_clamp_rad"]
+    assert list(largest)[0].endswith("Ankle_1") and 0.5 < largest[list(largest)[0]] < 0.7
+    assert 0.2 < largest["lHip_1"] < 0.3 and largest == solved["largest_clamp_rad"]

@@ -288,6 +288,7 @@ def build_reference(
         "ankle_projection_error_rad": raw.ankle_projection_error,
         "limit_violation_fraction": raw.limit_violation_fraction,
         "clamped_values": raw.clamped,
+        "largest_clamp_rad": _largest_clamps(raw),
         "root_scale": scale,
         "height_offset_m": height,
         "limit_ik": limit_ik,
@@ -325,6 +326,15 @@ def _lowest_points(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray)
         mujoco.mj_kinematics(model, data)
         lows[row] = lowest_foot_point(model, data)
     return lows
+
+
+def _largest_clamps(angles: HingeAngles) -> dict[str, float]:
+    """Return, per hinge that clamping moved by more than 0.01 rad on some frame, the most it
+    moved it (rad), largest first."""
+    moved = np.abs(angles.unclamped - angles.angles).max(axis=0)
+    names = joint_table().names
+    order = np.argsort(-moved)
+    return {names[i]: round(float(moved[i]), 3) for i in order if moved[i] > 0.01}
 
 
 def _feet_off(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, unclamped) -> float:
