@@ -107,8 +107,10 @@ def starts(
     steps = round(seconds / config.control_dt)
     lasted = {}
     for phase, (time, own) in _own_states(model, config, motion, from_phase, phases).items():
-        variants = compose(own, _clip_state(config, motion, time), parts)
-        lasted[f"{phase:.2f}"] = _run(model, config, motion, time, variants, steps)
+        env = _pinned(config, motion, 2 + len(parts))
+        env.place(np.array([0]), np.array([time]))  # on the reference: what a reset starts from
+        clip = tuple(x[0].copy() for x in env.reference_state()[:2])
+        lasted[f"{phase:.2f}"] = _run(model, env, time, compose(own, clip, parts), steps)
     return {
         "policy": str(policy),
         "version": version,
@@ -139,8 +141,7 @@ def _own_states(
     step at or past each of ``phases``."""
     env = _pinned(config, motion, 1)
     duration = env.references[env.pinned_motion].duration
-    row = np.array([0])
-    obs = env.place(row, np.array([from_phase * duration]))
+    obs = env.place(np.array([0]), np.array([from_phase * duration]))
     wanted, found = sorted(phases), {}
     while wanted:
         if env.phase()[0] >= wanted[0]:
@@ -156,24 +157,11 @@ def _own_states(
     return found
 
 
-def _clip_state(config: EnvConfig, motion: str, time: float) -> State:
-    """Return the reference's state at ``time`` (what a reset starts from, before any lift)."""
-    env = _pinned(config, motion, 1)
-    env.place(np.array([0]), np.array([time]))
-    qpos, qvel, _ = env.reference_state()
-    return qpos[0].copy(), qvel[0].copy()
-
-
 def _run(
-    model: ActorCritic,
-    config: EnvConfig,
-    motion: str,
-    time: float,
-    variants: dict[str, State],
-    steps: int,
+    model: ActorCritic, env: BobVecEnv, time: float, variants: dict[str, State], steps: int
 ) -> dict[str, float]:
-    """Start every variant at ``time``; return the seconds each lasted, up to ``steps``."""
-    env = _pinned(config, motion, len(variants))
+    """Start every variant at ``time``, one per row of ``env``; return the seconds each lasted,
+    up to ``steps``."""
     rows = np.arange(len(variants))
     qpos = np.stack([state[0] for state in variants.values()])
     qvel = np.stack([state[1] for state in variants.values()])
@@ -183,7 +171,8 @@ def _run(
         obs, _, terminated, truncated, _ = env.step(_act(model, obs))
         ended = (terminated | truncated) & (lasted == steps)
         lasted[ended] = step + 1
-    return {name: float(n * config.control_dt) for name, n in zip(variants, lasted, strict=True)}
+    dt = env.config.control_dt
+    return {name: float(n * dt) for name, n in zip(variants, lasted, strict=True)}
 
 
 def table(report: dict) -> str:

@@ -64,3 +64,24 @@ def test_a_phase_before_the_rollout_or_not_a_number_is_refused():
     assert code == 2 and "--phases" in err
     code, _, err = run("policies/walk", "--motion", "jump")
     assert code == 2 and "not 'jump'" in err
+
+
+def test_place_starts_an_episode_where_it_is_told():
+    """From given states: Bob is in exactly them; from the reference: exactly where a reset at
+    that time puts him."""
+    from shared.env.config import EnvConfig
+    from shared.env.vec_env import BobVecEnv
+
+    env = BobVecEnv(EnvConfig(motions=("walk",)), num_envs=2, seed=3)
+    env.reset()
+    reset_qpos, reset_qvel = env.sim.qpos.copy(), env.sim.qvel.copy()
+    times = env.state.start_time.copy()
+    other = BobVecEnv(EnvConfig(motions=("walk",)), num_envs=2, seed=4)
+    other.reset()
+    other.place(np.arange(2), times)
+    assert np.allclose(other.sim.qpos, reset_qpos) and np.allclose(other.sim.qvel, reset_qvel)
+    qpos, qvel = reset_qpos[::-1].copy(), reset_qvel[::-1].copy()
+    qvel[:, 6:] += 0.1
+    other.place(np.arange(2), times[::-1].copy(), qpos, qvel)
+    assert np.allclose(other.sim.qpos, qpos) and np.allclose(other.sim.qvel, qvel)
+    assert (other.state.steps == 0).all() and np.array_equal(other.state.start_time, times[::-1])

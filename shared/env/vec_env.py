@@ -179,12 +179,8 @@ class BobVecEnv:
         commands stay as drawn (`services.starts` puts Bob's own states at a clip's phases)."""
         if qpos is None or qvel is None:
             qpos, qvel, _ = self._reference(times, rows=rows)
-        st = self.state
-        st.start_time[rows] = times
-        st.steps[rows] = 0
-        st.returns[rows] = 0.0
-        st.push_left[rows] = 0
-        self._set_states(rows, qpos, qvel)
+        self.state.start_time[rows] = times
+        self._start(rows, qpos, qvel)
         return self._observe(self.sim, rows=rows)
 
     # ---- episodes ---------------------------------------------------------------------------
@@ -220,16 +216,18 @@ class BobVecEnv:
                 st.speed_ratio[i] = st.speed[i] / clip_speed if clip_speed > 1e-6 else 1.0
             else:
                 st.heading[i], st.speed[i], st.speed_ratio[i] = 0.0, clip_speed, 1.0
+        qpos, qvel, _ = self._reference(st.start_time[rows], rows=rows)
+        self._start(rows, qpos, qvel)
+        return qpos
+
+    def _start(self, rows: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Begin episodes ``rows`` (their start times set) in these states: counters cleared,
+        servo targets on the poses, feet levelled (level_feet) and all of Bob lifted out of the
+        floor where the pose dips into it."""
+        st = self.state
         st.steps[rows] = 0
         st.returns[rows] = 0.0
         st.push_left[rows] = 0
-        qpos, qvel, _ = self._reference(st.start_time[rows], rows=rows)
-        self._set_states(rows, qpos, qvel)
-        return qpos
-
-    def _set_states(self, rows: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        """Put simulations ``rows`` in these states, servo targets on their poses, feet levelled
-        (level_feet) and all of Bob lifted out of the floor where the pose dips into it."""
         state = np.repeat(self._initial_state[None], len(rows), axis=0)
         nq, nv = self.model.nq, self.model.nv
         state[:, self._state_qpos : self._state_qpos + nq] = qpos
