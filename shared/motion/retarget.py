@@ -24,6 +24,8 @@ import numpy as np
 from shared.motion import quat
 from shared.motion.clip import Clip, interpolate
 from shared.motion.humanoid import humanoid_lowest_points, rest_hip_to_sole
+from shared.motion.limit_ik import solve_clamped_frames
+from shared.motion.takeoff import takeoff_gaps
 from shared.robot.constants import (
     CONTROL_DT,
     DM_REVOLUTE_AXIS_MJ,
@@ -266,8 +268,6 @@ def build_reference(
     bob_low += height
     unclamped[:, :3] = qpos[:, :3]  # the same root: the loop's correction, cycles, height
     if limit_ik:
-        from shared.motion.limit_ik import solve_clamped_frames
-
         qpos = solve_clamped_frames(model, qpos, unclamped)
         bob_low = _lowest_points(model, data, qpos)
 
@@ -295,6 +295,7 @@ def build_reference(
         "foot_penetration_m": float(max(0.0, -bob_low.min())),
         "foot_float_m": float(np.mean(np.maximum(bob_low[contact], 0.0))) if contact.any() else 0.0,
         "feet_off_clip_m": _feet_off(model, data, qpos, unclamped),
+        "feet_up_at_takeoff_m": max(takeoff_gaps(bob_low, dm_low, dt), default=0.0),
         "fk_agreement_m": fk.agreement(qpos[table], body_pos[table], data),
     }
     return Reference(
