@@ -4,7 +4,8 @@ For every policy folder under ``policies/`` (or the folders given) and each of i
 GIF of one deterministic episode with the reference as a ghost (`services.play.render_policy`),
 the evaluator's figures over ``--episodes`` episodes (`bobmimic evaluate`'s own function), the
 env steps it was trained for (its checkpoint's counters) and the command that trains it. The
-table goes into ``docs/gallery.md`` and between the gallery markers of the README.
+table goes into ``docs/gallery.md`` and between the gallery markers of the README. Folders given
+by name replace their own rows and leave the other policies' rows as they were.
 """
 
 from __future__ import annotations
@@ -35,7 +36,11 @@ HEADER = (
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of `bobmimic gallery`."""
     parser.add_argument(
-        "policies", nargs="*", type=Path, help="policy folders (default: every policies/*)"
+        "policies",
+        nargs="*",
+        type=Path,
+        help="policy folders whose rows to make again, keeping the other rows (default: every "
+        "policies/*, a new table)",
     )
     parser.add_argument("--root", type=Path, default=Path("."), help="repository root")
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes per motion")
@@ -106,8 +111,9 @@ def policy_rows(folder: Path, args: argparse.Namespace, media: Path) -> list[dic
     return rows
 
 
-def markdown(rows: list[dict], root: Path, episodes: int) -> str:
-    """Return the gallery table (paths relative to ``root``), with how it was made."""
+def markdown(rows: list[dict], root: Path, episodes: int, kept: list[str] = ()) -> str:
+    """Return the gallery table (paths relative to ``root``), with how it was made; ``kept``:
+    rows of other policies from an earlier table, merged in by policy name."""
     lines = [
         f"Made by `bobmimic gallery` ({episodes} deterministic evaluation episodes per motion "
         "at full mass, random start phase; success = the whole episode with the mean body "
@@ -116,17 +122,38 @@ def markdown(rows: list[dict], root: Path, episodes: int) -> str:
         "",
         HEADER,
     ]
+    made = []
     for row in rows:
         f = row["figures"]
         steps = f"{row['env_steps'] / 1e6:.1f} M" if row["env_steps"] else "-"
         gif = row["gif"].resolve().relative_to(root.resolve())
-        lines.append(
+        made.append(
             f"| `policies/{row['policy']}` v{row['version']} | {row['motion']} "
             f"| ![{row['policy']} {row['motion']}]({gif}) | {f['success_rate']:.2f} "
             f"| {f['body_pos_error_mm']:.0f} / {f['body_pos_error_relative_mm']:.0f} mm "
             f"| {f['episode_length_s']:.2f} s | {steps} | {row['command']} |"
         )
+    mine = {row["policy"] for row in rows}
+    others = [line for line in kept if _row_policy(line) not in mine]
+    lines += sorted(made + others, key=_row_policy)  # stable: a policy's motions keep their order
     return "\n".join(lines) + "\n"
+
+
+_ROW = re.compile(r"^\| `policies/([^`]+)`")
+
+
+def _row_policy(line: str) -> str | None:
+    """Return the policy a gallery table row is of (None: not a policy row)."""
+    match = _ROW.match(line)
+    return match.group(1) if match else None
+
+
+def table_rows(text: str) -> list[str]:
+    """Return the policy rows of the gallery table between ``text``'s markers."""
+    pattern = re.compile(re.escape(START) + "(.*?)" + re.escape(END), flags=re.S)
+    match = pattern.search(text)
+    lines = match.group(1).splitlines() if match else []
+    return [line for line in lines if _row_policy(line)]
 
 
 def replace_between_markers(text: str, table: str) -> str:
@@ -148,9 +175,10 @@ def main(args: argparse.Namespace) -> int:
     media.mkdir(parents=True, exist_ok=True)
     try:
         rows = [row for folder in folders for row in policy_rows(folder, args, media)]
-        table = markdown(rows, root, args.episodes)
-        (root / "docs" / "gallery.md").write_text(f"# Gallery\n\n{table}")
         readme = args.readme or root / "README.md"
+        kept = table_rows(readme.read_text()) if args.policies else []
+        table = markdown(rows, root, args.episodes, kept)
+        (root / "docs" / "gallery.md").write_text(f"# Gallery\n\n{table}")
         readme.write_text(replace_between_markers(readme.read_text(), table))
     except PolicyError as error:
         print(f"bobmimic gallery: {error}", file=sys.stderr)

@@ -40,6 +40,35 @@ def test_gallery_writes_a_row_and_a_gif_per_policy_between_the_markers(tmp_path)
     assert row in (tmp_path / "docs" / "gallery.md").read_text()
 
 
+def test_folders_given_by_name_replace_their_rows_and_keep_the_others(tmp_path):
+    shutil.copytree(POLICIES / "walk", tmp_path / "policies" / "walk")
+    readme = tmp_path / "README.md"
+    old = [
+        "| `policies/aardvark` v1 | walk | gif | 0.10 | 1 / 1 mm | 1.00 s | - | cmd |",
+        "| `policies/walk` v1 | walk | old walk row | 0.10 | 1 / 1 mm | 1.00 s | - | cmd |",
+        "| `policies/zebra` v2 | run | gif | 0.20 | 2 / 2 mm | 2.00 s | - | cmd |",
+        "| `policies/zebra` v2 | jump | gif | 0.30 | 3 / 3 mm | 3.00 s | - | cmd |",
+    ]
+    readme.write_text(f"{START}\nheader\n" + "\n".join(old) + f"\n{END}\n")
+    argv = ["gallery", str(tmp_path / "policies" / "walk"), "--root", str(tmp_path)]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([*argv, "--episodes", "1", "--seconds", "0.2"]) == 0
+    rows = [line for line in readme.read_text().splitlines() if line.startswith("| `policies/")]
+    assert [row.split("`")[1] for row in rows] == [
+        "policies/aardvark",
+        "policies/walk",
+        "policies/zebra",
+        "policies/zebra",
+    ]
+    assert rows[0] == old[0] and rows[2:] == old[2:]  # untouched, the zebra's motions in order
+    assert rows[1].startswith("| `policies/walk` v1252 | walk | ![walk walk]")
+    assert rows == [
+        line
+        for line in (tmp_path / "docs" / "gallery.md").read_text().splitlines()
+        if line.startswith("| `policies/")
+    ]
+
+
 def test_the_training_command_comes_from_the_config_where_no_file_gives_it(tmp_path):
     config = {"env": {"motions": ["run"]}, "recipe": "dynamic"}
     RunDir(tmp_path).config("learner").write_text(json.dumps(config))
