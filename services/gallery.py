@@ -14,6 +14,7 @@ import argparse
 import json
 import re
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from services.evaluate import add_arguments as add_evaluate_arguments
@@ -111,7 +112,7 @@ def policy_rows(folder: Path, args: argparse.Namespace, media: Path) -> list[dic
     return rows
 
 
-def markdown(rows: list[dict], root: Path, episodes: int, kept: list[str] = ()) -> str:
+def markdown(rows: list[dict], root: Path, episodes: int, kept: Sequence[str] = ()) -> str:
     """Return the gallery table (paths relative to ``root``), with how it was made; ``kept``:
     rows of other policies from an earlier table, merged in by policy name."""
     lines = [

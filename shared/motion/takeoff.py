@@ -1,15 +1,16 @@
 """Where a clip's flights begin: Bob's feet against the humanoid's at its take-off.
 
-At the end of the jump's push-off the humanoid stands on its fully extended ankles; Bob's stop
-0.5 rad short of them (retargeting clamps or, with `limit_ik`, solves around the rest), so on the
-retargeted clip his feet are off the floor before the humanoid's leave it, while the clip's
-centre of mass goes on accelerating upward: a reset there starts Bob in the air, slower than the
-clip's flight. ``feet_up_at_takeoff_m`` (each reference's figures) says how high his feet are at
-the humanoid's last frame on the ground.
+At the end of the jump's push-off the humanoid stands on its fully extended ankles; Bob's ankles
+stop at 0.5 rad, short of that (retargeting clamps or, with `limit_ik`, solves around the rest),
+so on the retargeted clip his feet are off the floor before the humanoid's leave it, while the
+clip's centre of mass goes on accelerating upward: a reset there starts Bob in the air, slower
+than the clip's flight. ``feet_up_at_takeoff_m`` (each reference's figures) says how high his
+feet are at the humanoid's last frame on the ground.
 
 Keeping his feet down until then does not fit his legs either (tried, not kept: README, Jump):
 his crouch is already at his knee and hip limits, so the pelvis cannot come down over the
-push-off, and at the take-off his legs are straight short of the clip's height.
+push-off: it stalls short of the take-off and would have to leave the floor at about 2 m/s from
+there.
 """
 
 from __future__ import annotations
