@@ -47,8 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes per motion")
     parser.add_argument("--seconds", type=float, default=3.0, help="length of each GIF")
     parser.add_argument("--stride", type=int, default=4, help="control steps per GIF frame")
-    parser.add_argument("--width", type=int, default=640, help="GIF width in pixels")
-    parser.add_argument("--height", type=int, default=360, help="GIF height in pixels")
+    parser.add_argument("--width", type=int, default=360, help="GIF width in pixels")
+    parser.add_argument("--height", type=int, default=202, help="GIF height in pixels")
     parser.add_argument(
         "--readme", type=Path, help="file with the gallery markers (default: ROOT/README.md)"
     )

@@ -36,7 +36,7 @@ def test_gallery_writes_a_row_and_a_gif_per_policy_between_the_markers(tmp_path)
     assert 0.0 <= float(cells[3]) <= 1.0 and cells[4].endswith(" mm") and cells[5].endswith(" s")
     assert cells[6] == "10.3 M" and cells[7] == "`bobmimic up --motion walk --recipe strong`"
     frames = iio.imread(tmp_path / "docs" / "gallery" / "walk_walk.gif", index=None)
-    assert frames.shape[1:3] == (360, 640) and len(frames) == 6  # 24 steps, one frame in 4
+    assert frames.shape[1:3] == (202, 360) and len(frames) == 6  # 24 steps, one frame in 4
     assert row in (tmp_path / "docs" / "gallery.md").read_text()
 
 
