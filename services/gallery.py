@@ -25,6 +25,8 @@ from shared.rl.checkpoint import list_checkpoints
 from shared.rundir import RunDir
 
 START, END = "<!-- gallery:start -->", "<!-- gallery:end -->"
+_TABLE = re.compile(re.escape(START) + "(.*?)" + re.escape(END), flags=re.S)
+"""What lies between the gallery markers."""
 COMMAND_FILE = "train_command.md"
 """A policy folder may say how it was trained in this file (one line of markdown)."""
 HEADER = (
@@ -151,18 +153,16 @@ def _row_policy(line: str) -> str | None:
 
 def table_rows(text: str) -> list[str]:
     """Return the policy rows of the gallery table between ``text``'s markers."""
-    pattern = re.compile(re.escape(START) + "(.*?)" + re.escape(END), flags=re.S)
-    match = pattern.search(text)
+    match = _TABLE.search(text)
     lines = match.group(1).splitlines() if match else []
     return [line for line in lines if _row_policy(line)]
 
 
 def replace_between_markers(text: str, table: str) -> str:
     """Return ``text`` with what lies between the gallery markers replaced by ``table``."""
-    pattern = re.compile(re.escape(START) + ".*?" + re.escape(END), flags=re.S)
-    if not pattern.search(text):
+    if not _TABLE.search(text):
         raise PolicyError(f"no {START} ... {END} markers to put the gallery between")
-    return pattern.sub(lambda _: f"{START}\n{table}{END}", text)
+    return _TABLE.sub(lambda _: f"{START}\n{table}{END}", text)
 
 
 def main(args: argparse.Namespace) -> int:
