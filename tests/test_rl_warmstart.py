@@ -68,3 +68,20 @@ def test_a_fresh_learner_under_commands_starts_from_the_committed_walk(tmp_path)
     again = LearnerService(InProcBus(), config)
     again.start()
     assert torch.all(again.model.log_std == -1.5)
+
+
+def test_a_warm_start_can_widen_the_sources_noise(tmp_path):
+    walk, _version, walk_env = load_policy("policies/walk")
+    config = LearnerConfig(
+        run="wide",
+        run_dir=str(tmp_path),
+        env=walk_env,
+        init_from="policies/walk",
+        init_from_log_std=-1.6,
+    )
+    learner = LearnerService(InProcBus(), config)
+    learner.start()
+    assert torch.all(learner.model.log_std == -1.6)
+    assert not torch.allclose(walk.log_std, learner.model.log_std)  # it did change the copy
+    obs = torch.from_numpy(BobVecEnv(walk_env, 4, seed=1).reset())
+    assert torch.allclose(learner.model.mean_action(obs), walk.mean_action(obs), atol=1e-5)

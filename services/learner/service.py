@@ -151,6 +151,9 @@ class LearnerConfig:
     init_from: str | None = None
     """A fresh run starts from this policy's weights (policy folder or run directory), its
     observation a prefix of this run's (e.g. walk seeding walk under commands)."""
+    init_from_log_std: float | None = None
+    """With init_from: every action's log standard deviation after the copy (None keeps the
+    source's): a trained policy's narrowed noise widened again, to explore where it fails."""
     bounds: ChunkBounds = field(default_factory=ChunkBounds)
     """Largest magnitudes accepted in a chunk; chunks beyond them are dropped and counted."""
     queue_bytes: int = 256 << 20
@@ -285,6 +288,11 @@ class LearnerService:
         source, version, _env = load_policy(policy)
         warm_start(self.model, source)
         _log.info("warm start from %s (version %d)", policy, version)
+        widened = self.config.init_from_log_std
+        if widened is not None:
+            with torch.no_grad():
+                self.model.log_std.fill_(widened)
+            _log.info("policy log std set to %.2f (std %.3f)", widened, np.exp(widened))
 
     # ---- the loop ---------------------------------------------------------------------------
 
