@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from collections.abc import Callable
 
@@ -240,7 +241,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """Run the benchmarks and print their figures (ratios measured in this run)."""
     from services.bench import run_benchmarks
 
-    results = run_benchmarks(args.parts or None, quick=args.quick)
+    candidate = shlex.split(args.candidate or "")
+    if candidate and "time-to-walk" not in args.parts:
+        raise SystemExit("bobmimic bench: --candidate is for time-to-walk; name that part")
+    results = run_benchmarks(args.parts or None, quick=args.quick, candidate=candidate)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
@@ -373,6 +377,13 @@ def build_parser() -> argparse.ArgumentParser:
         "sb3 (only when named: stable-baselines3 PPO on 16 SubprocVecEnv workers, the seed's "
         "stack; with system also the ratio of up's rate to it) and device (only when named: "
         "PPO samples/s on cuda at update sizes 8,192, 32,768 and 131,072)",
+    )
+    bench.add_argument(
+        "--candidate",
+        metavar="FLAGS",
+        help="with time-to-walk: learner flags to measure against the main command, e.g. "
+        '"--lr 6e-4" (one quoted string; the main command runs first, then again with them '
+        "after --learner-args, and both runs' figures and their ratios are printed)",
     )
     bench.add_argument("--quick", action="store_true", help="shorter timings, for smoke tests")
     bench.add_argument("--json", action="store_true", help="print one JSON document")

@@ -154,3 +154,40 @@ def test_the_system_part_collects_the_epochs_each_update_ran():
     seen = {}
     assert _consumed_after(sink, lambda body: True, epochs=seen) == 16384.0
     assert seen == {1: 2.0, 2: 4.0}
+
+
+def test_a_candidate_runs_the_main_command_with_its_learner_flags_and_is_paired():
+    """The candidate's flags go after the main command's --learner-args; the ratios compare
+    its figures with the baseline's, and exist only where both runs walked."""
+    from services.bench.walk import MAIN_COMMAND, paired, walk_flags
+
+    assert walk_flags() == MAIN_COMMAND
+    assert walk_flags(["--lr", "6e-4"]) == (*MAIN_COMMAND, "--learner-args", "--lr", "6e-4")
+
+    def run(reached: float, minutes: float, steps: float) -> dict:
+        return {
+            "reached": reached,
+            "time_to_walk_min": minutes,
+            "time_to_walk_env_steps": steps,
+            "time_to_walk_success": 1.0 if reached else 0.5,
+        }
+
+    both = paired(run(1.0, 10.0, 4e6), run(1.0, 5.0, 3e6))
+    assert both["candidate_to_baseline_min_ratio"] == pytest.approx(0.5)
+    assert both["candidate_to_baseline_env_steps_ratio"] == pytest.approx(0.75)
+    assert both["time_to_walk_min"] == 10.0 and both["candidate_time_to_walk_min"] == 5.0
+    one = paired(run(1.0, 10.0, 4e6), run(0.0, 20.0, 8e6))
+    assert one["candidate_reached"] == 0.0
+    assert not any(key.endswith("_ratio") for key in one)
+
+
+def test_a_candidate_without_the_time_to_walk_part_is_refused():
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "services.cli", "bench", "physics", "--candidate", "--lr 6e-4"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode != 0 and "--candidate is for time-to-walk" in done.stderr

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Sequence
 
 PARTS = ("physics", "env", "learner", "actor", "system")
 """The parts `bobmimic bench` runs by default."""
@@ -20,8 +21,11 @@ stack (stable-baselines3 PPO on SubprocVecEnv, the `bench` extra), and the learn
 (cuda, per update size; a clear error without one)."""
 
 
-def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
-    """Run ``parts`` (all when None), report each as it finishes, return {part: figures}."""
+def run_benchmarks(
+    parts: list[str] | None = None, quick: bool = False, candidate: Sequence[str] = ()
+) -> dict:
+    """Run ``parts`` (all when None), report each as it finishes, return {part: figures};
+    ``candidate``: learner flags that time-to-walk also runs the main command with."""
     # each part's module is imported when it runs: torch, MuJoCo and the services load only then
     from services.bench.actor import bench_actor
     from services.bench.env import bench_env
@@ -53,7 +57,10 @@ def run_benchmarks(parts: list[str] | None = None, quick: bool = False) -> dict:
         ("learner", lambda: bench_all(seconds=2.0 if quick else 8.0)),
         ("actor", lambda: bench_actor(quick=quick)),
         ("system", lambda: bench_system(quick=quick)),
-        ("time-to-walk", lambda: time_to_walk(limit_s=120.0 if quick else 1200.0)),
+        (
+            "time-to-walk",
+            lambda: time_to_walk(limit_s=120.0 if quick else 1200.0, candidate=candidate),
+        ),
         ("sb3", lambda: sb3_steps_per_s(seconds=20.0 if quick else 90.0)),
         ("device", lambda: bench_update_sizes("cuda", seconds=1.0 if quick else 4.0)),
     ):

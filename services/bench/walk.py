@@ -5,6 +5,11 @@ on a fresh run directory and free ports, and follows the evaluator's history on 
 (``eval_history.jsonl``, what `metrics --plot` reads): the first evaluation whose walk success
 reaches the target ends the part. The clock starts when `up` is started, so it counts what a
 user waits for: start-up, training and the evaluator's own lag behind the weights.
+
+With a candidate (learner flags, `bench time-to-walk --candidate "--lr 6e-4"`), the main command
+runs a second time with those flags after `--learner-args`, and the part prints both runs'
+figures and their ratios: a lever measured against the baseline on the same machine, one after
+the other, as every lever of the README's time-to-walk tables was.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import subprocess
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from services.bench.system import up_command
@@ -23,14 +29,43 @@ TARGET = 0.9
 """Walk success (the evaluator's 8 deterministic episodes at full mass) that counts as walking."""
 
 
-def time_to_walk(target: float = TARGET, limit_s: float = 1200.0) -> dict[str, float]:
+MAIN_COMMAND = ("--motion", "walk", "--recipe", "strong")
+"""The README's main command's flags to `bobmimic up`."""
+
+
+def time_to_walk(
+    target: float = TARGET, limit_s: float = 1200.0, candidate: Sequence[str] = ()
+) -> dict[str, float]:
     """Return minutes and env steps until the first evaluation at or above ``target``, with
     ``reached`` 0 (and the last evaluation's figures) when ``limit_s`` passed or `up` exited
-    first."""
+    first; with ``candidate`` learner flags, also the main command with them (`paired`)."""
+    figures = _time_to_walk(target, limit_s, ())
+    if not candidate:
+        return figures
+    return paired(figures, _time_to_walk(target, limit_s, candidate))
+
+
+def paired(baseline: dict[str, float], candidate: dict[str, float]) -> dict[str, float]:
+    """Return both runs' figures (the candidate's prefixed) and, where both walked, the
+    candidate's minutes and env steps as fractions of the baseline's (below 1: faster)."""
+    figures = {**baseline, **{f"candidate_{k}": v for k, v in candidate.items()}}
+    if baseline["reached"] and candidate["reached"]:
+        for unit in ("min", "env_steps"):
+            ratio = candidate[f"time_to_walk_{unit}"] / baseline[f"time_to_walk_{unit}"]
+            figures[f"candidate_to_baseline_{unit}_ratio"] = ratio
+    return figures
+
+
+def walk_flags(candidate: Sequence[str] = ()) -> tuple[str, ...]:
+    """Return `up`'s flags: the main command, the candidate's learner flags after it."""
+    return (*MAIN_COMMAND, "--learner-args", *candidate) if candidate else MAIN_COMMAND
+
+
+def _time_to_walk(target: float, limit_s: float, candidate: Sequence[str]) -> dict[str, float]:
+    """Run the main command (with ``candidate`` learner flags) until it walks or times out."""
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = RunDir(Path(tmp) / "walk")
-        flags = ("--motion", "walk", "--recipe", "strong")  # the README's main command
-        argv = up_command(run_dir.root, free_port(), limit_s + 30, *flags)
+        argv = up_command(run_dir.root, free_port(), limit_s + 30, *walk_flags(candidate))
         started = time.time()
         up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
