@@ -9,7 +9,9 @@ does), Bob's own state, and Bob's own state with one part taken from the clip's 
 height, orientation or velocity, the driven joints' angles or velocities, the held joints'
 angles or velocities). Each start runs for ``--seconds``; the table says how long it lasted. A
 part whose swap alone ends an episode that Bob's own state survives is one the policy cannot
-start from. Every start stands on the reference's horizontal place, so only the states differ.
+start from. With ``--into clip`` the swaps go the other way: the clip's state with one part
+taken from Bob's own, so a part whose swap alone lets a failing reset last is what stops him.
+Every start stands on the reference's horizontal place, so only the states differ.
 """
 
 from __future__ import annotations
@@ -50,6 +52,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="where the rollout that gives Bob's own states starts (before every asked phase)",
     )
     parser.add_argument("--seconds", type=float, default=2.0, help="how long each start runs")
+    parser.add_argument(
+        "--into",
+        choices=(OWN, CLIP),
+        default=OWN,
+        help="the whole state each part is swapped into: Bob's own, each part from the clip's "
+        "(default), or the clip's, each part from Bob's own",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
@@ -74,24 +83,31 @@ def state_parts(table: JointTable) -> dict[str, tuple[str, np.ndarray]]:
     return parts
 
 
-def compose(own: State, clip: State, parts: dict) -> dict[str, State]:
-    """Return the starts {name: (qpos, qvel)}: CLIP, OWN and OWN with each part from CLIP's,
-    every one on the clip's horizontal place."""
+def compose(own: State, clip: State, parts: dict, into: str = OWN) -> dict[str, State]:
+    """Return the starts {name: (qpos, qvel)}: CLIP, OWN and, for each part, ``into`` (OWN or
+    CLIP) with that part from the other, every one on the clip's horizontal place."""
     starts = {CLIP: (clip[0].copy(), clip[1].copy()), OWN: (own[0].copy(), own[1].copy())}
+    base, donor, other = (own, clip, CLIP) if into == OWN else (clip, own, OWN)
     for name, (field, index) in parts.items():
-        qpos, qvel = own[0].copy(), own[1].copy()
-        target, source = (qpos, clip[0]) if field == "qpos" else (qvel, clip[1])
+        qpos, qvel = base[0].copy(), base[1].copy()
+        target, source = (qpos, donor[0]) if field == "qpos" else (qvel, donor[1])
         target[index] = source[index]
-        starts[f"{OWN} + clip's {name}"] = (qpos, qvel)
+        starts[f"{into} + {other}'s {name}"] = (qpos, qvel)
     for qpos, _qvel in starts.values():
         qpos[:2] = clip[0][:2]
     return starts
 
 
 def starts(
-    policy: str, motion: str | None, phases: list[float], from_phase: float, seconds: float
+    policy: str,
+    motion: str | None,
+    phases: list[float],
+    from_phase: float,
+    seconds: float,
+    into: str = OWN,
 ) -> dict:
-    """Return the report: each start's seconds lasted (of ``seconds``) at each phase."""
+    """Return the report: each start's seconds lasted (of ``seconds``) at each phase; ``into``:
+    the whole state the parts are swapped into (`compose`)."""
     model, version, config = load_policy(policy)
     motion = motion or config.motions[0]
     if motion not in config.motions:
@@ -110,12 +126,13 @@ def starts(
         env = _pinned(config, motion, 2 + len(parts))
         env.place(np.array([0]), np.array([time]))  # on the reference: what a reset starts from
         clip = tuple(x[0].copy() for x in env.reference_state()[:2])
-        lasted[f"{phase:.2f}"] = _run(model, env, time, compose(own, clip, parts), steps)
+        lasted[f"{phase:.2f}"] = _run(model, env, time, compose(own, clip, parts, into), steps)
     return {
         "policy": str(policy),
         "version": version,
         "motion": motion,
         "from_phase": from_phase,
+        "into": into,
         "seconds": steps * config.control_dt,
         "lasted_s": lasted,
     }
@@ -198,7 +215,7 @@ def main(args: argparse.Namespace) -> int:
     """Print the report as a table or JSON; 2 on a policy or phase that cannot be used."""
     try:
         phases = [float(p) for p in args.phases.split(",")]
-        report = starts(args.policy, args.motion, phases, args.from_phase, args.seconds)
+        report = starts(args.policy, args.motion, phases, args.from_phase, args.seconds, args.into)
     except ValueError:
         print(f"bobmimic starts: --phases must be numbers, got {args.phases!r}", file=sys.stderr)
         return 2

@@ -36,6 +36,24 @@ def test_each_start_is_bobs_own_state_with_one_part_of_the_clips():
     assert np.array_equal(starts[OWN][0][2:], own[0][2:])
 
 
+def test_into_the_clip_each_start_is_the_clips_state_with_one_part_of_bobs_own():
+    table = joint_table()
+    parts = state_parts(table)
+    nq, nv = 7 + len(table.names), 6 + len(table.names)
+    rng = np.random.default_rng(1)
+    own = (rng.normal(size=nq), rng.normal(size=nv))
+    clip = (rng.normal(size=nq), rng.normal(size=nv))
+    starts = compose(own, clip, parts, into=CLIP)
+    assert len(starts) == 2 + len(parts)
+    for name, (field, index) in parts.items():
+        qpos, qvel = starts[f"{CLIP} + own's {name}"]
+        want = [clip[0].copy(), clip[1].copy()]
+        slot = 0 if field == "qpos" else 1
+        want[slot][index] = own[slot][index]
+        assert np.array_equal(qpos, want[0]) and np.array_equal(qvel, want[1]), name
+    assert np.array_equal(starts[OWN][1], own[1]) and np.array_equal(starts[CLIP][0], clip[0])
+
+
 def run(*argv: str) -> tuple[int, str, str]:
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -55,6 +73,8 @@ def test_the_walk_starts_from_every_state_it_is_given():
         assert lasted[OWN] == report["seconds"] and lasted[CLIP] == report["seconds"]
     code, out, _ = run("policies/walk", "--phases", "0.3", "--seconds", "0.2")
     assert code == 0 and "own + clip's root velocity" in out and "all" in out
+    code, out, _ = run("policies/walk", "--phases", "0.3", "--seconds", "0.2", "--into", "clip")
+    assert code == 0 and "clip + own's root velocity" in out and "own + clip's" not in out
 
 
 def test_a_phase_before_the_rollout_or_not_a_number_is_refused():
