@@ -401,3 +401,33 @@ def test_stiffer_held_springs_keep_the_unmapped_hinges_still(mass_scale):
     assert largest_bend(3000.0) < 0.1
     with pytest.raises(ValueError, match="held_stiffness"):
         BobVecEnv(EnvConfig(held_stiffness=0.0), 1)
+
+
+def test_future_frames_append_the_reference_ahead_and_leave_the_rest_as_it_was():
+    """With future frames the observation is the usual one plus, per frame, the reference k
+    steps ahead against Bob; with none, the same trajectory as before (a prefix, so a trained
+    policy seeds a future-frame one)."""
+    from shared.env.observation import FUTURE_DIM, observation_dim
+
+    plain_config = EnvConfig(motions=("run",))
+    ahead_config = dataclasses.replace(plain_config, future_frames=(1, 5))
+    plain, ahead = BobVecEnv(plain_config, 3, seed=4), BobVecEnv(ahead_config, 3, seed=4)
+    assert ahead.obs_dim == plain.obs_dim + 2 * FUTURE_DIM == observation_dim(False, 1, 2)
+    actions = np.random.default_rng(0).uniform(-0.2, 0.2, (10, 3, 26))
+    obs_plain, obs_ahead = plain.reset(), ahead.reset()
+    for step in range(10):
+        np.testing.assert_array_equal(obs_ahead[:, : plain.obs_dim], obs_plain)
+        dt = ahead.config.control_dt
+        times = ahead.state.start_time + ahead.state.steps * dt
+        for slot, k in enumerate(ahead.config.future_frames):
+            ref = ahead.references[0].at(times + k * dt)[0]
+            block = obs_ahead[:, plain.obs_dim + slot * FUTURE_DIM :][:, :FUTURE_DIM]
+            np.testing.assert_allclose(block[:, 6:], ref[:, 7 + ahead.table.driven], atol=1e-6)
+            np.testing.assert_allclose(block[:, 2], ref[:, 2], atol=1e-6)
+            offset = np.linalg.norm(ref[:, :2] - ahead.sim.qpos[:, :2], axis=1)
+            np.testing.assert_allclose(np.linalg.norm(block[:, :2], axis=1), offset, atol=1e-5)
+        obs_plain, *_ = plain.step(actions[step])
+        obs_ahead, *_ = ahead.step(actions[step])
+    with pytest.raises(ValueError, match="future_frames"):
+        EnvConfig(future_frames=(0,))
+    assert EnvConfig.from_dict(ahead_config.to_dict()) == ahead_config

@@ -217,7 +217,10 @@ class LearnerService:
         self.instance = instance_id(instance)
         self.metrics = registered(LearnerMetrics)
         self.run_dir = RunDir.of(config.run, config.run_dir)
-        self.obs_dim = observation_dim(config.env.commands.enabled, len(config.env.motions))
+        env = config.env
+        self.obs_dim = observation_dim(
+            env.commands.enabled, len(env.motions), len(env.future_frames)
+        )
         self.act_dim = NUM_DRIVEN
         torch.manual_seed(config.seed)
         self.model = ActorCritic.from_config(self.obs_dim, self.act_dim, config.ppo)

@@ -134,6 +134,11 @@ class EnvConfig:
     angles (the paper holds them still; damping is a tenth of it). At 300 a run or jump bends
     the lower back up to 0.64 rad, a pose no reset starts from; 3000 keeps it within 0.1 rad
     (stable at every mass scale: MuJoCo integrates the damping implicitly)."""
+    future_frames: tuple[int, ...] = ()
+    """Control steps ahead whose reference pose the observation also holds, e.g. (1, 5, 15)
+    (MimicKit's target frames): per frame the reference pelvis against Bob's and the
+    reference's driven joint angles (shared/env/observation.py). Empty: the phase alone stands
+    for what the clip does next, as in the paper."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)
@@ -144,6 +149,11 @@ class EnvConfig:
     """Pushes and observation noise."""
     assets: str | None = None
     """Assets directory (None: $BOBMIMIC_ASSETS or ../shared/assets)."""
+
+    def __post_init__(self) -> None:
+        """Refuse future frames that are not whole steps ahead, naming them."""
+        if any(int(k) != k or k < 1 for k in self.future_frames):
+            raise ValueError(f"future_frames must be steps ahead >= 1, got {self.future_frames}")
 
     @property
     def substeps(self) -> int:
@@ -180,7 +190,7 @@ class EnvConfig:
                 kwargs[key] = sub(
                     **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
                 )
-            elif key in ("motions", "limit_ik"):
+            elif key in ("motions", "limit_ik", "future_frames"):
                 kwargs[key] = tuple(value)
             else:
                 kwargs[key] = value

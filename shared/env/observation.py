@@ -13,6 +13,7 @@ Layout, in order (all in SI units; the learner's running normaliser standardises
 | 100:102 | 2 | phase as (sin 2 pi phi, cos 2 pi phi): continuous across the loop seam |
 | +3 | 3 | with commands: goal speed (m/s), cos and sin of goal heading minus Bob's heading |
 | +M | M | with the skill selector: one-hot of the episode's motion |
+| +32 F | 32 F | per future frame k: 0:6 for the reference at t + k dt, its 26 driven angles |
 
 The heading frame is Bob's pelvis yaw about +Z, so the state is invariant to where Bob stands
 and which way he faces.
@@ -23,16 +24,23 @@ from __future__ import annotations
 import numpy as np
 
 from shared.motion import quat
+from shared.robot.constants import MAPPED_JOINTS
 
 STATE_DIM = 100
 PHASE_DIM = 2
 COMMAND_DIM = 3
+FUTURE_DIM = 6 + len(MAPPED_JOINTS)
+"""Per future frame: pelvis offset and height (3), relative rotation (3), driven angles (26)."""
 
 
-def observation_dim(commands: bool, motions: int) -> int:
+def observation_dim(commands: bool, motions: int, future_frames: int = 0) -> int:
     """Return the observation size for a configuration."""
     return (
-        STATE_DIM + PHASE_DIM + (COMMAND_DIM if commands else 0) + (motions if motions > 1 else 0)
+        STATE_DIM
+        + PHASE_DIM
+        + (COMMAND_DIM if commands else 0)
+        + (motions if motions > 1 else 0)
+        + FUTURE_DIM * future_frames
     )
 
 
@@ -45,11 +53,14 @@ def build_observation(
     skill: np.ndarray | None,
     root_rotation: np.ndarray | None = None,
     relative_rotation: np.ndarray | None = None,
+    future: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Assemble observations [N, dim] from simulated and reference states.
 
     When already known: ``root_rotation``, the pelvis rotation matrices [N, 3, 3] (MuJoCo's
     xmat), and ``relative_rotation``, the pelvis quaternion relative to the reference's.
+    ``future``: the reference's qpos at the future frames [F, N, nq] and the driven joints'
+    qpos columns, for the future-frame block.
     """
     n = len(qpos)
     rotation = quat.to_matrix(qpos[:, 3:7]) if root_rotation is None else root_rotation
@@ -66,6 +77,7 @@ def build_observation(
     local = world @ to_heading
     dim = STATE_DIM + PHASE_DIM
     extra = (0 if command is None else COMMAND_DIM) + (0 if skill is None else skill.shape[1])
+    extra += 0 if future is None else FUTURE_DIM * len(future[0])
     obs = np.empty((n, dim + extra), dtype=np.float32)
     obs[:, 0:2] = local[:, 0, :2]
     obs[:, 2] = qpos[:, 2]
@@ -82,5 +94,15 @@ def build_observation(
         obs[:, dim], obs[:, dim + 1], obs[:, dim + 2] = command[:, 0], np.cos(delta), np.sin(delta)
         dim += COMMAND_DIM
     if skill is not None:
-        obs[:, dim:] = skill
+        obs[:, dim : dim + skill.shape[1]] = skill
+        dim += skill.shape[1]
+    if future is not None:
+        frames, driven = future
+        for ahead in frames:  # the current frame's quantities, against a later reference
+            offset = (ahead[:, None, :3] - qpos[:, None, :3]) @ to_heading
+            obs[:, dim : dim + 2] = offset[:, 0, :2]
+            obs[:, dim + 2] = ahead[:, 2]
+            obs[:, dim + 3 : dim + 6] = quat.to_rotvec(quat.conj_mul(ahead[:, 3:7], qpos[:, 3:7]))
+            obs[:, dim + 6 : dim + FUTURE_DIM] = ahead[:, driven]
+            dim += FUTURE_DIM
     return obs

@@ -53,7 +53,9 @@ class BobVecEnv:
         self.substeps = config.substeps
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.table = joint_table()
-        self.obs_dim = observation_dim(config.commands.enabled, len(config.motions))
+        self.obs_dim = observation_dim(
+            config.commands.enabled, len(config.motions), len(config.future_frames)
+        )
         self.act_dim = len(self.table.driven)
         # the parts: reference, reward table (masses as loaded), terminations
         self.references = [
@@ -361,6 +363,15 @@ class BobVecEnv:
 
     # ---- observations -----------------------------------------------------------------------
 
+    def _future_frames(self, rows: np.ndarray | slice) -> np.ndarray:
+        """Return the reference's qpos at each future frame [F, rows, nq] (`future_frames`)."""
+        times = self._times()[rows]
+        index = None if isinstance(rows, slice) else rows
+        dt = self.config.control_dt
+        return np.stack(
+            [self._reference(times + k * dt, index)[0] for k in self.config.future_frames]
+        )
+
     def _observe(self, sim: SimState, ref_qpos=None, rows=None, phase=None, relative=None):
         """Build observations for the batch or ``rows`` (reference sampled when not given)."""
         if ref_qpos is None:
@@ -371,6 +382,9 @@ class BobVecEnv:
             command = np.stack([self.state.speed[rows], self.state.heading[rows]], axis=1)
         if self.config.skill_selector:
             skill = np.eye(len(self.references))[self.state.motion[rows]]
+        future = None
+        if self.config.future_frames:
+            future = (self._future_frames(rows), self._driven_qpos)
         obs = build_observation(
             sim.qpos[rows],
             sim.qvel[rows],
@@ -380,6 +394,7 @@ class BobVecEnv:
             skill,
             root_rotation=sim.pelvis_rotation[rows],
             relative_rotation=relative,
+            future=future,
         )
         events.add_observation_noise(self.rng, obs, self.config.perturbations.observation_noise)
         return obs
