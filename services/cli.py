@@ -241,10 +241,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """Run the benchmarks and print their figures (ratios measured in this run)."""
     from services.bench import run_benchmarks
 
-    candidate = shlex.split(args.candidate or "")
-    if candidate and "time-to-walk" not in args.parts:
+    candidates = [shlex.split(flags) for flags in args.candidate]
+    if candidates and "time-to-walk" not in args.parts:
         raise SystemExit("bobmimic bench: --candidate is for time-to-walk; name that part")
-    results = run_benchmarks(args.parts or None, quick=args.quick, candidate=candidate)
+    results = run_benchmarks(
+        args.parts or None, args.quick, candidates, walk_limit_s=60.0 * args.walk_minutes
+    )
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
@@ -373,7 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PART",
         help="parts to run: physics env learner actor system (default: these five; with actor, "
         "learner and system also the ceiling ratio), and time-to-walk (only when named: the "
-        "README's main command until the evaluator's walk success reaches 0.9, up to 20 min), "
+        "README's main command until the evaluator's walk success reaches 0.9, up to "
+        "--walk-minutes), "
         "sb3 (only when named: stable-baselines3 PPO on 16 SubprocVecEnv workers, the seed's "
         "stack; with system also the ratio of up's rate to it) and device (only when named: "
         "PPO samples/s on cuda at update sizes 8,192, 32,768 and 131,072)",
@@ -381,9 +384,18 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument(
         "--candidate",
         metavar="FLAGS",
+        action="append",
+        default=[],
         help="with time-to-walk: learner flags to measure against the main command, e.g. "
-        '"--lr 6e-4" (one quoted string; the main command runs first, then again with them '
-        "after --learner-args, and both runs' figures and their ratios are printed)",
+        '"--lr 6e-4" (one quoted string; repeat for more; the main command runs first, then '
+        "again with each one's flags after --learner-args, and every run's figures and each "
+        "candidate's ratios to the first are printed)",
+    )
+    bench.add_argument(
+        "--walk-minutes",
+        type=float,
+        default=20.0,
+        help="time-to-walk gives up on a run after this many minutes (default 20)",
     )
     bench.add_argument("--quick", action="store_true", help="shorter timings, for smoke tests")
     bench.add_argument("--json", action="store_true", help="print one JSON document")

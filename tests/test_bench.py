@@ -172,12 +172,12 @@ def test_a_candidate_runs_the_main_command_with_its_learner_flags_and_is_paired(
             "time_to_walk_success": 1.0 if reached else 0.5,
         }
 
-    both = paired(run(1.0, 10.0, 4e6), run(1.0, 5.0, 3e6))
-    assert both["candidate_to_baseline_min_ratio"] == pytest.approx(0.5)
-    assert both["candidate_to_baseline_env_steps_ratio"] == pytest.approx(0.75)
-    assert both["time_to_walk_min"] == 10.0 and both["candidate_time_to_walk_min"] == 5.0
+    both = paired(run(1.0, 10.0, 4e6), run(1.0, 5.0, 3e6), 2)
+    assert both["candidate_2_to_baseline_min_ratio"] == pytest.approx(0.5)
+    assert both["candidate_2_to_baseline_env_steps_ratio"] == pytest.approx(0.75)
+    assert both["candidate_2_time_to_walk_min"] == 5.0 and "time_to_walk_min" not in both
     one = paired(run(1.0, 10.0, 4e6), run(0.0, 20.0, 8e6))
-    assert one["candidate_reached"] == 0.0
+    assert one["candidate_1_reached"] == 0.0
     assert not any(key.endswith("_ratio") for key in one)
 
 

@@ -22,10 +22,14 @@ stack (stable-baselines3 PPO on SubprocVecEnv, the `bench` extra), and the learn
 
 
 def run_benchmarks(
-    parts: list[str] | None = None, quick: bool = False, candidate: Sequence[str] = ()
+    parts: list[str] | None = None,
+    quick: bool = False,
+    candidates: Sequence[Sequence[str]] = (),
+    walk_limit_s: float = 1200.0,
 ) -> dict:
     """Run ``parts`` (all when None), report each as it finishes, return {part: figures};
-    ``candidate``: learner flags that time-to-walk also runs the main command with."""
+    ``candidates``: learner flags that time-to-walk also runs the main command with, each up to
+    ``walk_limit_s``."""
     # each part's module is imported when it runs: torch, MuJoCo and the services load only then
     from services.bench.actor import bench_actor
     from services.bench.env import bench_env
@@ -59,7 +63,7 @@ def run_benchmarks(
         ("system", lambda: bench_system(quick=quick)),
         (
             "time-to-walk",
-            lambda: time_to_walk(limit_s=120.0 if quick else 1200.0, candidate=candidate),
+            lambda: time_to_walk(120.0 if quick else walk_limit_s, candidates=candidates),
         ),
         ("sb3", lambda: sb3_steps_per_s(seconds=20.0 if quick else 90.0)),
         ("device", lambda: bench_update_sizes("cuda", seconds=1.0 if quick else 4.0)),

@@ -6,15 +6,18 @@ on a fresh run directory and free ports, and follows the evaluator's history on 
 reaches the target ends the part. The clock starts when `up` is started, so it counts what a
 user waits for: start-up, training and the evaluator's own lag behind the weights.
 
-With a candidate (learner flags, `bench time-to-walk --candidate "--lr 6e-4"`), the main command
-runs a second time with those flags after `--learner-args`, and the part prints both runs'
-figures and their ratios: a lever measured against the baseline on the same machine, one after
-the other, as every lever of the README's time-to-walk tables was.
+With candidates (learner flags, `bench time-to-walk --candidate "--lr 6e-4" --candidate ...`),
+the main command runs again with each one's flags after `--learner-args`, and the part prints
+every run's figures and each candidate's ratios to the baseline: levers measured against the
+baseline on the same machine, one after the other, as every lever of the README's time-to-walk
+tables was.
 """
 
 from __future__ import annotations
 
+import shlex
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -34,25 +37,40 @@ MAIN_COMMAND = ("--motion", "walk", "--recipe", "strong")
 
 
 def time_to_walk(
-    target: float = TARGET, limit_s: float = 1200.0, candidate: Sequence[str] = ()
-) -> dict[str, float]:
+    target: float = TARGET, limit_s: float = 1200.0, candidates: Sequence[Sequence[str]] = ()
+) -> dict[str, float | str]:
     """Return minutes and env steps until the first evaluation at or above ``target``, with
     ``reached`` 0 (and the last evaluation's figures) when ``limit_s`` passed or `up` exited
-    first; with ``candidate`` learner flags, also the main command with them (`paired`)."""
-    figures = _time_to_walk(target, limit_s, ())
-    if not candidate:
-        return figures
-    return paired(figures, _time_to_walk(target, limit_s, candidate))
+    first; with ``candidates`` (each a list of learner flags), also the main command with each
+    of them, one after the other (`paired`)."""
+    figures: dict[str, float | str] = dict(_time_to_walk(target, limit_s, ()))
+    for number, flags in enumerate(candidates, start=1):
+        if number == 1:
+            print(f"bench: time-to-walk, the main command: {_said(figures)}", file=sys.stderr)
+        run = _time_to_walk(target, limit_s, flags)
+        print(f"bench: time-to-walk, {shlex.join(flags)}: {_said(run)}", file=sys.stderr)
+        figures.update(paired(figures, run, number))
+        figures[f"candidate_{number}_flags"] = shlex.join(flags)
+    return figures
 
 
-def paired(baseline: dict[str, float], candidate: dict[str, float]) -> dict[str, float]:
-    """Return both runs' figures (the candidate's prefixed) and, where both walked, the
-    candidate's minutes and env steps as fractions of the baseline's (below 1: faster)."""
-    figures = {**baseline, **{f"candidate_{k}": v for k, v in candidate.items()}}
+def _said(run: dict[str, float]) -> str:
+    """Return one run's figures in words (printed as each run ends)."""
+    verb = "walked after" if run["reached"] else "did not walk in"
+    steps = run["time_to_walk_env_steps"] / 1e6
+    return f"{verb} {run['time_to_walk_min']:.2f} min, {steps:.2f} M env steps"
+
+
+def paired(baseline: dict, candidate: dict[str, float], number: int = 1) -> dict[str, float]:
+    """Return the candidate's figures, prefixed ``candidate_N_``, and, where both it and the
+    baseline walked, its minutes and env steps as fractions of the baseline's (below 1:
+    faster)."""
+    prefix = f"candidate_{number}_"
+    figures = {prefix + k: v for k, v in candidate.items()}
     if baseline["reached"] and candidate["reached"]:
         for unit in ("min", "env_steps"):
             ratio = candidate[f"time_to_walk_{unit}"] / baseline[f"time_to_walk_{unit}"]
-            figures[f"candidate_to_baseline_{unit}_ratio"] = ratio
+            figures[f"{prefix}to_baseline_{unit}_ratio"] = ratio
     return figures
 
 
