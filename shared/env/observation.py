@@ -13,7 +13,11 @@ Layout, in order (all in SI units; the learner's running normaliser standardises
 | 100:102 | 2 | phase as (sin 2 pi phi, cos 2 pi phi): continuous across the loop seam |
 | +3 | 3 | with commands: goal speed (m/s), cos and sin of goal heading minus Bob's heading |
 | +M | M | with the skill selector: one-hot of the episode's motion |
-| +32 F | 32 F | per future frame k: 0:6 for the reference at t + k dt, its 26 driven angles |
+| +32 F | 32 F | with F future frames (`future_frames`): 32 per frame, below |
+
+Per future frame k steps ahead: the reference pelvis at t + k dt minus Bob's (x, y in Bob's
+heading frame), the reference pelvis' height, the rotation vector of q_ref(t + k dt)^-1 q, and
+the reference's 26 driven joint angles (actuator order).
 
 The heading frame is Bob's pelvis yaw about +Z, so the state is invariant to where Bob stands
 and which way he faces.
