@@ -11,13 +11,19 @@ from services.starts import CLIP, OWN, compose, state_parts
 from shared.robot.model import joint_table
 
 
-def test_each_start_is_bobs_own_state_with_one_part_of_the_clips():
+def random_states(seed: int):
+    """Return Bob's parts and two random (qpos, qvel) states, his own and the clip's."""
     table = joint_table()
-    parts = state_parts(table)
     nq, nv = 7 + len(table.names), 6 + len(table.names)
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     own = (rng.normal(size=nq), rng.normal(size=nv))
     clip = (rng.normal(size=nq), rng.normal(size=nv))
+    return state_parts(table), own, clip
+
+
+def test_each_start_is_bobs_own_state_with_one_part_of_the_clips():
+    parts, own, clip = random_states(0)
+    nq, nv = len(own[0]), len(own[1])
     starts = compose(own, clip, parts)
     assert len(starts) == 2 + len(parts)
     # every coordinate but the root's horizontal place is in exactly one part
@@ -37,12 +43,7 @@ def test_each_start_is_bobs_own_state_with_one_part_of_the_clips():
 
 
 def test_into_the_clip_each_start_is_the_clips_state_with_one_part_of_bobs_own():
-    table = joint_table()
-    parts = state_parts(table)
-    nq, nv = 7 + len(table.names), 6 + len(table.names)
-    rng = np.random.default_rng(1)
-    own = (rng.normal(size=nq), rng.normal(size=nv))
-    clip = (rng.normal(size=nq), rng.normal(size=nv))
+    parts, own, clip = random_states(1)
     starts = compose(own, clip, parts, into=CLIP)
     assert len(starts) == 2 + len(parts)
     for name, (field, index) in parts.items():
