@@ -37,7 +37,7 @@ MAIN_COMMAND = ("--motion", "walk", "--recipe", "strong")
 
 
 def time_to_walk(
-    target: float = TARGET, limit_s: float = 1200.0, candidates: Sequence[Sequence[str]] = ()
+    *, target: float = TARGET, limit_s: float = 1200.0, candidates: Sequence[Sequence[str]] = ()
 ) -> dict[str, float | str]:
     """Return minutes and env steps until the first evaluation at or above ``target``, with
     ``reached`` 0 (and the last evaluation's figures) when ``limit_s`` passed or `up` exited
