@@ -13,6 +13,7 @@ import json
 import shlex
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from shared.assets import AssetError
 
@@ -244,8 +245,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     candidates = [shlex.split(flags) for flags in args.candidate]
     if candidates and "time-to-walk" not in args.parts:
         raise SystemExit("bobmimic bench: --candidate is for time-to-walk; name that part")
+    keep = Path(args.keep_runs) if args.keep_runs else None
+    if keep is not None and keep.exists():
+        raise SystemExit(f"bobmimic bench: --keep-runs {keep} exists; name a new folder")
     results = run_benchmarks(
-        args.parts or None, args.quick, candidates, walk_limit_s=60.0 * args.walk_minutes
+        args.parts or None,
+        args.quick,
+        candidates,
+        walk_limit_s=60.0 * args.walk_minutes,
+        keep_runs=keep,
     )
     if args.json:
         print(json.dumps(results, indent=2))
@@ -396,6 +404,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=20.0,
         help="time-to-walk gives up on a run after this many minutes (default 20)",
+    )
+    bench.add_argument(
+        "--keep-runs",
+        metavar="DIR",
+        help="time-to-walk keeps each run's directory under DIR (a new folder): DIR/baseline, "
+        "DIR/candidate-1, ..., for `metrics --plot --run-dir` and TensorBoard",
     )
     bench.add_argument("--quick", action="store_true", help="shorter timings, for smoke tests")
     bench.add_argument("--json", action="store_true", help="print one JSON document")

@@ -191,3 +191,24 @@ def test_a_candidate_without_the_time_to_walk_part_is_refused():
         text=True,
     )
     assert done.returncode != 0 and "--candidate is for time-to-walk" in done.stderr
+
+
+def test_kept_runs_go_to_named_folders_of_a_new_one(tmp_path):
+    """Each run of time-to-walk is kept under its own name; a folder that exists is refused
+    before anything runs (a run directory there would be resumed, not started fresh)."""
+    import subprocess
+    import sys
+
+    from services.bench.walk import _kept, time_to_walk
+
+    assert _kept(None, 0) is None
+    assert _kept(tmp_path, 0) == tmp_path / "baseline"
+    assert _kept(tmp_path, 2) == tmp_path / "candidate-2"
+    with pytest.raises(ValueError, match="exists"):
+        time_to_walk(keep=tmp_path)
+    done = subprocess.run(
+        [sys.executable, "-m", "services.cli", "bench", "time-to-walk", "--keep-runs", tmp_path],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode != 0 and "exists" in done.stderr

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 PARTS = ("physics", "env", "learner", "actor", "system")
 """The parts `bobmimic bench` runs by default."""
@@ -26,10 +27,11 @@ def run_benchmarks(
     quick: bool = False,
     candidates: Sequence[Sequence[str]] = (),
     walk_limit_s: float = 1200.0,
+    keep_runs: Path | None = None,
 ) -> dict:
     """Run ``parts`` (all when None), report each as it finishes, return {part: figures};
     ``candidates``: learner flags that time-to-walk also runs the main command with, each up to
-    ``walk_limit_s``."""
+    ``walk_limit_s``, its run directories kept under ``keep_runs`` where given."""
     # each part's module is imported when it runs: torch, MuJoCo and the services load only then
     from services.bench.actor import bench_actor
     from services.bench.env import bench_env

@@ -37,17 +37,24 @@ MAIN_COMMAND = ("--motion", "walk", "--recipe", "strong")
 
 
 def time_to_walk(
-    *, target: float = TARGET, limit_s: float = 1200.0, candidates: Sequence[Sequence[str]] = ()
+    *,
+    target: float = TARGET,
+    limit_s: float = 1200.0,
+    candidates: Sequence[Sequence[str]] = (),
+    keep: Path | None = None,
 ) -> dict[str, float | str]:
     """Return minutes and env steps until the first evaluation at or above ``target``, with
     ``reached`` 0 (and the last evaluation's figures) when ``limit_s`` passed or `up` exited
     first; with ``candidates`` (each a list of learner flags), also the main command with each
-    of them, one after the other (`paired`)."""
-    figures: dict[str, float | str] = dict(_time_to_walk(target, limit_s, ()))
+    of them, one after the other (`paired`). ``keep``: a new folder that keeps every run's
+    directory (``baseline``, ``candidate-1``, ...) instead of temporary ones."""
+    if keep is not None and keep.exists():
+        raise ValueError(f"{keep} exists: the runs to keep need a new folder")
+    figures: dict[str, float | str] = dict(_time_to_walk(target, limit_s, (), _kept(keep, 0)))
     for number, flags in enumerate(candidates, start=1):
         if number == 1:
             print(f"bench: time-to-walk, the main command: {_said(figures)}", file=sys.stderr)
-        run = _time_to_walk(target, limit_s, flags)
+        run = _time_to_walk(target, limit_s, flags, _kept(keep, number))
         print(f"bench: time-to-walk, {shlex.join(flags)}: {_said(run)}", file=sys.stderr)
         figures.update(paired(figures, run, number))
         figures[f"candidate_{number}_flags"] = shlex.join(flags)
@@ -79,10 +86,20 @@ def walk_flags(candidate: Sequence[str] = ()) -> tuple[str, ...]:
     return (*MAIN_COMMAND, "--learner-args", *candidate) if candidate else MAIN_COMMAND
 
 
-def _time_to_walk(target: float, limit_s: float, candidate: Sequence[str]) -> dict[str, float]:
-    """Run the main command (with ``candidate`` learner flags) until it walks or times out."""
+def _kept(keep: Path | None, number: int) -> Path | None:
+    """Return where run ``number`` (0: the baseline) is kept, or None for a temporary one."""
+    if keep is None:
+        return None
+    return keep / ("baseline" if number == 0 else f"candidate-{number}")
+
+
+def _time_to_walk(
+    target: float, limit_s: float, candidate: Sequence[str], keep: Path | None = None
+) -> dict[str, float]:
+    """Run the main command (with ``candidate`` learner flags) until it walks or times out, in
+    ``keep`` or a temporary run directory."""
     with tempfile.TemporaryDirectory() as tmp:
-        run_dir = RunDir(Path(tmp) / "walk")
+        run_dir = RunDir(keep if keep is not None else Path(tmp) / "walk")
         argv = up_command(run_dir.root, free_port(), limit_s + 30, *walk_flags(candidate))
         started = time.time()
         up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
