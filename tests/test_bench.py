@@ -212,3 +212,23 @@ def test_kept_runs_go_to_named_folders_of_a_new_one(tmp_path):
         text=True,
     )
     assert done.returncode != 0 and "exists" in done.stderr
+
+
+def test_the_time_to_walk_options_reach_the_part(monkeypatch, tmp_path):
+    """`run_benchmarks` hands the candidates, the limit and the folder to keep to the part
+    (its runs themselves take minutes: the part is replaced by one that records its call)."""
+    import services.bench.walk as walk
+    from services.bench import run_benchmarks
+
+    calls = []
+
+    def recorded(**options):
+        calls.append(options)
+        return {"reached": 0.0}
+
+    monkeypatch.setattr(walk, "time_to_walk", recorded)
+    keep = tmp_path / "runs"
+    run_benchmarks(
+        ["time-to-walk"], candidates=[["--lr", "6e-4"]], walk_limit_s=60.0, keep_runs=keep
+    )
+    assert calls == [{"limit_s": 60.0, "candidates": [["--lr", "6e-4"]], "keep": keep}]

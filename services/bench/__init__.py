@@ -65,7 +65,9 @@ def run_benchmarks(
         ("system", lambda: bench_system(quick=quick)),
         (
             "time-to-walk",
-            lambda: time_to_walk(limit_s=120.0 if quick else walk_limit_s, candidates=candidates),
+            lambda: time_to_walk(
+                limit_s=120.0 if quick else walk_limit_s, candidates=candidates, keep=keep_runs
+            ),
         ),
         ("sb3", lambda: sb3_steps_per_s(seconds=20.0 if quick else 90.0)),
         ("device", lambda: bench_update_sizes("cuda", seconds=1.0 if quick else 4.0)),
