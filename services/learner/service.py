@@ -153,7 +153,8 @@ class LearnerConfig:
     observation a prefix of this run's (e.g. walk seeding walk under commands)."""
     init_from_log_std: float | None = None
     """With init_from: every action's log standard deviation after the copy (None keeps the
-    source's): a trained policy's narrowed noise widened again, to explore where it fails."""
+    source's): wider to explore where a trained policy fails, narrower to train nearer the
+    deterministic actions that evaluation runs."""
     bounds: ChunkBounds = field(default_factory=ChunkBounds)
     """Largest magnitudes accepted in a chunk; chunks beyond them are dropped and counted."""
     queue_bytes: int = 256 << 20
