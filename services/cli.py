@@ -241,20 +241,21 @@ SERVICES = {
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run the benchmarks and print their figures (ratios measured in this run)."""
     from services.bench import run_benchmarks
+    from services.bench.walk import KeepRunsExists
 
     candidates = [shlex.split(flags) for flags in args.candidate]
     if candidates and "time-to-walk" not in args.parts:
         raise SystemExit("bobmimic bench: --candidate is for time-to-walk; name that part")
-    keep = Path(args.keep_runs) if args.keep_runs else None
-    if keep is not None and keep.exists():
-        raise SystemExit(f"bobmimic bench: --keep-runs {keep} exists; name a new folder")
-    results = run_benchmarks(
-        args.parts or None,
-        args.quick,
-        candidates,
-        walk_limit_s=60.0 * args.walk_minutes,
-        keep_runs=keep,
-    )
+    try:
+        results = run_benchmarks(
+            args.parts or None,
+            args.quick,
+            candidates,
+            walk_limit_s=60.0 * args.walk_minutes,
+            keep_runs=Path(args.keep_runs) if args.keep_runs else None,
+        )
+    except KeepRunsExists as error:
+        raise SystemExit(f"bobmimic bench: {error}") from None
     if args.json:
         print(json.dumps(results, indent=2))
     return 0

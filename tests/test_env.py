@@ -424,8 +424,14 @@ def test_future_frames_append_the_reference_ahead_and_leave_the_rest_as_it_was()
             block = obs_ahead[:, plain.obs_dim + slot * FUTURE_DIM :][:, :FUTURE_DIM]
             np.testing.assert_allclose(block[:, 6:], ref[:, 7 + ahead.table.driven], atol=1e-6)
             np.testing.assert_allclose(block[:, 2], ref[:, 2], atol=1e-6)
-            offset = np.linalg.norm(ref[:, :2] - ahead.sim.qpos[:, :2], axis=1)
-            np.testing.assert_allclose(np.linalg.norm(block[:, :2], axis=1), offset, atol=1e-5)
+            bob = ahead.sim.qpos
+            yaw = quat.yaw(bob[:, 3:7])  # the offset in Bob's heading frame: world turned by -yaw
+            dx, dy = (ref[:, 0] - bob[:, 0]), (ref[:, 1] - bob[:, 1])
+            c, s = np.cos(yaw), np.sin(yaw)
+            np.testing.assert_allclose(block[:, 0], c * dx + s * dy, atol=1e-5)
+            np.testing.assert_allclose(block[:, 1], -s * dx + c * dy, atol=1e-5)
+            relative = quat.to_rotvec(quat.conj_mul(ref[:, 3:7], bob[:, 3:7]))
+            np.testing.assert_allclose(block[:, 3:6], relative, atol=1e-5)
         obs_plain, *_ = plain.step(actions[step])
         obs_ahead, *_ = ahead.step(actions[step])
     with pytest.raises(ValueError, match="future_frames"):

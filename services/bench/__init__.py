@@ -38,9 +38,11 @@ def run_benchmarks(
     from services.bench.learner import bench_all, bench_update_sizes
     from services.bench.sb3 import sb3_steps_per_s
     from services.bench.system import bench_system
-    from services.bench.walk import time_to_walk
+    from services.bench.walk import refuse_existing, time_to_walk
 
     parts = list(parts or PARTS)
+    if "time-to-walk" in parts:
+        refuse_existing(keep_runs)  # before any part runs, not after the others have
     unknown = sorted(set(parts) - set(PARTS) - set(OPT_IN))
     if unknown:
         known = [*PARTS, *OPT_IN]

@@ -48,8 +48,7 @@ def time_to_walk(
     first; with ``candidates`` (each a list of learner flags), also the main command with each
     of them, one after the other (`paired`). ``keep``: a new folder that keeps every run's
     directory (``baseline``, ``candidate-1``, ...) instead of temporary ones."""
-    if keep is not None and keep.exists():
-        raise ValueError(f"{keep} exists: the runs to keep need a new folder")
+    refuse_existing(keep)
     figures: dict[str, float | str] = dict(_time_to_walk(target, limit_s, (), _kept(keep, 0)))
     for number, flags in enumerate(candidates, start=1):
         if number == 1:
@@ -59,6 +58,17 @@ def time_to_walk(
         figures.update(paired(figures, run, number))
         figures[f"candidate_{number}_flags"] = shlex.join(flags)
     return figures
+
+
+class KeepRunsExists(ValueError):
+    """The folder asked to keep the runs in exists already."""
+
+
+def refuse_existing(keep: Path | None) -> None:
+    """Raise KeepRunsExists if ``keep`` exists: a run directory there would be resumed, not
+    started fresh."""
+    if keep is not None and keep.exists():
+        raise KeepRunsExists(f"--keep-runs {keep} exists; name a new folder")
 
 
 def _said(run: dict[str, float]) -> str:

@@ -364,13 +364,13 @@ class BobVecEnv:
     # ---- observations -----------------------------------------------------------------------
 
     def _future_frames(self, rows: np.ndarray | slice) -> np.ndarray:
-        """Return the reference's qpos at each future frame [F, rows, nq] (`future_frames`)."""
-        times = self._times()[rows]
-        index = None if isinstance(rows, slice) else rows
-        dt = self.config.control_dt
-        return np.stack(
-            [self._reference(times + k * dt, index)[0] for k in self.config.future_frames]
-        )
+        """Return the reference's qpos at each future frame [F, rows, nq] (`future_frames`),
+        every frame of every row sampled in one call."""
+        index = np.arange(self.num_envs)[rows]
+        ahead = np.asarray(self.config.future_frames)[:, None] * self.config.control_dt
+        times = (self._times()[index] + ahead).ravel()  # frame-major: [F * rows]
+        qpos = self._reference(times, np.tile(index, len(ahead)))[0]
+        return qpos.reshape(len(ahead), len(index), -1)
 
     def _observe(self, sim: SimState, ref_qpos=None, rows=None, phase=None, relative=None):
         """Build observations for the batch or ``rows`` (reference sampled when not given)."""
