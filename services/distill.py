@@ -127,6 +127,6 @@ def main(args: argparse.Namespace) -> int:
             "teachers": list(args.teacher),
         },
     )
-    write_json_atomic(args.out / "distill_history.json", history)
+    write_json_atomic(RunDir(args.out).distill_history, history)
     print(json.dumps({"out": str(args.out), "last_round": history[-1]}))
     return 0

@@ -8,6 +8,7 @@
     learner.lock          the learner's flock, learner_epoch.json its incarnation id
     curriculum.json       the curriculum state
     eval_history.jsonl    one line per evaluation
+    distill_history.json  `bobmimic distill`'s rounds (losses, episode lengths per motion)
     logs/<name>.log       one log per process that `bobmimic up` starts
 
 A policy folder (``policies/*``, `bobmimic distill --out`) is the flat form of one: its
@@ -77,6 +78,11 @@ class RunDir:
     def eval_history(self) -> Path:
         """Return the evaluator's history, one JSON line per evaluation."""
         return self.root / "eval_history.jsonl"
+
+    @property
+    def distill_history(self) -> Path:
+        """Return `bobmimic distill`'s rounds, one JSON list (a distilled policy folder)."""
+        return self.root / "distill_history.json"
 
     @property
     def logs(self) -> Path:

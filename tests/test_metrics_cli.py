@@ -72,3 +72,21 @@ def test_counters_print_as_integers_and_figures_with_three_digits():
     rows = dict(line.rsplit(None, 1) for line in table.splitlines() if line and " " in line)
     assert rows["updates"] == "1420" and rows["env steps"] == "11000000"
     assert rows["policy lag"] == "0.457" and rows["mass scale"] == "-"
+
+
+def test_plot_of_a_distilled_policy_folder_draws_its_rounds(anonymous, tmp_path):
+    folder = RunDir(tmp_path)
+    rounds = [
+        {"round": 1, "samples": 2048, "action_loss": 1.7, "value_loss": 13.4,
+         "episode_steps": {"jump": 55.0}},
+        {"round": 2, "samples": 4096, "action_loss": 0.7, "value_loss": 8.1,
+         "episode_steps": {"walk": 120.0, "jump": 60.0}},
+    ]  # fmt: skip
+    folder.distill_history.write_text(json.dumps(rounds))
+    folder.config("learner").write_text(json.dumps({"env": {"control_dt": 1 / 60}}))
+    out = io.StringIO()
+    png = tmp_path / "distill.png"
+    code, err = metrics("--plot", str(png), "--run-dir", str(tmp_path), out=out)
+    assert code == 0, err
+    assert out.getvalue().strip() == f"wrote {png} (2 distillation rounds)"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

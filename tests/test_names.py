@@ -12,7 +12,8 @@ RULES = {
     "shared/wire/keys.py": re.compile(r"keys\.root\(|f[\"']bobmimic/"),
     "shared/rundir.py": re.compile(
         r"/ f?[\"']([\w{}-]+(_config\.json|\.lock|\.log|\.jsonl)"
-        r"|checkpoints|tb|tb_eval|logs|curriculum\.json|learner_epoch\.json)[\"']"
+        r"|checkpoints|tb|tb_eval|logs|curriculum\.json|learner_epoch\.json"
+        r"|distill_history\.json)[\"']"
     ),
 }
 

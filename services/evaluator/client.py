@@ -2,8 +2,9 @@
 
 Without options it prints a table (system figures, then the evaluation per motion); ``--json``
 prints the metrics document as one JSON object; ``--plot FILE.png`` draws learning curves from
-the evaluator's history (or from ``--run-dir DIR/eval_history.jsonl`` without a bus). Exit code 1
-with a one-line error when no evaluator answers.
+the evaluator's history (or from ``--run-dir DIR/eval_history.jsonl`` without a bus; for a
+policy folder that `bobmimic distill` wrote, its rounds). Exit code 1 with a one-line error when
+no evaluator answers.
 """
 
 from __future__ import annotations
@@ -76,7 +77,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     parser.add_argument("--plot", metavar="FILE.png", help="draw learning curves into FILE.png")
     parser.add_argument(
-        "--run-dir", type=Path, help="plot from DIR/eval_history.jsonl instead of asking"
+        "--run-dir",
+        type=Path,
+        help="plot from DIR/eval_history.jsonl instead of asking (a distilled policy folder: "
+        "its DAgger rounds, from DIR/distill_history.json)",
     )
     parser.add_argument(
         "--compare",
@@ -296,6 +300,49 @@ def plot_comparison(histories: dict[str, list[dict[str, Any]]], out_path: str | 
     return out
 
 
+def plot_distill(history: list[dict[str, Any]], out_path: str | Path, control_dt: float) -> Path:
+    """Draw `bobmimic distill`'s rounds into a PNG: the student's action and value losses, and
+    the mean length of the episodes that it ended in each round, per motion."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rounds = [entry["round"] for entry in history]
+    fig, (losses, lengths) = plt.subplots(1, 2, figsize=(12, 4))
+    for name in ("action_loss", "value_loss"):
+        losses.semilogy(rounds, [entry[name] for entry in history], label=name.replace("_", " "))
+    losses.set_title("regression on the teachers' labels")
+    for motion in sorted({m for entry in history for m in entry["episode_steps"]}):
+        ended = [entry for entry in history if motion in entry["episode_steps"]]
+        seconds = [entry["episode_steps"][motion] * control_dt for entry in ended]
+        lengths.plot([entry["round"] for entry in ended], seconds, marker=".", lw=1, label=motion)
+    lengths.set_title("mean length of the student's episodes ended in each round (s)")
+    for ax in (losses, lengths):
+        ax.set_xlabel("DAgger round")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle(f"distillation over {len(history)} rounds")
+    fig.tight_layout()
+    out = Path(out_path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def _plot_distilled(args: argparse.Namespace) -> int:
+    """Plot a distilled policy folder's rounds (it has no evaluation history)."""
+    folder = RunDir(args.run_dir)
+    rounds = json.loads(folder.distill_history.read_text())
+    env = json.loads(folder.config("learner").read_text())["env"]
+    out = plot_distill(rounds, args.plot, env["control_dt"])
+    if args.json:
+        print(json.dumps({"plot": str(out), "distill_rounds": len(rounds)}))
+    else:
+        print(f"wrote {out} ({len(rounds)} distillation rounds)")
+    return 0
+
+
 def _plot(args: argparse.Namespace, connect: list[str]) -> int:
     if args.compare:
         histories = {path.name: read_history(path) for path in args.compare}
@@ -306,6 +353,9 @@ def _plot(args: argparse.Namespace, connect: list[str]) -> int:
         print(f"wrote {out} ({', '.join(f'{n}: {len(h)}' for n, h in histories.items())})")
         return 0
     if args.run_dir:
+        folder = RunDir(args.run_dir)
+        if folder.distill_history.is_file() and not folder.eval_history.exists():
+            return _plot_distilled(args)
         history = read_history(args.run_dir)
     else:
         history = query(connect, args.run, "history", args.timeout)[1].get("history", [])
