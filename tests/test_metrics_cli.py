@@ -90,3 +90,13 @@ def test_plot_of_a_distilled_policy_folder_draws_its_rounds(anonymous, tmp_path)
     assert code == 0, err
     assert out.getvalue().strip() == f"wrote {png} (2 distillation rounds)"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_corrupt_distillation_history_is_a_one_line_error(anonymous, tmp_path):
+    folder = RunDir(tmp_path)
+    folder.distill_history.write_text('[{"round": 1, "action_lo')  # cut short by a crash
+    folder.config("learner").write_text(json.dumps({"env": {"control_dt": 1 / 60}}))
+    code, err = metrics("--plot", str(tmp_path / "distill.png"), "--run-dir", str(tmp_path))
+    assert code == 1 and err.count("\n") == 1
+    assert f"{tmp_path} holds no readable distillation rounds" in err
+    assert not (tmp_path / "distill.png").exists()

@@ -333,9 +333,12 @@ def plot_distill(history: list[dict[str, Any]], out_path: str | Path, control_dt
 def _plot_distilled(args: argparse.Namespace) -> int:
     """Plot a distilled policy folder's rounds (it has no evaluation history)."""
     folder = RunDir(args.run_dir)
-    rounds = json.loads(folder.distill_history.read_text())
-    env = json.loads(folder.config("learner").read_text())["env"]
-    out = plot_distill(rounds, args.plot, env["control_dt"])
+    try:
+        rounds = json.loads(folder.distill_history.read_text())
+        control_dt = json.loads(folder.config("learner").read_text())["env"]["control_dt"]
+        out = plot_distill(rounds, args.plot, control_dt)
+    except (ValueError, KeyError, TypeError) as err:  # JSONDecodeError is a ValueError
+        raise NoAnswer(f"{folder.root} holds no readable distillation rounds ({err!r})") from err
     if args.json:
         print(json.dumps({"plot": str(out), "distill_rounds": len(rounds)}))
     else:
