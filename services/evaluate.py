@@ -12,6 +12,7 @@ import json
 import math
 import sys
 
+import numpy as np
 from tqdm import tqdm
 
 from services.evaluator.evaluate import Push, evaluate_policy
@@ -115,8 +116,28 @@ def table(report: dict) -> str:
         for motion, f in rows.items()
         if f.get("failures")
     ]
+    where = [_where_line(m, f["failed_at"]) for m, f in rows.items() if f.get("failures")]
     starts = [_start_line(m, f["by_start_phase"]) for m, f in rows.items() if "by_start_phase" in f]
-    return "\n".join([title, *body, *failures, *starts])
+    return "\n".join([title, *body, *failures, *where, *starts])
+
+
+def _where_line(motion: str, at: dict) -> str:
+    """Say where the failed episodes' pelvises were against the reference's: ahead of it,
+    behind it or beside it (whichever offset is larger), with the median distance of each."""
+    ahead, left = np.array(at["ahead_m"]), np.array(at["left_m"])
+    distance = np.hypot(ahead, left)
+    along = np.abs(ahead) >= np.abs(left)
+    groups = {"ahead": along & (ahead > 0), "behind": along & (ahead <= 0), "beside": ~along}
+    cells = [
+        f"{name} in {n} (median {np.median(distance[rows]):.2f} m)"
+        for name, rows in groups.items()
+        if (n := int(rows.sum()))
+    ]
+    phase = np.array(at["phase"])
+    return (
+        f"{motion} failed with the pelvis " + ", ".join(cells) + " of the reference's, at "
+        f"phases {phase.min():.2f}-{phase.max():.2f}"
+    )
 
 
 def _start_line(motion: str, by_start: dict) -> str:

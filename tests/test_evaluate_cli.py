@@ -30,6 +30,22 @@ def test_the_committed_walk_succeeds_and_a_hard_push_topples_it(capsys):
     assert pushed["success_rate"] < 1.0 and pushed["episode_length_s"] < 10.0
 
 
+def test_failed_episodes_say_where_the_push_took_the_pelvis(capsys):
+    """Episode i is pushed toward 2 pi i / 4 in the world, and Bob walks along +x: the four
+    pushes put his pelvis ahead of, left of, behind and right of the reference's."""
+    assert main(["evaluate", WALK, "--episodes", "4", "--push", "2000", "--json"]) == 0
+    at = json.loads(capsys.readouterr().out)["eval"]["walk"]["failed_at"]
+    ahead, left = np.array(at["ahead_m"]), np.array(at["left_m"])
+    assert len(ahead) == len(left) == len(at["phase"]) == 4
+    assert ahead[0] > 0.3 and left[1] > 0.3 and ahead[2] < -0.3 and left[3] < -0.3
+    assert (np.abs([left[0], ahead[1], left[2], ahead[3]]) < 0.3).all()
+    assert all(0.0 <= phase < 1.0 for phase in at["phase"])
+    assert main(["evaluate", WALK, "--episodes", "4", "--push", "2000"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "failed with" in x)
+    assert line.startswith("walk failed with the pelvis ahead in 1 (median 0.")
+    assert ", behind in 1 (median 0." in line and ", beside in 2 (median 0." in line
+
+
 def test_the_table_names_the_policy_and_its_motion(capsys):
     assert main(["evaluate", WALK, "--episodes", "2", "--motion", "walk"]) == 0
     out = capsys.readouterr().out

@@ -37,6 +37,7 @@ class _Tally:
     steps: np.ndarray = field(init=False)
     sums: dict[str, np.ndarray] = field(init=False)
     windows: np.ndarray = field(init=False)
+    where: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.running = np.ones(self.n, dtype=bool)
@@ -46,6 +47,7 @@ class _Tally:
         names = ("return", "body", "relative", "joint", "speed", "heading")
         self.sums = {name: np.zeros(self.n) for name in names}
         self.windows = np.zeros(self.n, dtype=int)  # travel windows counted (commands)
+        self.where = np.full((self.n, 3), np.nan)  # at the failure: pelvis ahead, left; phase
 
     def add(self, name: str, values: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Add values to the sums of the running environments (and rows, when given)."""
@@ -55,6 +57,16 @@ class _Tally:
     def per_episode(self, name: str) -> np.ndarray:
         """Return each episode's mean of a per-step sum."""
         return self.sums[name] / np.maximum(self.steps, 1)
+
+
+def _where(env: BobVecEnv, obs: np.ndarray, info: dict, done, start_phase, steps) -> np.ndarray:
+    """Return [N, 3]: Bob's pelvis ahead of and left of the reference's (m, in his heading
+    frame) after the last step, and the clip phase it reached. An episode that just ended is
+    read from its final observation (the env has started the next one in its place)."""
+    last = np.where(done[:, None], info["final_obs"][:, :2], obs[:, :2]) if done.any() else obs
+    durations = np.array([env.references[m].duration for m in env.state.motion])
+    phase = (start_phase + steps * env.config.control_dt / durations) % 1.0
+    return np.column_stack([-last[:, :2], phase])  # obs 0:2 is the reference minus Bob
 
 
 def max_episode_steps(env: BobVecEnv) -> np.ndarray:
@@ -112,12 +124,16 @@ def _record(
     tally: _Tally,
     reward: np.ndarray,
     info: dict,
+    where: np.ndarray | None = None,
 ) -> None:
-    """Add one step of every running environment to the tally."""
+    """Add one step of every running environment to the tally; ``where`` [N, 3]: each one's
+    pelvis offset from the reference and clip phase after the step, kept for those that fail."""
     tally.steps += tally.running
     far = info["body_error_m"] > FAIL_BODY_ERROR_M
     failing = tally.running & ~tally.failed & (info["fell"] | far)
     if failing.any():
+        if where is not None:
+            tally.where[failing] = where[failing]
         causes = info["fall_causes"]
         held = np.stack([causes.get(c, np.zeros_like(far)) for c in FALL_CAUSES])
         held[FALL_CAUSES.index("far_from_reference")] |= far
@@ -187,7 +203,8 @@ def evaluate_policy(
     ``start_bins`` > 0 adds ``by_start_phase``: episodes and successes per start-phase bin;
     ``causes`` adds ``failures``: failed episodes per cause (FALL_CAUSES, the first that held;
     an episode the evaluator fails beyond the training's own distance limit counts as
-    far_from_reference).
+    far_from_reference), and ``failed_at``: for each failed episode, where Bob's pelvis was
+    against the reference's (ahead_m, left_m: in his heading frame) and the clip phase.
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
@@ -218,7 +235,8 @@ def evaluate_policy(
         before = env.sim.qpos[:, :2].copy()
         obs, reward, terminated, truncated, info = env.step(action.numpy())
         done = terminated | truncated
-        _record(tally, reward, info)
+        where = _where(env, obs, info, done, start_phase, tally.steps + 1) if causes else None
+        _record(tally, reward, info, where)
         if travel is not None:
             travel.record(tally, before, env.sim.qpos[:, :2], done)
         tally.running &= ~done
@@ -233,6 +251,12 @@ def evaluate_policy(
         counts = np.bincount(tally.cause[tally.failed], minlength=len(FALL_CAUSES))
         failures = zip(FALL_CAUSES, counts, strict=True)
         figures["failures"] = {cause: int(n) for cause, n in failures if n}
+        at = tally.where[tally.failed]
+        figures["failed_at"] = {
+            "ahead_m": at[:, 0].tolist(),
+            "left_m": at[:, 1].tolist(),
+            "phase": at[:, 2].tolist(),
+        }
     return {**figures, "mass_scale": mass_scale}
 
 
