@@ -59,13 +59,11 @@ class _Tally:
         return self.sums[name] / np.maximum(self.steps, 1)
 
 
-def _where(env: BobVecEnv, obs: np.ndarray, info: dict, done, start_phase, steps) -> np.ndarray:
+def _where(obs: np.ndarray, info: dict, done: np.ndarray, phase: np.ndarray) -> np.ndarray:
     """Return [N, 3]: Bob's pelvis ahead of and left of the reference's (m, in his heading
-    frame) after the last step, and the clip phase it reached. An episode that just ended is
-    read from its final observation (the env has started the next one in its place)."""
+    frame) after the last step, and ``phase``, the clip phase it reached. An episode that just
+    ended is read from its final observation (the env has started the next one in its place)."""
     last = np.where(done[:, None], info["final_obs"][:, :2], obs[:, :2]) if done.any() else obs
-    durations = np.array([env.references[m].duration for m in env.state.motion])
-    phase = (start_phase + steps * env.config.control_dt / durations) % 1.0
     return np.column_stack([-last[:, :2], phase])  # obs 0:2 is the reference minus Bob
 
 
@@ -221,6 +219,8 @@ def evaluate_policy(
         raise RuntimeError(f"could not pin the environments to motion {motion!r}")
     full_steps = max_episode_steps(env)
     start_phase = env.phase()
+    durations = np.array([env.references[m].duration for m in env.state.motion])
+    phase_step = env_config.control_dt / durations  # clip phase per control step
     commands = env_config.commands.enabled
     travel = _Travel(env, env.state.speed.copy(), env.state.heading.copy()) if commands else None
     pushes = None
@@ -235,7 +235,9 @@ def evaluate_policy(
         before = env.sim.qpos[:, :2].copy()
         obs, reward, terminated, truncated, info = env.step(action.numpy())
         done = terminated | truncated
-        where = _where(env, obs, info, done, start_phase, tally.steps + 1) if causes else None
+        where = None
+        if causes:
+            where = _where(obs, info, done, (start_phase + (tally.steps + 1) * phase_step) % 1.0)
         _record(tally, reward, info, where)
         if travel is not None:
             travel.record(tally, before, env.sim.qpos[:, :2], done)
