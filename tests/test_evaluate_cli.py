@@ -36,7 +36,7 @@ def test_failed_episodes_say_where_the_push_took_the_pelvis(capsys):
     assert main(["evaluate", WALK, "--episodes", "4", "--push", "2000", "--json"]) == 0
     at = json.loads(capsys.readouterr().out)["eval"]["walk"]["failed_at"]
     ahead, left = np.array(at["ahead_m"]), np.array(at["left_m"])
-    assert len(ahead) == len(left) == len(at["phase"]) == 4
+    assert at["episode"] == [0, 1, 2, 3] and len(ahead) == len(left) == len(at["phase"]) == 4
     assert ahead[0] > 0.3 and left[1] > 0.3 and ahead[2] < -0.3 and left[3] < -0.3
     assert (np.abs([left[0], ahead[1], left[2], ahead[3]]) < 0.3).all()
     assert all(0.0 <= phase < 1.0 for phase in at["phase"])

@@ -201,8 +201,8 @@ def evaluate_policy(
     ``start_bins`` > 0 adds ``by_start_phase``: episodes and successes per start-phase bin;
     ``causes`` adds ``failures``: failed episodes per cause (FALL_CAUSES, the first that held;
     an episode the evaluator fails beyond the training's own distance limit counts as
-    far_from_reference), and ``failed_at``: for each failed episode, where Bob's pelvis was
-    against the reference's (ahead_m, left_m: in his heading frame) and the clip phase.
+    far_from_reference), and ``failed_at``: for each failed episode (its index), where Bob's
+    pelvis was against the reference's (ahead_m, left_m: in his heading frame) and the phase.
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
@@ -255,6 +255,7 @@ def evaluate_policy(
         figures["failures"] = {cause: int(n) for cause, n in failures if n}
         at = tally.where[tally.failed]
         figures["failed_at"] = {
+            "episode": np.flatnonzero(tally.failed).tolist(),  # under a push: its direction
             "ahead_m": at[:, 0].tolist(),
             "left_m": at[:, 1].tolist(),
             "phase": at[:, 2].tolist(),
