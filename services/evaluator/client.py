@@ -211,6 +211,17 @@ def _panel(ax: Any, history: list[dict[str, Any]], x: list[float], curve: tuple[
     ax.legend(loc="best", fontsize="small")
 
 
+def _save(fig: Any, out_path: str | Path) -> Path:
+    """Lay a figure out, write it as a PNG at ``out_path`` and close it; return the path."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out = Path(out_path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
 def plot_history(history: list[dict[str, Any]], out_path: str | Path) -> Path:
     """Draw learning curves (one line per motion, mass scale on a twin axis) into a PNG."""
     import matplotlib
@@ -225,11 +236,7 @@ def plot_history(history: list[dict[str, Any]], out_path: str | Path) -> Path:
     for ax in axes[-1]:
         ax.set_xlabel(xlabel)
     fig.suptitle(f"evaluation at full mass over {len(history)} evaluations")
-    fig.tight_layout()
-    out = Path(out_path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out_path)
 
 
 TRAINING_CURVES = (
@@ -264,11 +271,7 @@ def plot_training(run_dir: str | Path, out_path: str | Path) -> Path | None:
         ax.set_title(title)
         ax.set_xlabel("env steps (millions)")
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    out = Path(out_path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out_path)
 
 
 COMPARE_CURVES = ("episode_length_s", "return", "success_rate", "body_pos_error_mm")
@@ -293,11 +296,7 @@ def plot_comparison(histories: dict[str, list[dict[str, Any]]], out_path: str | 
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     fig.suptitle("evaluation at full mass, runs compared at equal env steps")
-    fig.tight_layout()
-    out = Path(out_path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out_path)
 
 
 def plot_distill(history: list[dict[str, Any]], out_path: str | Path, control_dt: float) -> Path:
@@ -323,11 +322,7 @@ def plot_distill(history: list[dict[str, Any]], out_path: str | Path, control_dt
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     fig.suptitle(f"distillation over {len(history)} rounds")
-    fig.tight_layout()
-    out = Path(out_path)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return _save(fig, out_path)
 
 
 def _plot_distilled(args: argparse.Namespace) -> int:
