@@ -325,9 +325,8 @@ def plot_distill(history: list[dict[str, Any]], out_path: str | Path, control_dt
     return _save(fig, out_path)
 
 
-def _plot_distilled(args: argparse.Namespace) -> int:
+def _plot_distilled(folder: RunDir, args: argparse.Namespace) -> int:
     """Plot a distilled policy folder's rounds (it has no evaluation history)."""
-    folder = RunDir(args.run_dir)
     try:
         rounds = json.loads(folder.distill_history.read_text())
         control_dt = json.loads(folder.config("learner").read_text())["env"]["control_dt"]
@@ -353,7 +352,7 @@ def _plot(args: argparse.Namespace, connect: list[str]) -> int:
     if args.run_dir:
         folder = RunDir(args.run_dir)
         if folder.distill_history.is_file() and not folder.eval_history.exists():
-            return _plot_distilled(args)
+            return _plot_distilled(folder, args)
         history = read_history(args.run_dir)
     else:
         history = query(connect, args.run, "history", args.timeout)[1].get("history", [])

@@ -37,7 +37,8 @@ class _Tally:
     steps: np.ndarray = field(init=False)
     sums: dict[str, np.ndarray] = field(init=False)
     windows: np.ndarray = field(init=False)
-    where: np.ndarray = field(init=False)
+    offset: np.ndarray = field(init=False)
+    failed_step: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.running = np.ones(self.n, dtype=bool)
@@ -47,7 +48,8 @@ class _Tally:
         names = ("return", "body", "relative", "joint", "speed", "heading")
         self.sums = {name: np.zeros(self.n) for name in names}
         self.windows = np.zeros(self.n, dtype=int)  # travel windows counted (commands)
-        self.where = np.full((self.n, 3), np.nan)  # at the failure: pelvis ahead, left; phase
+        self.offset = np.full((self.n, 2), np.nan)  # pelvis ahead, left at the failure (m)
+        self.failed_step = np.zeros(self.n, dtype=int)  # the step an episode failed on
 
     def add(self, name: str, values: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Add values to the sums of the running environments (and rows, when given)."""
@@ -59,12 +61,12 @@ class _Tally:
         return self.sums[name] / np.maximum(self.steps, 1)
 
 
-def _where(obs: np.ndarray, info: dict, done: np.ndarray, phase: np.ndarray) -> np.ndarray:
-    """Return [N, 3]: Bob's pelvis ahead of and left of the reference's (m, in his heading
-    frame) after the last step, and ``phase``, the clip phase it reached. An episode that just
-    ended is read from its final observation (the env has started the next one in its place)."""
+def _pelvis_offset(obs: np.ndarray, info: dict, done: np.ndarray) -> np.ndarray:
+    """Return [N, 2]: Bob's pelvis ahead of and left of the reference's (m, in his heading
+    frame) after the last step. An episode that just ended is read from its final observation
+    (the env has started the next one in its place)."""
     last = np.where(done[:, None], info["final_obs"][:, :2], obs[:, :2]) if done.any() else obs
-    return np.column_stack([-last[:, :2], phase])  # obs 0:2 is the reference minus Bob
+    return -last[:, :2]  # obs 0:2 is the reference minus Bob
 
 
 def max_episode_steps(env: BobVecEnv) -> np.ndarray:
@@ -122,16 +124,13 @@ def _record(
     tally: _Tally,
     reward: np.ndarray,
     info: dict,
-    where: np.ndarray | None = None,
-) -> None:
-    """Add one step of every running environment to the tally; ``where`` [N, 3]: each one's
-    pelvis offset from the reference and clip phase after the step, kept for those that fail."""
+) -> np.ndarray:
+    """Add one step of every running environment to the tally; return which failed on it."""
     tally.steps += tally.running
     far = info["body_error_m"] > FAIL_BODY_ERROR_M
     failing = tally.running & ~tally.failed & (info["fell"] | far)
     if failing.any():
-        if where is not None:
-            tally.where[failing] = where[failing]
+        tally.failed_step[failing] = tally.steps[failing]
         causes = info["fall_causes"]
         held = np.stack([causes.get(c, np.zeros_like(far)) for c in FALL_CAUSES])
         held[FALL_CAUSES.index("far_from_reference")] |= far
@@ -141,6 +140,7 @@ def _record(
     tally.add("body", info["body_error_m"])
     tally.add("relative", info["body_error_relative_m"])
     tally.add("joint", info["joint_error_rad"])
+    return failing
 
 
 def _figures(tally: _Tally, full_steps: np.ndarray, dt: float, commands: bool) -> dict:
@@ -219,8 +219,6 @@ def evaluate_policy(
         raise RuntimeError(f"could not pin the environments to motion {motion!r}")
     full_steps = max_episode_steps(env)
     start_phase = env.phase()
-    durations = np.array([env.references[m].duration for m in env.state.motion])
-    phase_step = env_config.control_dt / durations  # clip phase per control step
     commands = env_config.commands.enabled
     travel = _Travel(env, env.state.speed.copy(), env.state.heading.copy()) if commands else None
     pushes = None
@@ -235,10 +233,9 @@ def evaluate_policy(
         before = env.sim.qpos[:, :2].copy()
         obs, reward, terminated, truncated, info = env.step(action.numpy())
         done = terminated | truncated
-        where = None
-        if causes:
-            where = _where(obs, info, done, (start_phase + (tally.steps + 1) * phase_step) % 1.0)
-        _record(tally, reward, info, where)
+        failing = _record(tally, reward, info)
+        if causes and failing.any():
+            tally.offset[failing] = _pelvis_offset(obs, info, done)[failing]
         if travel is not None:
             travel.record(tally, before, env.sim.qpos[:, :2], done)
         tally.running &= ~done
@@ -253,14 +250,22 @@ def evaluate_policy(
         counts = np.bincount(tally.cause[tally.failed], minlength=len(FALL_CAUSES))
         failures = zip(FALL_CAUSES, counts, strict=True)
         figures["failures"] = {cause: int(n) for cause, n in failures if n}
-        at = tally.where[tally.failed]
-        figures["failed_at"] = {
-            "episode": np.flatnonzero(tally.failed).tolist(),  # under a push: its direction
-            "ahead_m": at[:, 0].tolist(),
-            "left_m": at[:, 1].tolist(),
-            "phase": at[:, 2].tolist(),
-        }
+        figures["failed_at"] = _failed_at(env, tally, start_phase)
     return {**figures, "mass_scale": mass_scale}
+
+
+def _failed_at(env: BobVecEnv, tally: _Tally, start_phase: np.ndarray) -> dict[str, list]:
+    """Return each failed episode's index (under a push: its direction), its pelvis offset from
+    the reference's and the clip phase it failed at."""
+    rows = np.flatnonzero(tally.failed)
+    durations = np.array([env.references[m].duration for m in env.state.motion[rows]])
+    elapsed = tally.failed_step[rows] * env.config.control_dt / durations
+    return {
+        "episode": rows.tolist(),
+        "ahead_m": tally.offset[rows, 0].tolist(),
+        "left_m": tally.offset[rows, 1].tolist(),
+        "phase": ((start_phase[rows] + elapsed) % 1.0).tolist(),
+    }
 
 
 def _by_start_phase(phase: np.ndarray, succeeded: np.ndarray, bins: int) -> dict[str, list]:
