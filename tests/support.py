@@ -6,7 +6,7 @@ import time
 from collections.abc import Callable
 from typing import TypeVar
 
-from services.common import free_port
+from services.common import free_port, port_in_use
 
 T = TypeVar("T")
 
@@ -14,6 +14,22 @@ T = TypeVar("T")
 def free_endpoint() -> str:
     """Return a Zenoh endpoint on a loopback port that was free a moment ago."""
     return f"tcp/127.0.0.1:{free_port()}"
+
+
+def up_ports(services: int) -> tuple[int, int]:
+    """Return a router port and the first of ``services`` consecutive metrics ports for `up`.
+
+    `up` hands its children the metrics ports base, base + 1, ...; two `free_port()` calls can
+    put the router inside that block, and a port beside a free one may be taken: `up` would then
+    refuse to start (exit 2). Each port here was free a moment ago and none is the router's.
+    """
+    router = free_port()
+    for _ in range(100):
+        base = free_port()
+        block = range(base, base + services)
+        if router not in block and not any(port_in_use(p) for p in block):
+            return router, base
+    raise AssertionError(f"no {services} consecutive free ports found")
 
 
 def wait_for(

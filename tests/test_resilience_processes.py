@@ -17,7 +17,7 @@ import pytest
 
 from shared.rundir import RunDir
 from tests.cluster import FAST_ACTOR, FAST_LEARNER, Cluster
-from tests.support import free_port, wait_for
+from tests.support import up_ports, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -53,6 +53,7 @@ def test_a_learner_back_from_an_older_checkpoint_resumes_training(cluster):
 
 def up_argv(run_dir: Path, *extra: str, actors: int = 1) -> list[str]:
     """Return the command line of a small `bobmimic up` on free ports."""
+    router, metrics = up_ports(3 + actors)  # learner, curriculum, evaluator, the actors
     return [
         sys.executable,
         "-m",
@@ -67,9 +68,9 @@ def up_argv(run_dir: Path, *extra: str, actors: int = 1) -> list[str]:
         "--run-dir",
         str(run_dir),
         "--port",
-        str(free_port()),
+        str(router),
         "--metrics-port",
-        str(free_port()),
+        str(metrics),
         *extra,
     ]
 
@@ -100,16 +101,23 @@ def alive(pid: int) -> bool:
 
 def test_children_die_with_a_killed_up(tmp_path):
     """Issue 11, item 12: kill -9 of `up` leaves no orphan."""
-    up = subprocess.Popen(
-        up_argv(tmp_path / "up"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
+    err = tmp_path / "up.err"
+    with err.open("w") as sink:
+        up = subprocess.Popen(up_argv(tmp_path / "up"), stdout=subprocess.DEVNULL, stderr=sink)
+
+    def kids() -> list[int]:
+        if up.poll() is not None:  # it did not start: say why instead of waiting out the clock
+            raise AssertionError(f"up exited {up.returncode}:\n{err.read_text()[-2000:]}")
+        found = children_of(up.pid)
+        return found if len(found) >= 4 else []
+
     try:
         # up starts its children after its own imports and router: minutes on a loaded machine.
-        kids = wait_for(lambda: len(children_of(up.pid)) >= 4 and children_of(up.pid), 240, "kids")
+        kids_before = wait_for(kids, 240, "up's four children")
         time.sleep(1.0)
         up.send_signal(signal.SIGKILL)
         up.wait()
-        wait_for(lambda: not any(alive(pid) for pid in kids), 60, "every child to die")
+        wait_for(lambda: not any(alive(pid) for pid in kids_before), 60, "every child to die")
     finally:
         for pid in children_of(up.pid):
             os.kill(pid, signal.SIGKILL)

@@ -14,7 +14,7 @@ from tests.cluster import (
     FAST_LEARNER,
     Cluster,
 )
-from tests.support import wait_for
+from tests.support import up_ports, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -132,7 +132,7 @@ def test_evaluator_answers_bobmimic_metrics(cluster):
 
 
 def test_bobmimic_up_runs_everything_and_stops_cleanly(tmp_path):
-    from tests.support import free_port
+    router, metrics = up_ports(4)  # learner, curriculum, evaluator, one actor
 
     run_dir = tmp_path / "up"
     argv = [
@@ -149,9 +149,9 @@ def test_bobmimic_up_runs_everything_and_stops_cleanly(tmp_path):
         "--run-dir",
         str(run_dir),
         "--port",
-        str(free_port()),
+        str(router),
         "--metrics-port",
-        str(free_port()),
+        str(metrics),
         "--duration",
         "60",
         "--learner-args",
