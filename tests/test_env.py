@@ -9,7 +9,7 @@ import pytest
 
 import shared.env  # noqa: F401  (registers BobMimic-v0)
 from shared.env import rewards as R
-from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
+from shared.env.config import CommandConfig, EnvConfig, PerturbationConfig, TerminationConfig
 from shared.env.observation import STATE_DIM
 from shared.env.state import ReferenceSample
 from shared.env.vec_env import BobVecEnv
@@ -218,6 +218,27 @@ def test_pushes_and_noise_are_off_by_default_and_work_when_on():
     env.reset()
     env.step(np.zeros((2, 26)))
     assert np.abs(env.datas[0].xfrc_applied[1, :2]).sum() > 0
+
+
+def test_pushes_keep_to_their_force_range():
+    """push_force_min raises the floor of each push's force; an empty range is refused."""
+    config = EnvConfig()
+    ranged = dataclasses.replace(
+        config,
+        perturbations=PerturbationConfig(
+            push_force=400.0, push_force_min=300.0, push_interval_seconds=0.01
+        ),
+    )
+    env = BobVecEnv(ranged, 8, seed=0)
+    env.reset()
+    forces = []
+    for _ in range(40):
+        env.step(np.zeros((8, 26)))
+        forces += [np.linalg.norm(d.xfrc_applied[1, :2]) for d in env.datas]
+    pushed = np.array([f for f in forces if f > 0])
+    assert len(pushed) > 100 and pushed.min() >= 300.0 - 1e-9 and pushed.max() <= 400.0
+    with pytest.raises(ValueError, match="push_force_min"):
+        PerturbationConfig(push_force=300.0, push_force_min=500.0)
 
 
 def test_config_round_trips_through_a_dict():

@@ -79,12 +79,22 @@ class PerturbationConfig:
 
     push_force: float = 0.0
     """Largest horizontal push on the pelvis (N); 0 disables pushes."""
+    push_force_min: float = 0.0
+    """Smallest push (N): each push's force is uniform in [push_force_min, push_force]."""
     push_seconds: float = 0.2
     """Duration of one push (s)."""
     push_interval_seconds: float = 2.0
     """Mean time between pushes (s)."""
     observation_noise: float = 0.0
     """Standard deviation of Gaussian noise added to observations."""
+
+    def __post_init__(self) -> None:
+        """Refuse a push range that is empty or reaches below zero, naming it."""
+        if self.push_force > 0 and not 0 <= self.push_force_min <= self.push_force:
+            raise ValueError(
+                f"push_force_min must be in [0, push_force = {self.push_force}] N, "
+                f"got {self.push_force_min}"
+            )
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,8 @@ def start_random_pushes(
     """Start a push on each environment not being pushed with probability dt / interval.
 
     Pushes then come about once per ``push_interval_seconds``, each in a uniform direction with
-    a force uniform in [0, push_force], for ``push_seconds``; none while push_force is 0.
+    a force uniform in [push_force_min, push_force], for ``push_seconds``; none while push_force
+    is 0.
     """
     if config.push_force <= 0:
         return
@@ -38,7 +39,9 @@ def start_random_pushes(
     start = idle & (rng.random(len(idle)) < control_dt / config.push_interval_seconds)
     for i in np.flatnonzero(start):
         angle = rng.uniform(0, 2 * np.pi)
-        force = rng.uniform(0, config.push_force) * np.array([np.cos(angle), np.sin(angle)])
+        force = rng.uniform(config.push_force_min, config.push_force) * np.array(
+            [np.cos(angle), np.sin(angle)]
+        )
         push(state, np.array([i]), force, max(1, int(round(config.push_seconds / control_dt))))
 
 
