@@ -33,6 +33,7 @@ CASES: dict[str, dict] = {
     "dynamic-run": {"recipe": "dynamic", "env": {"motions": ("run",)}},
     "skills": {"recipe": "dynamic", "env": {"motions": ("walk", "run", "jump")}},
     "commands": {"recipe": "dynamic", "env": {"commands": {"enabled": True}}},
+    "curriculum": {"mass_scale_at": {30: 0.5, 60: 0.8}},  # the curriculum's updates mid-run
     "perturbed": {
         "recipe": "strong",
         "env": {
@@ -53,7 +54,7 @@ def case_config(name: str) -> EnvConfig:
     env = EnvConfig()
     if "recipe" in case:
         env, _ = RECIPES[case["recipe"]].apply(env, PPOConfig())
-    return replace_fields(env, case.get("env", {}))
+    return replace_fields(env, case.get("env", {}))  # mass_scale_at: run_case's own
 
 
 def run_case(name: str) -> dict[str, np.ndarray]:
@@ -63,7 +64,10 @@ def run_case(name: str) -> dict[str, np.ndarray]:
     obs = [env.reset()]
     out: dict[str, list] = {"reward": [], "terminated": [], "truncated": []}
     terms: dict[str, list] = {}
-    for a in actions:
+    scales = CASES[name].get("mass_scale_at", {})
+    for step, a in enumerate(actions):
+        if step in scales:
+            env.set_mass_scale(scales[step])
         o, r, term, trunc, info = env.step(a)
         obs.append(o)
         out["reward"].append(r)

@@ -104,6 +104,8 @@ class BobVecEnv:
         """Scale every body's mass and inertia at once, for all environments (curriculum)."""
         set_mass_scale(self.model, scale)
         self._mass_scale = float(scale)
+        for data in self.datas:  # the first half of each next step, again at the new masses
+            mujoco.mj_step1(self.model, data)
 
     def reset(self) -> np.ndarray:
         """Reset every environment (random state initialisation) and return observations."""
@@ -238,7 +240,7 @@ class BobVecEnv:
         for k, i in enumerate(rows):  # setState from a fresh MjData's state: a cheap reset
             data = self.datas[i]
             mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
-            self._read(i, data)  # kinematics: all a reset state needs (mj_step does the rest)
+            self._read(i, data)
             levelling = self._leveller is not None and self._sink(i) > 0.0
             if levelling and self._leveller.level(self.model, data):
                 state[k, self._state_qpos : self._state_qpos + nq] = data.qpos
@@ -341,20 +343,36 @@ class BobVecEnv:
         self._state_ctrl = mujoco.mj_stateSize(m, before_ctrl)
 
     def _simulate(self, targets: np.ndarray) -> None:
-        """Step every simulation to the next control step and read its new state."""
+        """Step every simulation to the next control step and read its new state.
+
+        The first physics step runs as its second half alone (`mj_step2`: actuation, contact
+        forces, integration): its first half (`mj_step1`: kinematics, collisions, velocity
+        terms, which the controls do not enter) ran when its state was read. Ending each control
+        step on `mj_step1` gives the body frames of the new state, which the rewards read, at
+        no extra cost: the same `mj_step` calls, split where MuJoCo allows.
+        """
         model, substeps, clock = self.model, self.substeps, time.perf_counter
         physics = 0.0
         for i, data in enumerate(self.datas):
             data.ctrl[:] = targets[i]
             start = clock()
-            mujoco.mj_step(model, data, substeps)
+            mujoco.mj_step2(model, data)
+            if substeps > 1:
+                mujoco.mj_step(model, data, substeps - 1)
+            mujoco.mj_step1(model, data)
             physics += clock() - start
-            self._read(i, data)
+            self._copy(i, data)
         self.physics_seconds += physics
 
     def _read(self, i: int, data: mujoco.MjData) -> None:
-        """Copy simulation ``i``'s state into the batch buffers (kinematics of that state)."""
-        mujoco.mj_kinematics(self.model, data)  # body frames of the new state, not the last
+        """Run the first half of the next step on simulation ``i``'s state (its body frames
+        among it) and copy the state into the batch buffers: every state set from outside a
+        step (a reset, a levelled pose) is read through here."""
+        mujoco.mj_step1(self.model, data)
+        self._copy(i, data)
+
+    def _copy(self, i: int, data: mujoco.MjData) -> None:
+        """Copy simulation ``i``'s state and body frames into the batch buffers."""
         mujoco.mj_getState(self.model, data, self._state[i], _QPOS_QVEL)
         self._xpos[i] = data.xpos
         self._xquat[i] = data.xquat
