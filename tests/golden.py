@@ -54,7 +54,7 @@ def case_config(name: str) -> EnvConfig:
     env = EnvConfig()
     if "recipe" in case:
         env, _ = RECIPES[case["recipe"]].apply(env, PPOConfig())
-    return replace_fields(env, case.get("env", {}))  # mass_scale_at: run_case's own
+    return replace_fields(env, case.get("env", {}))  # "mass_scale_at" is applied by run_case
 
 
 def run_case(name: str) -> dict[str, np.ndarray]:

@@ -250,6 +250,7 @@ class BobVecEnv:
                 state[k, self._state_qpos + 2] += sink
                 mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
                 self._read(i, data)
+            mujoco.mj_step1(self.model, data)  # the first step's first half (`_simulate`)
 
     def _sink(self, i: int) -> float:
         """Return how far simulation ``i``'s lowest collision sphere reaches below the floor."""
@@ -365,10 +366,9 @@ class BobVecEnv:
         self.physics_seconds += physics
 
     def _read(self, i: int, data: mujoco.MjData) -> None:
-        """Run the first half of the next step on simulation ``i``'s state (its body frames
-        among it) and copy the state into the batch buffers: every state set from outside a
-        step (a reset, a levelled pose) is read through here."""
-        mujoco.mj_step1(self.model, data)
+        """Copy simulation ``i``'s state, set from outside a step (a reset, a levelled pose),
+        into the batch buffers, with the body frames of that state."""
+        mujoco.mj_kinematics(self.model, data)
         self._copy(i, data)
 
     def _copy(self, i: int, data: mujoco.MjData) -> None:
