@@ -22,6 +22,10 @@ _STRONG_PPO = {"gamma": 0.99, "init_log_std": -2.3, "target_kl": 0.05}
 # target_kl 0.05: at std 0.1 the KL guard of 0.02 ended nearly every update after its first
 # epoch; at 0.05 updates run two epochs on average and the walk reached success 1.0 after 4.3 M
 # steps instead of 6.0 M (README, Benchmarks: time to walk)
+_DYNAMIC_ENV = {**_STRONG_ENV, "velocity_feedforward": True}
+_STIFF = 3000.0
+"""N m/rad of the 18 held joints in the skill recipes: ten times the default; tighter walks,
+runs and jumps (README, Walk and run with stiffer held joints)."""
 
 
 @dataclass(frozen=True)
@@ -64,7 +68,70 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
         "dynamic": Recipe(
             "strong, plus servos that damp toward the reference's joint velocity instead of "
             "toward rest (fast skills: run, jump; README, Results)",
-            env={**_STRONG_ENV, "velocity_feedforward": True},
+            env=_DYNAMIC_ENV,
+            ppo=_STRONG_PPO,
+            curriculum=False,
+        ),
+        # One recipe per skill where the settings differ: each holds the settings its shipped
+        # policy folder trained under last (the folder's learner_config.json; checked by
+        # tests/test_learner_cli.py), so `--recipe run` stands for the flags that run took.
+        # Their policies came through several stages (each folder's train_command.md); a run
+        # from scratch under one of these is untried unless the README says otherwise.
+        "walk-push": Recipe(
+            "strong, plus training pushes of up to 500 N every 2 s and the centre-of-mass term "
+            "at 0.3 (policies/walk-push)",
+            env={
+                **_STRONG_ENV,
+                "perturbations": {"push_force": 500.0},
+                "reward": {"com_weight": 0.3},
+            },
+            ppo=_STRONG_PPO,
+            curriculum=False,
+        ),
+        "run": Recipe(
+            "dynamic, plus held joints at 3000 N m/rad and the centre-of-mass term at 0.2 "
+            "(policies/run-stiff)",
+            env={**_DYNAMIC_ENV, "held_stiffness": _STIFF, "reward": {"com_weight": 0.2}},
+            ppo=_STRONG_PPO,
+            curriculum=False,
+        ),
+        "jump": Recipe(
+            "dynamic, plus the clip solved by IK past Bob's limits, held joints at 3000 N m/rad, "
+            "start phases weighted toward the failing ones (0.8) and the centre-of-mass term at "
+            "0.5 (policies/jump)",
+            env={
+                **_DYNAMIC_ENV,
+                "limit_ik": ("jump",),
+                "held_stiffness": _STIFF,
+                "start_weighting": 0.8,
+                "reward": {"com_weight": 0.5},
+            },
+            ppo=_STRONG_PPO,
+            curriculum=False,
+        ),
+        "punch": Recipe(
+            "dynamic, plus start phases weighted toward the failing ones (0.5) and a foot in the "
+            "floor at a start brought up by the knees (policies/punch)",
+            env={**_DYNAMIC_ENV, "start_weighting": 0.5, "level_feet": True},
+            ppo={**_STRONG_PPO, "target_kl": 0.02},  # trained before the strong recipe's 0.05
+            curriculum=False,
+        ),
+        "commands": Recipe(
+            "dynamic, plus velocity and heading commands (eq. 6-13) and a centre-of-mass term "
+            "toward the commanded path at 0.1 (policies/commands)",
+            env={**_DYNAMIC_ENV, "commands": {"enabled": True}, "reward": {"path_weight": 0.1}},
+            ppo=_STRONG_PPO,
+            curriculum=False,
+        ),
+        "backflip": Recipe(
+            "dynamic, plus the clip solved by IK past Bob's limits, held joints at 3000 N m/rad "
+            "and start phases weighted toward the failing ones (0.5) (not learnt yet)",
+            env={
+                **_DYNAMIC_ENV,
+                "limit_ik": ("backflip",),
+                "held_stiffness": _STIFF,
+                "start_weighting": 0.5,
+            },
             ppo=_STRONG_PPO,
             curriculum=False,
         ),

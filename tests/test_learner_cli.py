@@ -18,7 +18,7 @@ from services.evaluator.service import EvaluatorConfig
 from services.flags import DEST
 from services.learner import service as learner
 from services.learner.service import LearnerConfig, add_arguments, config_from_args
-from shared.configs import field_docs
+from shared.configs import field_docs, replace_fields
 from shared.env.config import EnvConfig
 from shared.recipes import RECIPES, Recipe
 from shared.rl.config import PPOConfig
@@ -76,6 +76,24 @@ def test_every_recipe_builds_and_a_misspelt_field_is_refused():
     nested = Recipe("nested", env={"reward": {"end_effector_weight": 0.15}})
     env = nested.apply(EnvConfig(), PPOConfig())[0]
     assert env.reward.end_effector_weight == 0.15 and env.reward.pose_weight == 0.72
+
+
+SKILL_RECIPES = {  # recipe: (policy folder, the flags of its last stage besides the recipe)
+    "walk-push": ("walk-push", ("--lr", "1e-4")),
+    "run": ("run-stiff", ("--motion", "run", "--lr", "1e-4")),
+    "jump": ("jump", ("--motion", "jump", "--lr", "1e-4")),
+    "punch": ("punch", ("--motion", "punch")),
+    "commands": ("commands", ("--lr", "1e-4")),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SKILL_RECIPES))
+def test_a_skill_recipe_is_the_setup_its_policy_folder_trained_under(tmp_path, name):
+    folder, flags = SKILL_RECIPES[name]
+    saved = json.loads(Path(f"policies/{folder}/learner_config.json").read_text())
+    config = _config(tmp_path, "--recipe", name, *flags)
+    assert config.env == EnvConfig.from_dict(saved["env"])
+    assert config.ppo == replace_fields(PPOConfig(), saved["ppo"])
 
 
 def test_set_reaches_any_field_and_wins_over_recipe_and_flags(tmp_path):
@@ -287,7 +305,8 @@ def test_a_config_file_with_an_unknown_sub_config_field_is_refused(tmp_path):
 
 def test_a_run_resumes_only_the_problem_its_checkpoints_learnt(tmp_path):
     """A learner refuses (RunMismatch, exit 2 under `up`) to resume checkpoints learnt under
-    another recipe or action space, and resumes across a changed reward weight."""
+    another action space or servo, and resumes across a changed reward weight, or another
+    recipe of the same problem (a skill recipe after the one it builds on)."""
     from services.learner.service import LearnerService, RunMismatch
     from shared.wire.bus import InProcBus
 
@@ -302,7 +321,7 @@ def test_a_run_resumes_only_the_problem_its_checkpoints_learnt(tmp_path):
     assert first.checkpoint()
     first.close()
     mismatch = started("--recipe", "strong")
-    with pytest.raises(RunMismatch, match=r"recipe 'paper' -> 'strong'.*env.action_mode"):
+    with pytest.raises(RunMismatch, match=r"env.action_mode 'range' -> 'residual'"):
         mismatch.start()
     mismatch.close()
     tweaked = started("--recipe", "paper", "--set", "env.reward.com_weight=0.2")
@@ -311,4 +330,12 @@ def test_a_run_resumes_only_the_problem_its_checkpoints_learnt(tmp_path):
     tweaked.close()
     fresh = started("--recipe", "strong", "--no-resume")
     fresh.start()
+    assert fresh.version == 0
+    assert fresh.checkpoint()
     fresh.close()
+    pushed = started("--recipe", "walk-push")  # strong's servos and actions: the same problem
+    pushed.start()
+    assert pushed.version == fresh.version and pushed.config.env.perturbations.push_force == 500
+    pushed.close()
+    with pytest.raises(RunMismatch, match=r"env.velocity_feedforward False -> True"):
+        started("--recipe", "run").start()  # the dynamic servos: another problem

@@ -164,7 +164,6 @@ class LearnerConfig:
 
 
 SAME_PROBLEM = (
-    "recipe",
     "env.motions",
     "env.commands.enabled",
     "env.action_mode",
@@ -175,7 +174,8 @@ SAME_PROBLEM = (
     "ppo.activation",
 )
 """Settings that define what a run's checkpoints learnt: a resume may change the others
-(reward weights, learning rate, start options), not these."""
+(reward weights, learning rate, start options, and so the recipe among those that agree on
+these: `strong` then `walk-push`, `dynamic` then `run`), not these."""
 
 
 class RunMismatch(RuntimeError):
@@ -184,8 +184,8 @@ class RunMismatch(RuntimeError):
 
 def check_same_problem(saved: Path, config: LearnerConfig) -> None:
     """Raise RunMismatch if the run config saved at ``saved`` differs from ``config`` in any
-    SAME_PROBLEM setting (`up --motion walk` after a `--recipe paper` run of the same name
-    would otherwise go on training the paper policy under the strong recipe)."""
+    SAME_PROBLEM setting (`up --motion walk --recipe strong` after a `--recipe paper` run of
+    the same name would otherwise go on training the paper policy with residual actions)."""
     if not saved.is_file():
         return
     before, now = json.loads(saved.read_text()), dataclasses.asdict(config)
