@@ -134,10 +134,17 @@ def _where_line(motion: str, at: dict) -> str:
         if (n := int(rows.sum()))
     ]
     phase = np.array(at["phase"])
-    return (
+    line = (
         f"{motion} failed with the pelvis " + ", ".join(cells) + " of the reference's, at "
         f"phases {phase.min():.2f}-{phase.max():.2f}"
     )
+    if "after_push_s" in at:
+        after = np.array(at["after_push_s"])
+        line += (
+            f", {after.min():.1f}-{after.max():.1f} s after the push's start "
+            f"(median {np.median(after):.1f})"
+        )
+    return line
 
 
 def _start_line(motion: str, by_start: dict) -> str:

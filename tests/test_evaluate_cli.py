@@ -40,10 +40,13 @@ def test_failed_episodes_say_where_the_push_took_the_pelvis(capsys):
     assert ahead[0] > 0.3 and left[1] > 0.3 and ahead[2] < -0.3 and left[3] < -0.3
     assert (np.abs([left[0], ahead[1], left[2], ahead[3]]) < 0.3).all()
     assert all(0.0 <= phase < 1.0 for phase in at["phase"])
+    # 2000 N for 0.2 s: 5.6 m/s, past 0.5 m within a fraction of a second of the push's start
+    assert len(at["after_push_s"]) == 4 and all(0.0 < t < 0.6 for t in at["after_push_s"])
     assert main(["evaluate", WALK, "--episodes", "4", "--push", "2000"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if "failed with" in x)
     assert line.startswith("walk failed with the pelvis ahead in 1 (median 0.")
     assert ", behind in 1 (median 0." in line and ", beside in 2 (median 0." in line
+    assert line.endswith(")") and " s after the push's start (median 0." in line
 
 
 def test_the_table_names_the_policy_and_its_motion(capsys):

@@ -202,7 +202,9 @@ def evaluate_policy(
     ``causes`` adds ``failures``: failed episodes per cause (FALL_CAUSES, the first that held;
     an episode the evaluator fails beyond the training's own distance limit counts as
     far_from_reference), and ``failed_at``: for each failed episode (its index), where Bob's
-    pelvis was against the reference's (ahead_m, left_m: in his heading frame) and the phase.
+    pelvis was against the reference's (ahead_m, left_m: in his heading frame) and the phase;
+    under a push also the seconds from the push's start to the failure (after_push_s, negative
+    where the episode failed before its push).
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
@@ -250,22 +252,27 @@ def evaluate_policy(
         counts = np.bincount(tally.cause[tally.failed], minlength=len(FALL_CAUSES))
         failures = zip(FALL_CAUSES, counts, strict=True)
         figures["failures"] = {cause: int(n) for cause, n in failures if n}
-        figures["failed_at"] = _failed_at(env, tally, start_phase)
+        figures["failed_at"] = _failed_at(env, tally, start_phase, pushes)
     return {**figures, "mass_scale": mass_scale}
 
 
-def _failed_at(env: BobVecEnv, tally: _Tally, start_phase: np.ndarray) -> dict[str, list]:
+def _failed_at(env: BobVecEnv, tally: _Tally, start_phase: np.ndarray, pushes) -> dict:
     """Return each failed episode's index (under a push: its direction), its pelvis offset from
-    the reference's and the clip phase it failed at."""
+    the reference's, the clip phase it failed at and, with ``pushes`` (their schedule), the
+    seconds from its push's start."""
     rows = np.flatnonzero(tally.failed)
+    dt = env.config.control_dt
     durations = np.array([env.references[m].duration for m in env.state.motion[rows]])
-    elapsed = tally.failed_step[rows] * env.config.control_dt / durations
-    return {
+    elapsed = tally.failed_step[rows] * dt / durations
+    at = {
         "episode": rows.tolist(),
         "ahead_m": tally.offset[rows, 0].tolist(),
         "left_m": tally.offset[rows, 1].tolist(),
         "phase": ((start_phase[rows] + elapsed) % 1.0).tolist(),
     }
+    if pushes is not None:
+        at["after_push_s"] = ((tally.failed_step[rows] - pushes[0][rows]) * dt).tolist()
+    return at
 
 
 def _by_start_phase(phase: np.ndarray, succeeded: np.ndarray, bins: int) -> dict[str, list]:
