@@ -23,6 +23,7 @@ from pathlib import Path
 from services.common import ENVS_PER_ACTOR, port_in_use, stop_on_signals
 from services.statusline import StatusLine
 from services.supervise import Child, GaveUp, RestartPolicy
+from shared.env.config import EnvConfig
 from shared.recipes import RECIPES
 from shared.rundir import RunDir
 from shared.wire.bus import ZenohBus, start_router
@@ -141,7 +142,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--motion",
         action="append",
-        help="clip to imitate; repeat for one policy over several (default walk)",
+        help="clip to imitate; repeat for one policy over several (default: the recipe's "
+        "clip: run, jump, punch, backflip; else walk)",
     )
     parser.add_argument(
         "--actors",
@@ -184,13 +186,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def with_defaults(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill in the motions (the recipe's clips, else walk) and the run name (the motions')."""
+    args.motion = args.motion or list(RECIPES[args.recipe].motions or EnvConfig().motions)
+    args.run = args.run or "-".join(args.motion)
+    return args
+
+
 def main(args: argparse.Namespace) -> int:
     """Run the local system until Ctrl-C, SIGTERM or --duration; return 1 if a service gave out.
 
     Return 2, starting nothing, when a port it needs is in use.
     """
-    args.motion = args.motion or ["walk"]
-    args.run = args.run or "-".join(args.motion)
+    with_defaults(args)
     run_dir = RunDir.of(args.run, args.run_dir)
     endpoint = args.connect or f"tcp/127.0.0.1:{args.port}"
     policy = RestartPolicy(max_fast_failures=args.give_up_after)

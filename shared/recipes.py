@@ -40,15 +40,21 @@ class Recipe:
     """PPOConfig fields to set."""
     curriculum: bool = True
     """Whether `bobmimic up` runs the mass curriculum service."""
+    motions: tuple[str, ...] = ()
+    """The clips it is for: `up` and the learner train them when no --motion is given (empty:
+    the default walk)."""
 
     def __post_init__(self) -> None:
         """Refuse a field that the configs do not have, naming it."""
         replace_fields(EnvConfig(), self.env)
         replace_fields(PPOConfig(), self.ppo)
+        if "motions" in self.env:
+            raise ValueError("a recipe names its clips in `motions`, not in env")
 
     def apply(self, env: EnvConfig, ppo: PPOConfig) -> tuple[EnvConfig, PPOConfig]:
-        """Return env and ppo with this recipe's values set."""
-        return replace_fields(env, self.env), replace_fields(ppo, self.ppo)
+        """Return env and ppo with this recipe's values set (its clips among them)."""
+        clips = {"motions": self.motions} if self.motions else {}
+        return replace_fields(env, {**self.env, **clips}), replace_fields(ppo, self.ppo)
 
 
 RECIPES: Mapping[str, Recipe] = MappingProxyType(
@@ -94,6 +100,7 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             env={**_DYNAMIC_ENV, "held_stiffness": _STIFF, "reward": {"com_weight": 0.2}},
             ppo=_STRONG_PPO,
             curriculum=False,
+            motions=("run",),
         ),
         "jump": Recipe(
             "dynamic, plus the clip solved by IK past Bob's limits, held joints at 3000 N m/rad, "
@@ -108,6 +115,7 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             },
             ppo=_STRONG_PPO,
             curriculum=False,
+            motions=("jump",),
         ),
         "punch": Recipe(
             "dynamic, plus start phases weighted toward the failing ones (0.5) and a foot in the "
@@ -115,6 +123,7 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             env={**_DYNAMIC_ENV, "start_weighting": 0.5, "level_feet": True},
             ppo={**_STRONG_PPO, "target_kl": 0.02},  # trained before the strong recipe's 0.05
             curriculum=False,
+            motions=("punch",),
         ),
         "commands": Recipe(
             "dynamic, plus velocity and heading commands (eq. 6-13) and a centre-of-mass term "
@@ -134,6 +143,7 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             },
             ppo=_STRONG_PPO,
             curriculum=False,
+            motions=("backflip",),
         ),
     }
 )

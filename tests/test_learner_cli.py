@@ -58,6 +58,10 @@ def test_a_recipe_sets_its_fields_and_a_given_flag_wins(tmp_path):
     assert dynamic.env.velocity_feedforward and dynamic.env.action_mode == "residual"
     assert dynamic.ppo.gamma == 0.99 and dynamic.ppo.init_log_std == -2.3
     assert _config(tmp_path, "--recipe", "dynamic", "--gamma", "0.95").ppo.gamma == 0.95
+    # a skill recipe trains its own clip unless --motion says otherwise
+    assert _config(tmp_path, "--recipe", "jump").env.motions == ("jump",)
+    assert _config(tmp_path, "--recipe", "jump", "--motion", "walk").env.motions == ("walk",)
+    assert _config(tmp_path, "--recipe", "commands").env.motions == ("walk",)
     # a recipe changes nothing it does not name
     strong, paper = _config(tmp_path, "--recipe", "strong"), _config(tmp_path)
     assert strong.ppo.target_kl == 0.05
@@ -73,6 +77,8 @@ def test_every_recipe_builds_and_a_misspelt_field_is_refused():
         Recipe("typo", ppo={"gama": 0.9})
     with pytest.raises(ValueError, match="no field 'weight'"):
         Recipe("typo", env={"reward": {"weight": 1.0}})
+    with pytest.raises(ValueError, match="names its clips in `motions`"):
+        Recipe("clips", env={"motions": ("run",)})
     nested = Recipe("nested", env={"reward": {"end_effector_weight": 0.15}})
     env = nested.apply(EnvConfig(), PPOConfig())[0]
     assert env.reward.end_effector_weight == 0.15 and env.reward.pose_weight == 0.72
@@ -80,9 +86,9 @@ def test_every_recipe_builds_and_a_misspelt_field_is_refused():
 
 SKILL_RECIPES = {  # recipe: (policy folder, the flags of its last stage besides the recipe)
     "walk-push": ("walk-push", ("--lr", "1e-4")),
-    "run": ("run-stiff", ("--motion", "run", "--lr", "1e-4")),
-    "jump": ("jump", ("--motion", "jump", "--lr", "1e-4")),
-    "punch": ("punch", ("--motion", "punch")),
+    "run": ("run-stiff", ("--lr", "1e-4")),  # the recipe names its clip: no --motion
+    "jump": ("jump", ("--lr", "1e-4")),
+    "punch": ("punch", ()),
     "commands": ("commands", ("--lr", "1e-4")),
 }
 

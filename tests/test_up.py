@@ -8,7 +8,7 @@ import pytest
 
 from services.common import free_port
 from services.supervise import Child
-from services.up import StatusLine, add_arguments, banner, children, main
+from services.up import StatusLine, add_arguments, banner, children, main, with_defaults
 from shared.rundir import RunDir
 from shared.wire import keys
 from shared.wire.bus import InProcBus
@@ -67,6 +67,15 @@ def test_recipes_reach_the_learner_and_decide_the_curriculum(tmp_path):
     learner = strong["learner"].argv
     assert learner[learner.index("--recipe") + 1] == "strong"
     assert learner.index("--gamma") > learner.index("--recipe")  # the user's flags are passed
+
+
+def test_a_skill_recipe_picks_the_clip_and_the_run_name_unless_given():
+    assert with_defaults(_args()).motion == ["walk"]
+    jump = with_defaults(_args("--recipe", "jump"))
+    assert jump.motion == ["jump"] and jump.run == "jump"
+    given = with_defaults(_args("--recipe", "jump", "--motion", "walk", "--run", "mine"))
+    assert given.motion == ["walk"] and given.run == "mine"
+    assert with_defaults(_args("--recipe", "commands")).motion == ["walk"]
 
 
 @pytest.mark.parametrize("held", ["router", "learner metrics", "last actor metrics"])
