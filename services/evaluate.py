@@ -2,7 +2,8 @@
 
 The same deterministic episodes as the evaluator service (`evaluate_policy`), at full mass by
 default, optionally with one horizontal push on the pelvis per episode, directions spread over
-the circle. The README's results table is made with it.
+the circle, at one seed or several (`--seed 123 --seed 7 --seed 2024`: a table per seed and the
+successes over all of them). The README's results table is made with it.
 """
 
 from __future__ import annotations
@@ -44,7 +45,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="one 0.2 s horizontal push on the pelvis per episode, of this force",
     )
     parser.add_argument("--mass-scale", type=float, default=1.0, help="mass scale to run at")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the start phases")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        action="append",
+        help="seed of the start phases (repeatable: each seed's figures, then the successes "
+        "over all; default 0)",
+    )
     parser.add_argument(
         "--by-start",
         type=int,
@@ -56,7 +63,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def evaluate(args: argparse.Namespace) -> dict:
-    """Evaluate the policy on each asked motion; return {motion: figures} with its version."""
+    """Evaluate the policy on each asked motion at each seed; return the report of one seed
+    ({motion: figures} with its version), or of several: each one's and the successes over all.
+    """
+    seeds = args.seed or [0]
+    if len(seeds) == 1:
+        return evaluate_seed(args, seeds[0])
+    reports = [evaluate_seed(args, seed) for seed in seeds]
+    return {
+        "policy": str(args.policy),
+        "version": reports[0]["version"],
+        "seeds": seeds,
+        "reports": reports,
+        "total": _total(reports),
+    }
+
+
+def _total(reports: list[dict]) -> dict[str, dict]:
+    """Return per motion the episodes and successes summed over the seeds' reports."""
+    total = {}
+    for motion in reports[0]["eval"]:
+        runs = [r["eval"][motion] for r in reports]
+        episodes = sum(f["episodes"] for f in runs)
+        successes = sum(round(f["success_rate"] * f["episodes"]) for f in runs)
+        total[motion] = {
+            "episodes": episodes,
+            "successes": successes,
+            "success_rate": successes / episodes,
+        }
+    return total
+
+
+def evaluate_seed(args: argparse.Namespace, seed: int) -> dict:
+    """Evaluate the policy on each asked motion at one seed; return {motion: figures} with its
+    version."""
     model, version, env = load_policy(args.policy)
     motions = args.motion or list(env.motions)
     unknown = [m for m in motions if m not in env.motions]
@@ -69,7 +109,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     push = Push(args.push) if args.push > 0 else None
     results = {}
     for motion in motions:
-        with tqdm(desc=motion, unit="step", leave=False, disable=None) as bar:
+        with tqdm(desc=f"{motion} seed {seed}", unit="step", leave=False, disable=None) as bar:
 
             def follow(done: int, total: int, bar=bar) -> None:
                 bar.total = total
@@ -81,7 +121,7 @@ def evaluate(args: argparse.Namespace) -> dict:
                 motion,
                 args.mass_scale,
                 args.episodes,
-                args.seed,
+                seed,
                 push,
                 follow,
                 args.by_start,
@@ -90,7 +130,24 @@ def evaluate(args: argparse.Namespace) -> dict:
         if "heading_error_rad" in figures:
             figures["heading_error_deg"] = math.degrees(figures["heading_error_rad"])
         results[motion] = figures
-    return {"policy": str(args.policy), "version": version, "seed": args.seed, "eval": results}
+    return {"policy": str(args.policy), "version": version, "seed": seed, "eval": results}
+
+
+def text(report: dict) -> str:
+    """Format a report of one seed as its table; of several, each table then the totals."""
+    if "reports" not in report:
+        return table(report)
+    seeds = " / ".join(str(seed) for seed in report["seeds"])
+    cells = [
+        f"{motion} {t['successes']} of {t['episodes']} ({t['success_rate']:.2f})"
+        for motion, t in report["total"].items()
+    ]
+    return "\n\n".join(
+        [
+            *(table(r) for r in report["reports"]),
+            f"successes over seeds {seeds}: " + ", ".join(cells),
+        ]
+    )
 
 
 def table(report: dict) -> str:
@@ -165,5 +222,5 @@ def main(args: argparse.Namespace) -> int:
     except PolicyError as error:
         print(f"bobmimic evaluate: {error}", file=sys.stderr)
         return 2
-    print(json.dumps(report, indent=2) if args.json else table(report))
+    print(json.dumps(report, indent=2) if args.json else text(report))
     return 0

@@ -72,3 +72,22 @@ def test_successes_by_start_phase_add_up_to_the_success_rate(capsys):
     assert all(k <= n for k, n in zip(by_start["successes"], by_start["episodes"], strict=True))
     assert main(["evaluate", WALK, "--episodes", "2", "--by-start", "5"]) == 0
     assert "walk successes by start phase: " in capsys.readouterr().out
+
+
+def test_several_seeds_give_each_seeds_figures_and_the_successes_over_all(capsys):
+    argv = ["evaluate", WALK, "--episodes", "3", "--push", "300", "--json"]
+    assert main([*argv, "--seed", "4", "--seed", "5"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["seeds"] == [4, 5] and [r["seed"] for r in report["reports"]] == [4, 5]
+    assert main([*argv, "--seed", "5"]) == 0  # each seed's figures as that seed alone gives them
+    assert report["reports"][1]["eval"] == json.loads(capsys.readouterr().out)["eval"]
+    rates = [r["eval"]["walk"]["success_rate"] for r in report["reports"]]
+    total = report["total"]["walk"]
+    assert total["episodes"] == 6 and total["successes"] == round(3 * sum(rates))
+    assert total["success_rate"] == total["successes"] / 6
+    assert main([*argv[:-1], "--seed", "4", "--seed", "5"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("episodes per motion") == 2 and ", seed 5\n" in out
+    assert out.rstrip().endswith(
+        f"successes over seeds 4 / 5: walk {total['successes']} of 6 ({total['success_rate']:.2f})"
+    )
