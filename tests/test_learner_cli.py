@@ -118,11 +118,14 @@ def test_set_reaches_any_field_and_wins_over_recipe_and_flags(tmp_path):
         "--set",
         "ppo.hidden_sizes=[512, 256]",
         "--set",
+        "ppo.critic_hidden_sizes=[1024,1024]",
+        "--set",
         "batch_samples=4096",
     )
     assert config.env.reward.end_effector_weight == 0.15 and config.env.reward.pose_weight == 0.65
     assert config.env.reward.com_weight == 0.11  # its neighbours stay
     assert config.ppo.gamma == 0.97 and config.ppo.hidden_sizes == (512, 256)
+    assert config.ppo.critic_hidden_sizes == (1024, 1024)
     assert config.batch_samples == 4096 and config.env.action_mode == "residual"
     with pytest.raises(ValueError, match="no field 'rewards'"):
         _config(tmp_path, "--set", "env.rewards.pose_weight=1")
@@ -345,3 +348,7 @@ def test_a_run_resumes_only_the_problem_its_checkpoints_learnt(tmp_path):
     pushed.close()
     with pytest.raises(RunMismatch, match=r"env.velocity_feedforward False -> True"):
         started("--recipe", "run").start()  # the dynamic servos: another problem
+    wider = started("--recipe", "walk-push", "--set", "ppo.critic_hidden_sizes=[512,512]")
+    with pytest.raises(RunMismatch, match=r"ppo.critic_hidden_sizes \(\) -> \(512, 512\)"):
+        wider.start()  # its checkpoints hold another value network
+    wider.close()

@@ -56,6 +56,33 @@ def test_model_from_bytes_rebuilds_shape_and_behaviour():
     assert torch.equal(model.act(obs, True)[0], source.act(obs, True)[0])
 
 
+def _with_metadata(blob, edit):
+    """Return blob with its JSON metadata passed through edit(dict)."""
+    metadata, tensors = read_safetensors(blob)
+    meta = json.loads(metadata["bobmimic"])
+    edit(meta)
+    return safetensors.torch.save(tensors, metadata={"bobmimic": json.dumps(meta)})
+
+
+def test_a_value_network_of_its_own_width_round_trips_and_older_blobs_still_load():
+    torch.manual_seed(0)
+    wide = ActorCritic(OBS, ACT, HIDDEN, critic_hidden_sizes=(16, 12))
+    model, _version = model_from_bytes(weights_to_bytes(wide, 3))
+    assert model.critic_hidden_sizes == (16, 12) and same_state(wide, model)
+    # written before the value network had widths of its own: the policy's
+    older = _with_metadata(
+        weights_to_bytes(trained_model(), 5), lambda m: m.pop("critic_hidden_sizes")
+    )
+    model, version = model_from_bytes(older)
+    assert version == 5 and model.critic_hidden_sizes == HIDDEN
+    assert load_weights(trained_model(1), older) == 5
+    with pytest.raises(WeightsError, match="critic_hidden_sizes"):
+        load_weights(trained_model(), weights_to_bytes(wide, 1))
+    bad = _with_metadata(weights_to_bytes(wide, 1), lambda m: m.update(critic_hidden_sizes=[0]))
+    with pytest.raises(WeightsError, match="critic_hidden_sizes must be a list of positive"):
+        model_from_bytes(bad)
+
+
 def test_wrong_architecture_is_refused():
     blob = weights_to_bytes(ActorCritic(OBS, ACT, (8, 8)), 1)
     with pytest.raises(WeightsError, match="hidden_sizes"):

@@ -11,6 +11,7 @@ from shared.env.config import CommandConfig
 from shared.env.observation import COMMAND_DIM
 from shared.env.vec_env import BobVecEnv
 from shared.policy import load_policy
+from shared.rl.config import PPOConfig
 from shared.rl.model import ActorCritic
 from shared.rl.warmstart import WarmStartError, warm_start
 from shared.wire.bus import InProcBus
@@ -40,9 +41,26 @@ def test_the_seeded_policy_acts_as_its_source_whatever_the_new_inputs():
     assert target.actor[0].weight.grad[:, 6:].abs().sum() > 0
 
 
+def test_wider_hidden_layers_start_as_the_source_and_their_new_units_learn():
+    source = _trained(6)
+    target = ActorCritic(9, 4, (24, 16), critic_hidden_sizes=(64, 48))
+    warm_start(target, source)
+    obs = 3.0 + 2.0 * torch.randn(32, 6)
+    wide = torch.cat([obs, torch.randn(32, 3)], dim=1)
+    assert torch.allclose(target.mean_action(wide), source.mean_action(obs), atol=1e-6)
+    assert torch.allclose(target.value(wide), source.value(obs), atol=1e-6)
+    # the new units are live (fresh weights into them), and the weights out of them learn
+    assert target.critic[0].weight[16:].abs().sum() > 0
+    target.value(wide).sum().backward()
+    assert target.critic[2].weight.grad[:, 16:].abs().sum() > 0
+    assert target.critic[4].weight.grad[:, 16:].abs().sum() > 0
+
+
 def test_a_source_of_another_shape_is_refused():
     with pytest.raises(WarmStartError, match="hidden sizes"):
-        warm_start(ActorCritic(9, 4, (32, 32)), _trained(6))
+        warm_start(ActorCritic(9, 4, (8, 16)), _trained(6))  # narrower
+    with pytest.raises(WarmStartError, match="critic hidden sizes"):
+        warm_start(ActorCritic(9, 4, (16, 16), critic_hidden_sizes=(16, 16, 16)), _trained(6))
     with pytest.raises(WarmStartError, match="more than"):
         warm_start(ActorCritic(5, 4, (16, 16)), _trained(6))
     with pytest.raises(WarmStartError, match="actions"):
@@ -85,3 +103,23 @@ def test_a_warm_start_can_widen_the_sources_noise(tmp_path):
     assert not torch.allclose(walk.log_std, learner.model.log_std)  # it did change the copy
     obs = torch.from_numpy(BobVecEnv(walk_env, 4, seed=1).reset())
     assert torch.allclose(learner.model.mean_action(obs), walk.mean_action(obs), atol=1e-5)
+
+
+def test_a_learner_with_a_wider_value_network_starts_from_the_walk_and_keeps_its_shape(tmp_path):
+    walk, _version, walk_env = load_policy("policies/walk")  # saved before critic_hidden_sizes
+    assert walk.critic_hidden_sizes == walk.hidden_sizes == (256, 256)
+    ppo = PPOConfig(surrogate="decoupled", device="cpu", critic_hidden_sizes=(320, 256))
+    config = LearnerConfig(
+        run="critic", run_dir=str(tmp_path), env=walk_env, ppo=ppo, init_from="policies/walk"
+    )
+    learner = LearnerService(InProcBus(), config)
+    learner.start()
+    obs = torch.from_numpy(BobVecEnv(walk_env, 4, seed=1).reset())
+    assert torch.allclose(learner.model.value(obs), walk.value(obs), atol=1e-4)
+    assert torch.allclose(learner.model.mean_action(obs), walk.mean_action(obs), atol=1e-5)
+    learner.checkpoint()
+    del learner
+    gc.collect()
+    saved, _version, _env = load_policy(tmp_path)
+    assert saved.critic_hidden_sizes == (320, 256) and saved.hidden_sizes == (256, 256)
+    assert torch.allclose(saved.value(obs), walk.value(obs), atol=1e-4)

@@ -171,6 +171,7 @@ SAME_PROBLEM = (
     "env.velocity_feedforward",
     "env.control_dt",
     "ppo.hidden_sizes",
+    "ppo.critic_hidden_sizes",
     "ppo.activation",
 )
 """Settings that define what a run's checkpoints learnt: a resume may change the others

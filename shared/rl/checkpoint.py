@@ -31,6 +31,7 @@ from shared.rl.serialize import (
     WeightsError,
     check_state,
     model_metadata,
+    read_model_metadata,
     read_safetensors,
     state_tensors,
 )
@@ -174,8 +175,12 @@ def _check_doc(doc: Any, model: ActorCritic, blob: bytes) -> None:
     found = (len(blob), hashlib.sha256(blob).hexdigest())
     if found != (doc.get("tensors_size"), doc.get("tensors_sha256")):
         raise CheckpointError("safetensors file: size or SHA-256 differs from the JSON")
-    if doc.get("model") != model_metadata(model):
-        raise CheckpointError(f"model {doc.get('model')} differs from {model_metadata(model)}")
+    try:
+        saved = read_model_metadata(doc.get("model"))
+    except WeightsError as err:
+        raise CheckpointError(f"model: {err}") from err
+    if saved != model_metadata(model):
+        raise CheckpointError(f"model {saved} differs from {model_metadata(model)}")
     version, counters = doc.get("version"), doc.get("counters")
     if not isinstance(version, int) or version < 0:
         raise CheckpointError(f"version {version!r} is not a non-negative integer")

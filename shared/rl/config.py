@@ -15,7 +15,9 @@ class PPOConfig:
     """Network shape and PPO hyperparameters shared by the learner, actors and evaluator."""
 
     hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layer widths, used by both the policy and the value MLP."""
+    """Hidden layer widths of the policy MLP, and of the value MLP unless critic_hidden_sizes."""
+    critic_hidden_sizes: tuple[int, ...] = ()
+    """Hidden layer widths of the value MLP; empty: the same as hidden_sizes."""
     activation: str = "relu"
     """Hidden-layer nonlinearity: one of "relu", "tanh", "elu"."""
     init_log_std: float = -1.0
@@ -65,6 +67,10 @@ class PPOConfig:
         """Reject inconsistent values early, with the field name in the message."""
         if not self.hidden_sizes or any(h <= 0 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be positive widths, got {self.hidden_sizes}")
+        if any(h <= 0 for h in self.critic_hidden_sizes):
+            raise ValueError(
+                f"critic_hidden_sizes must be positive widths, got {self.critic_hidden_sizes}"
+            )
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
         if self.surrogate not in ("behaviour", "decoupled"):
@@ -78,3 +84,6 @@ class PPOConfig:
         if self.clip_ratio <= 0.0 or self.max_grad_norm <= 0.0 or self.obs_clip <= 0.0:
             raise ValueError("clip_ratio, max_grad_norm and obs_clip must be positive")
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        object.__setattr__(
+            self, "critic_hidden_sizes", tuple(int(h) for h in self.critic_hidden_sizes)
+        )

@@ -82,6 +82,7 @@ class ActorCritic(nn.Module):
         activation: str = "relu",
         init_log_std: float = -1.0,
         obs_clip: float = 10.0,
+        critic_hidden_sizes: tuple[int, ...] = (),
     ) -> None:
         super().__init__()
         if activation not in _ACTIVATIONS:
@@ -89,10 +90,11 @@ class ActorCritic(nn.Module):
         self.obs_dim = obs_dim
         self.act_dim = act_dim
         self.hidden_sizes = tuple(hidden_sizes)
+        self.critic_hidden_sizes = tuple(critic_hidden_sizes) or self.hidden_sizes
         self.activation = activation
         self.normalizer = RunningNormalizer(obs_dim, clip=obs_clip)
         self.actor = mlp(obs_dim, self.hidden_sizes, act_dim, activation, out_gain=0.01)
-        self.critic = mlp(obs_dim, self.hidden_sizes, 1, activation, out_gain=1.0)
+        self.critic = mlp(obs_dim, self.critic_hidden_sizes, 1, activation, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
 
     @classmethod
@@ -105,6 +107,7 @@ class ActorCritic(nn.Module):
             config.activation,
             config.init_log_std,
             config.obs_clip,
+            config.critic_hidden_sizes,
         )
 
     @property

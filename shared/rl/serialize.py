@@ -29,20 +29,32 @@ def model_metadata(model: ActorCritic) -> dict[str, Any]:
         "obs_dim": model.obs_dim,
         "act_dim": model.act_dim,
         "hidden_sizes": list(model.hidden_sizes),
+        "critic_hidden_sizes": list(model.critic_hidden_sizes),
         "activation": model.activation,
         "obs_clip": model.obs_clip,
     }
 
 
+def read_model_metadata(meta: Any) -> dict[str, Any]:
+    """Validate a model description and return it with what older files lack filled in
+    (`critic_hidden_sizes`: the policy's widths); raise WeightsError naming a bad field."""
+    if not isinstance(meta, dict):
+        raise WeightsError("metadata must be a JSON object")
+    meta = {"critic_hidden_sizes": meta.get("hidden_sizes"), **meta}
+    _check_metadata(meta)
+    return meta
+
+
 def model_from_metadata(meta: dict[str, Any]) -> ActorCritic:
     """Build a freshly initialised ActorCritic of the shape that metadata describes."""
-    _check_metadata(meta)
+    meta = read_model_metadata(meta)
     return ActorCritic(
         meta["obs_dim"],
         meta["act_dim"],
         tuple(meta["hidden_sizes"]),
         meta["activation"],
         obs_clip=float(meta["obs_clip"]),
+        critic_hidden_sizes=tuple(meta["critic_hidden_sizes"]),
     )
 
 
@@ -122,15 +134,13 @@ def _read_weights(data: bytes) -> tuple[dict[str, Any], dict[str, Tensor]]:
         meta = json.loads(metadata[_META_KEY])
     except (KeyError, ValueError) as err:
         raise WeightsError(f"missing or invalid {_META_KEY!r} JSON metadata") from err
-    _check_metadata(meta)
+    meta = read_model_metadata(meta)
     if not _is_int(meta.get("version")) or meta["version"] < 0:
         raise WeightsError(f"version must be a non-negative integer, got {meta.get('version')!r}")
     return meta, tensors
 
 
-def _check_metadata(meta: Any) -> None:
-    if not isinstance(meta, dict):
-        raise WeightsError("metadata must be a JSON object")
+def _check_metadata(meta: dict[str, Any]) -> None:
     if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
         raise WeightsError(
             f"format {meta.get('format')!r} v{meta.get('format_version')!r}, "
@@ -139,9 +149,11 @@ def _check_metadata(meta: Any) -> None:
     for key in ("obs_dim", "act_dim"):
         if not _is_int(meta.get(key)) or meta[key] < 1:
             raise WeightsError(f"{key} must be a positive integer, got {meta.get(key)!r}")
-    hidden = meta.get("hidden_sizes")
-    if not isinstance(hidden, list) or not hidden or not all(_is_int(h) and h > 0 for h in hidden):
-        raise WeightsError(f"hidden_sizes must be a list of positive integers, got {hidden!r}")
+    for key in ("hidden_sizes", "critic_hidden_sizes"):
+        hidden = meta.get(key)
+        widths = isinstance(hidden, list) and all(_is_int(h) and h > 0 for h in hidden)
+        if not widths or not hidden:
+            raise WeightsError(f"{key} must be a list of positive integers, got {hidden!r}")
     if meta.get("activation") not in ACTIVATIONS:
         raise WeightsError(f"activation must be in {ACTIVATIONS}, got {meta.get('activation')!r}")
     clip = meta.get("obs_clip")

@@ -5,6 +5,10 @@ Adding velocity commands or a skill one-hot appends inputs to the observation (t
 every weight is copied, the first layers' columns of the new inputs start at zero (the copy acts
 exactly as its source until learning moves them), and the normaliser keeps the source's
 statistics for the shared inputs and starts the new ones at mean 0, variance 1.
+
+The target's hidden layers may also be wider than the source's (as many layers, none narrower):
+a wider value network, say. The new units keep the target's fresh initial weights into them and
+start with zero weights out of them, so again the copy acts exactly as its source.
 """
 
 from __future__ import annotations
@@ -21,11 +25,12 @@ class WarmStartError(ValueError):
 @torch.no_grad()
 def warm_start(target: ActorCritic, source: ActorCritic) -> None:
     """Copy ``source`` into ``target``, whose observation appends inputs to the source's."""
-    if target.act_dim != source.act_dim or target.hidden_sizes != source.hidden_sizes:
+    if target.act_dim != source.act_dim:
         raise WarmStartError(
-            f"the source policy has {source.act_dim} actions and hidden sizes "
-            f"{source.hidden_sizes}; the target has {target.act_dim} and {target.hidden_sizes}"
+            f"the source policy has {source.act_dim} actions, the target {target.act_dim}"
         )
+    _check_widths("hidden sizes", source.hidden_sizes, target.hidden_sizes)
+    _check_widths("critic hidden sizes", source.critic_hidden_sizes, target.critic_hidden_sizes)
     if target.activation != source.activation:
         raise WarmStartError(
             f"activation {source.activation!r} cannot seed a {target.activation!r} network"
@@ -40,9 +45,20 @@ def warm_start(target: ActorCritic, source: ActorCritic) -> None:
         value = theirs[name]
         if mine.shape == value.shape:
             mine.copy_(value)
-        elif name.endswith("0.weight"):  # a first layer: [hidden, obs]
-            mine.zero_()
-            mine[:, :shared] = value
-        else:  # the normaliser's per-input mean and variance
+        elif name.startswith("normalizer."):  # per-input statistics
             mine[:shared] = value
             mine[shared:] = 0.0 if name.endswith("mean") else 1.0
+        elif mine.ndim == 2:  # a layer's weights [out, in]: new inputs into old units at zero
+            rows, cols = value.shape
+            mine[:rows, :cols] = value
+            mine[:rows, cols:] = 0.0
+        else:  # a layer's biases: new units keep theirs (zero)
+            mine[: len(value)] = value
+
+
+def _check_widths(what: str, source: tuple[int, ...], target: tuple[int, ...]) -> None:
+    if len(source) != len(target) or any(t < s for s, t in zip(source, target, strict=True)):
+        raise WarmStartError(
+            f"the source policy's {what} {source} cannot seed {target}: as many layers, "
+            "none narrower"
+        )
