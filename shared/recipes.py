@@ -84,14 +84,14 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
         # Their policies came through several stages (each folder's train_command.md); a run
         # from scratch under one of these is untried unless the README says otherwise.
         "walk-push": Recipe(
-            "strong, plus training pushes of up to 500 N every 2 s and the centre-of-mass term "
-            "at 0.3 (policies/walk-push)",
+            "strong, plus training pushes of up to 500 N every 2 s, the centre-of-mass term "
+            "at 0.3 and GAE's lambda at 0.98 (policies/walk-push)",
             env={
                 **_STRONG_ENV,
                 "perturbations": {"push_force": 500.0},
                 "reward": {"com_weight": 0.3},
             },
-            ppo=_STRONG_PPO,
+            ppo={**_STRONG_PPO, "gae_lambda": 0.98},
             curriculum=False,
         ),
         "run": Recipe(
