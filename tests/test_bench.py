@@ -15,6 +15,17 @@ def test_physics_and_env_figures():
         assert math.isfinite(ratio) and 0.0 < ratio <= 1.0  # a share of the wall time
 
 
+def test_the_actor_part_measures_a_fresh_policy_and_the_committed_walk():
+    from services.bench.actor import bench_actor
+
+    figures = bench_actor(quick=True, envs=8)
+    for prefix in ("", "walking_"):
+        assert 0.0 < figures[f"{prefix}actor_to_physics_ratio"] <= 1.0  # a share of the wall
+        assert figures[f"{prefix}actor_steps_per_s"] > 0
+    # the walk's episodes last up to 10 s, the fresh policy's a fraction of one
+    assert figures["walking_episodes_per_s"] < figures["episodes_per_s"] / 3
+
+
 def test_unknown_part_is_a_clear_error():
     with pytest.raises(SystemExit, match="unknown part"):
         run_benchmarks(["warp-drive"])
