@@ -24,7 +24,8 @@ class WarmStartError(ValueError):
 
 @torch.no_grad()
 def warm_start(target: ActorCritic, source: ActorCritic) -> None:
-    """Copy ``source`` into ``target``, whose observation appends inputs to the source's."""
+    """Copy ``source`` into ``target``, whose observation appends inputs to the source's and
+    whose hidden layers may be wider (the module's docstring)."""
     if target.act_dim != source.act_dim:
         raise WarmStartError(
             f"the source policy has {source.act_dim} actions, the target {target.act_dim}"
