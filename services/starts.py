@@ -12,6 +12,9 @@ part whose swap alone ends an episode that Bob's own state survives is one the p
 start from. With ``--into clip`` the swaps go the other way: the clip's state with one part
 taken from Bob's own, so a part whose swap alone lets a failing reset last is what stops him.
 Every start stands on the reference's horizontal place, so only the states differ.
+The JSON report also gives each phase's root velocity, the clip's and Bob's own (MuJoCo's free
+joint: linear in the world frame, angular in the pelvis' own), the part a reset most often
+gets wrong for a fast clip.
 """
 
 from __future__ import annotations
@@ -121,12 +124,16 @@ def starts(
     config = dataclasses.replace(config, perturbations=PerturbationConfig(), start_weighting=0.0)
     parts = state_parts(joint_table())
     steps = round(seconds / config.control_dt)
-    lasted = {}
+    lasted, root_velocity = {}, {}
     for phase, (time, own) in _own_states(model, config, motion, from_phase, phases).items():
         env = _pinned(config, motion, 2 + len(parts))
         env.place(np.array([0]), np.array([time]))  # on the reference: what a reset starts from
         clip = tuple(x[0].copy() for x in env.reference_state()[:2])
         lasted[f"{phase:.2f}"] = _run(model, env, time, compose(own, clip, parts, into), steps)
+        root_velocity[f"{phase:.2f}"] = {
+            CLIP: clip[1][:ROOT_QVEL].tolist(),
+            OWN: own[1][:ROOT_QVEL].tolist(),
+        }
     return {
         "policy": str(policy),
         "version": version,
@@ -135,6 +142,7 @@ def starts(
         "into": into,
         "seconds": steps * config.control_dt,
         "lasted_s": lasted,
+        "root_velocity": root_velocity,
     }
 
 

@@ -72,6 +72,11 @@ def test_the_walk_starts_from_every_state_it_is_given():
     for lasted in report["lasted_s"].values():
         assert len(lasted) == 2 + len(state_parts(joint_table()))
         assert lasted[OWN] == report["seconds"] and lasted[CLIP] == report["seconds"]
+    assert list(report["root_velocity"]) == ["0.30", "0.60"]
+    for velocities in report["root_velocity"].values():
+        clip, own = velocities[CLIP], velocities[OWN]
+        assert len(clip) == len(own) == 6 and clip != own
+        assert clip[0] > 0.3 and own[0] > 0.3  # both walk forward along +x
     code, out, _ = run("policies/walk", "--phases", "0.3", "--seconds", "0.2")
     assert code == 0 and "own + clip's root velocity" in out and "all" in out
     code, out, _ = run("policies/walk", "--phases", "0.3", "--seconds", "0.2", "--into", "clip")

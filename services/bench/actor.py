@@ -9,13 +9,15 @@ committed walk (`policies/walk` under its own settings, 10 s episodes: most of a
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import tempfile
 import threading
 import time
 
 from services.bench.env import bench_env
 from services.common import ENVS_PER_ACTOR, free_port
+from services.flags import from_file
+from shared.rundir import RunDir
 from shared.wire.bus import ZenohBus, start_router
 
 WALK = "policies/walk"
@@ -54,12 +56,7 @@ def _actor_window(envs: int, seconds: float, policy: str | None) -> dict[str, fl
     settings) for ``seconds`` after a warm-up; return its rates and physics share."""
     # the services register their Prometheus metrics on import: only when this part runs
     from services.actor.service import ActorConfig, ActorService
-    from services.learner.service import (
-        LearnerConfig,
-        LearnerService,
-        add_arguments,
-        config_from_args,
-    )
+    from services.learner.service import LearnerConfig, LearnerService
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with (
@@ -68,14 +65,14 @@ def _actor_window(envs: int, seconds: float, policy: str | None) -> dict[str, fl
         ZenohBus(connect=[endpoint]) as abus,
         tempfile.TemporaryDirectory() as tmp,
     ):
-        config = LearnerConfig(run="bench", run_dir=tmp, resume=False)
-        if policy is not None:
-            parser = argparse.ArgumentParser()
-            add_arguments(parser)
-            flags = ["--run", "bench", "--run-dir", tmp, "--no-resume", "--init-from", policy]
-            config = config_from_args(
-                parser.parse_args([*flags, "--config", f"{policy}/learner_config.json"])
-            )
+        settings = None if policy is None else RunDir(policy).config("learner")
+        config = dataclasses.replace(
+            from_file(LearnerConfig(), settings),
+            run="bench",
+            run_dir=tmp,
+            resume=False,
+            init_from=policy,
+        )
         learner = LearnerService(lbus, config)
         learner.start()  # answers config and weights; its queue overflows (counted)
         actor = ActorService(

@@ -47,7 +47,11 @@ def read_model_metadata(meta: Any) -> dict[str, Any]:
 
 def model_from_metadata(meta: dict[str, Any]) -> ActorCritic:
     """Build a freshly initialised ActorCritic of the shape that metadata describes."""
-    meta = read_model_metadata(meta)
+    return _build(read_model_metadata(meta))
+
+
+def _build(meta: dict[str, Any]) -> ActorCritic:
+    """Build the ActorCritic of an already validated description."""
     return ActorCritic(
         meta["obs_dim"],
         meta["act_dim"],
@@ -85,7 +89,7 @@ def model_from_bytes(data: bytes, device: torch.device | str = "cpu") -> tuple[A
     """Build the model that data describes, load it and return (model, policy version)."""
     meta, tensors = _read_weights(data)
     with torch.device("meta"):  # shapes only: nothing is allocated before validation
-        model = model_from_metadata(meta)
+        model = _build(meta)  # validated by _read_weights
     check_state(model, tensors)
     model = model.to_empty(device=device)
     model.load_state_dict(tensors)
