@@ -139,13 +139,23 @@ def test_travel_is_measured_over_whole_gait_cycles() -> None:
     np.testing.assert_allclose(np.degrees(heading_error), [0.0, 10.0], atol=0.5)
 
 
+def test_a_training_distance_limit_tighter_than_the_evaluators_does_not_fail_episodes(
+    model: ActorCritic,
+) -> None:
+    """Success is the evaluator's 0.5 m whatever margin training ended its episodes at."""
+    figures = evaluate_policy(model, SHORT, "walk", 1.0, 4, seed=1, causes=True)
+    for margin in (0.01, 0.3):
+        tight = replace(SHORT, termination=replace(SHORT.termination, max_body_error_m=margin))
+        assert evaluate_policy(model, tight, "walk", 1.0, 4, seed=1, causes=True) == figures
+
+
 def test_failures_are_counted_by_their_first_cause(model: ActorCritic) -> None:
-    """Every failed episode has one cause; a tight distance limit makes it the cause of all."""
+    """Every failed episode has one cause; a pelvis limit above Bob makes it the cause of all."""
     figures = evaluate_policy(model, SHORT, "walk", 1.0, 4, seed=1, causes=True)
     failed = round((1.0 - figures["success_rate"]) * 4)
     assert sum(figures["failures"].values()) == failed > 0
     assert set(figures["failures"]) <= set(FALL_CAUSES)
-    tight = replace(SHORT, termination=replace(SHORT.termination, max_body_error_m=0.01))
-    figures = evaluate_policy(model, tight, "walk", 1.0, 4, seed=1, causes=True)
-    assert figures["failures"] == {"far_from_reference": 4}
+    low = replace(SHORT, termination=replace(SHORT.termination, min_root_height=5.0))
+    figures = evaluate_policy(model, low, "walk", 1.0, 4, seed=1, causes=True)
+    assert figures["failures"] == {"pelvis_low": 4}
     assert "failures" not in evaluate_policy(model, SHORT, "walk", 1.0, 2, seed=1)

@@ -208,10 +208,15 @@ def evaluate_policy(
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
-    # Training's random pushes and observation noise are off (only ``push`` perturbs), and
-    # starts are the paper's uniform ones whatever training weighted.
+    # Training's random pushes and observation noise are off (only ``push`` perturbs), starts
+    # are the paper's uniform ones whatever training weighted, and a training distance limit
+    # tighter than the evaluator's 0.5 m (a margin to train under) does not end its episodes.
+    limit = max(env_config.termination.max_body_error_m, FAIL_BODY_ERROR_M)
     env_config = dataclasses.replace(
-        env_config, perturbations=PerturbationConfig(), start_weighting=0.0
+        env_config,
+        perturbations=PerturbationConfig(),
+        start_weighting=0.0,
+        termination=dataclasses.replace(env_config.termination, max_body_error_m=limit),
     )
     env = BobVecEnv(env_config, episodes, seed)
     env.set_mass_scale(mass_scale)
