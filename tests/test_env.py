@@ -241,6 +241,39 @@ def test_pushes_keep_to_their_force_range():
         PerturbationConfig(push_force=300.0, push_force_min=500.0)
 
 
+def test_mass_randomisation_draws_each_episodes_masses_within_the_spread():
+    """Each environment steps masses of its own, drawn at every start within 1 +/- spread of
+    the curriculum's; the physics feels them; a spread of 1 or more is refused."""
+    spread = PerturbationConfig(body_mass_spread=0.2)
+    config = dataclasses.replace(EnvConfig(), perturbations=spread)
+    env, plain = BobVecEnv(config, 3, seed=0), BobVecEnv(EnvConfig(), 3, seed=0)
+    env.reset()
+    nominal = plain.model.body_mass
+    assert np.array_equal(env.model.body_mass, nominal)  # the shared model keeps Bob's own
+    ratios = np.array([m.body_mass[1:] / nominal[1:] for m in env.models])
+    assert ratios.min() >= 0.8 and ratios.max() <= 1.2 and ratios.std() > 0.05
+    assert not np.array_equal(ratios[0], ratios[1])
+    env.set_mass_scale(0.5)
+    assert np.allclose(env.models[2].body_mass, 0.5 * nominal * env.mass_factors[2])
+    assert np.allclose(
+        env.models[2].body_inertia, 0.5 * plain.model.body_inertia * env.mass_factors[2][:, None]
+    )
+    env.set_mass_scale(1.0)
+    before = [m.body_mass.copy() for m in env.models]
+    times = np.array([0.2, 0.2, 0.2])
+    qpos, qvel, _ = plain.reference_state()
+    for e in (env, plain):
+        e.place(np.array([1]), times[:1], qpos[:1], qvel[:1])  # a new episode for env 1 alone
+    assert np.array_equal(env.models[0].body_mass, before[0])
+    assert not np.array_equal(env.models[1].body_mass, before[1])
+    for _ in range(10):
+        for e in (env, plain):
+            e.step(np.zeros((3, 26)))
+    assert not np.allclose(env.sim.qpos[1], plain.sim.qpos[1], atol=1e-4)
+    with pytest.raises(ValueError, match="body_mass_spread"):
+        PerturbationConfig(body_mass_spread=1.0)
+
+
 def test_config_round_trips_through_a_dict():
     config = EnvConfig(motions=("walk", "run"), commands=CommandConfig(enabled=True))
     assert EnvConfig.from_dict(config.to_dict()) == config

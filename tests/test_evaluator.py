@@ -17,7 +17,7 @@ from services.evaluator.evaluate import (
     max_episode_steps,
 )
 from shared.env import BobVecEnv
-from shared.env.config import CommandConfig, EnvConfig, TerminationConfig
+from shared.env.config import CommandConfig, EnvConfig, PerturbationConfig, TerminationConfig
 from shared.env.termination import FALL_CAUSES
 from shared.rl import ActorCritic, weights_to_bytes
 
@@ -147,6 +147,14 @@ def test_a_training_distance_limit_tighter_than_the_evaluators_does_not_fail_epi
     for margin in (0.01, 0.3):
         tight = replace(SHORT, termination=replace(SHORT.termination, max_body_error_m=margin))
         assert evaluate_policy(model, tight, "walk", 1.0, 4, seed=1, causes=True) == figures
+
+
+def test_evaluation_runs_bobs_real_masses_whatever_training_randomised(
+    model: ActorCritic,
+) -> None:
+    spread = replace(SHORT, perturbations=PerturbationConfig(body_mass_spread=0.3))
+    figures = evaluate_policy(model, SHORT, "walk", 1.0, 3, seed=1)
+    assert evaluate_policy(model, spread, "walk", 1.0, 3, seed=1) == figures
 
 
 def test_failures_are_counted_by_their_first_cause(model: ActorCritic) -> None:

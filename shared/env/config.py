@@ -75,7 +75,8 @@ class CommandConfig:
 
 @dataclass(frozen=True)
 class PerturbationConfig:
-    """Random pushes and observation noise, off by default (the paper's future work)."""
+    """Random pushes, observation noise and mass randomisation, off by default (the paper's
+    future work)."""
 
     push_force: float = 0.0
     """Largest horizontal push on the pelvis (N); 0 disables pushes."""
@@ -87,14 +88,21 @@ class PerturbationConfig:
     """Mean time between pushes (s)."""
     observation_noise: float = 0.0
     """Standard deviation of Gaussian noise added to observations."""
+    body_mass_spread: float = 0.0
+    """Mass randomisation: at each episode's start every body's mass and inertia are scaled by
+    a factor of its own, uniform in [1 - spread, 1 + spread], on top of the curriculum's mass
+    scale. 0: Bob's real masses in every episode."""
 
     def __post_init__(self) -> None:
-        """Refuse a push range that is empty or reaches below zero, naming it."""
+        """Refuse a push range that is empty or reaches below zero, or a mass spread that
+        could make a body weightless, naming them."""
         if self.push_force > 0 and not 0 <= self.push_force_min <= self.push_force:
             raise ValueError(
                 f"push_force_min must be in [0, push_force = {self.push_force}] N, "
                 f"got {self.push_force_min}"
             )
+        if not 0.0 <= self.body_mass_spread < 1.0:
+            raise ValueError(f"body_mass_spread must be in [0, 1), got {self.body_mass_spread}")
 
 
 @dataclass(frozen=True)

@@ -1,14 +1,17 @@
 """A batch of Bob imitation environments in one process, with auto-reset.
 
 All environments share one MuJoCo model (so a mass-scale change reaches every one of them at
-once) and own one MjData each. Observations and rewards are computed on arrays over the batch.
-The class keeps the physics, the batch buffers, reset and step; `step()` calls into the parts:
-`reference` (what to imitate), `events` (pushes, observation noise), `rewards` (the reward
-table), `termination` (falls, clip ends, the time limit).
+once) and own one MjData each; under mass randomisation (`body_mass_spread`) each also steps a
+copy of the model of its own, its masses redrawn at every episode's start. Observations and
+rewards are computed on arrays over the batch. The class keeps the physics, the batch buffers,
+reset and step; `step()` calls into the parts: `reference` (what to imitate), `events` (pushes,
+observation noise), `rewards` (the reward table), `termination` (falls, clip ends, the time
+limit).
 """
 
 from __future__ import annotations
 
+import copy
 import time
 
 import mujoco
@@ -22,7 +25,7 @@ from shared.env.starts import FootLeveller, StartSampler
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
 from shared.robot.actuation import set_held_stiffness, set_torque_limits, torque_limits
-from shared.robot.model import joint_table, load_model, set_mass_scale
+from shared.robot.model import joint_table, load_model, set_mass_scale, spread_masses
 
 _QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
 _RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WARMSTART
@@ -83,6 +86,11 @@ class BobVecEnv:
         self._half_range = 0.5 * (self._upper - self._lower)
         self._mid_range = 0.5 * (self._upper + self._lower)
         self._feedforward = self._feedforward_gains() if config.velocity_feedforward else None
+        # the model each environment steps: the shared one, or (mass randomisation) its own
+        self._mass_spread = config.perturbations.body_mass_spread
+        randomised = self._mass_spread > 0.0
+        self.models = [copy.deepcopy(self.model) if randomised else self.model for _ in self.datas]
+        self.mass_factors = np.ones((num_envs, self.model.nbody))  # each body's, per environment
         # physics
         self._spheres = termination.collision_spheres(self.model)
         self._allocate_buffers()
@@ -104,8 +112,10 @@ class BobVecEnv:
         """Scale every body's mass and inertia at once, for all environments (curriculum)."""
         set_mass_scale(self.model, scale)
         self._mass_scale = float(scale)
-        for data in self.datas:  # the first half of each next step, again at the new masses
-            mujoco.mj_step1(self.model, data)
+        for i, data in enumerate(self.datas):  # the next step's first half, at the new masses
+            if self.models[i] is not self.model:
+                spread_masses(self.models[i], self.model, self.mass_factors[i])
+            mujoco.mj_step1(self.models[i], data)
 
     def reset(self) -> np.ndarray:
         """Reset every environment (random state initialisation) and return observations."""
@@ -239,6 +249,10 @@ class BobVecEnv:
         state[:, self._state_ctrl : self._state_ctrl + self.act_dim] = qpos[:, self._driven_qpos]
         for k, i in enumerate(rows):  # setState from a fresh MjData's state: a cheap reset
             data = self.datas[i]
+            if self._mass_spread > 0.0:  # this episode's masses
+                spread, bodies = self._mass_spread, self.model.nbody
+                self.mass_factors[i] = self.rng.uniform(1.0 - spread, 1.0 + spread, bodies)
+                spread_masses(self.models[i], self.model, self.mass_factors[i])
             mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
             self._read(i, data)
             levelling = self._leveller is not None and self._sink(i) > 0.0
@@ -250,7 +264,7 @@ class BobVecEnv:
                 state[k, self._state_qpos + 2] += sink
                 mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
                 self._read(i, data)
-            mujoco.mj_step1(self.model, data)  # the first step's first half (`_simulate`)
+            mujoco.mj_step1(self.models[i], data)  # the first step's first half (`_simulate`)
 
     def _sink(self, i: int) -> float:
         """Return how far simulation ``i``'s lowest collision sphere reaches below the floor."""
@@ -352,9 +366,10 @@ class BobVecEnv:
         step on `mj_step1` gives the body frames of the new state, which the rewards read, at
         no extra cost: the same `mj_step` calls, split where MuJoCo allows.
         """
-        model, substeps, clock = self.model, self.substeps, time.perf_counter
+        models, substeps, clock = self.models, self.substeps, time.perf_counter
         physics = 0.0
         for i, data in enumerate(self.datas):
+            model = models[i]
             data.ctrl[:] = targets[i]
             start = clock()
             mujoco.mj_step2(model, data)

@@ -36,6 +36,13 @@ def set_mass_scale(model: mujoco.MjModel, scale: float) -> None:
     model.body_inertia[:] = inertia * scale
 
 
+def spread_masses(model: mujoco.MjModel, scaled: mujoco.MjModel, factors: np.ndarray) -> None:
+    """Set ``model``'s body masses and inertias to ``scaled``'s times one factor per body
+    (mass randomisation on top of the curriculum's scale)."""
+    model.body_mass[:] = scaled.body_mass * factors
+    model.body_inertia[:] = scaled.body_inertia * factors[:, None]
+
+
 @dataclass(frozen=True)
 class JointTable:
     """Bob's 44 hinges in MJCF order, with limits, defaults and which of them the policy drives."""
