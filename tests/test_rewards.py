@@ -78,6 +78,31 @@ def test_end_effector_reward():
     assert strictly_falling(values)
 
 
+def test_return_reward_asks_for_the_way_back():
+    """Moving with the reference scores 1 on it and less off it; off it, heading back at
+    offset / RETURN_SECONDS scores 1, and keeping pace with the reference less."""
+    ref_velocity, along = np.array([[1.2, 0.0]]), np.zeros((1, 2))
+    assert R.return_reward(ref_velocity, ref_velocity, along, 2.0)[0] == pytest.approx(1.0)
+    offset = np.array([[0.0, 0.3]])  # Bob 0.3 m right of the reference
+    back = ref_velocity + offset / R.RETURN_SECONDS
+    assert R.return_reward(back, ref_velocity, offset, 2.0)[0] == pytest.approx(1.0)
+    values = [R.return_reward(ref_velocity, ref_velocity, s * offset, 2.0)[0] for s in SCALES]
+    assert strictly_falling(values)
+    away = ref_velocity - offset / R.RETURN_SECONDS
+    assert R.return_reward(away, ref_velocity, offset, 2.0)[0] < values[-1]
+
+
+def test_the_return_term_is_reported_when_weighted():
+    config = EnvConfig(reward=RewardConfig(return_weight=0.2))
+    table = R.RewardTable(config, R.reward_tables(load_model(), config))
+    assert (table.active[-1].name, table.active[-1].weight) == ("reward_return", 0.2)
+    env = BobVecEnv(config, 2, seed=0)
+    env.reset()
+    info = env.step(np.zeros((2, 26)))[-1]
+    assert np.all((info["reward_return"] > 0.0) & (info["reward_return"] <= 1.0))
+    assert "reward_return" not in BobVecEnv(EnvConfig(), 1).step(np.zeros((1, 26)))[-1]
+
+
 def test_goal_reward_only_penalises_being_too_slow():
     heading, speed = np.array([np.pi / 2]), np.array([1.5])
     on_goal = R.goal_reward(np.array([[0.0, 1.5]]), heading, speed, 2.5)[0]

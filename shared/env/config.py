@@ -25,6 +25,10 @@ class RewardConfig:
     """Under commands, weight of a centre-of-mass term toward the reference moved along the
     commanded heading at the commanded speed (0: the paper, where only the goal term, a speed
     reward, stands in for r_c, and nothing brings a Bob who fell behind back onto his path)."""
+    return_weight: float = 0.0
+    """Weight of a term on the pelvis' horizontal velocity against the reference's plus the
+    velocity that would take back Bob's offset from the reference in RETURN_SECONDS (pushed
+    walks: a reward for stepping back, not only for being back; 0: off, the paper's)."""
     pose_scale: float = 2.0
     """r_p = exp(-pose_scale * sum of squared joint rotation errors)."""
     velocity_scale: float = 0.1
@@ -33,6 +37,8 @@ class RewardConfig:
     """r_c = exp(-com_scale * squared centre-of-mass distance)."""
     end_effector_scale: float = 40.0
     """r_e = exp(-end_effector_scale * sum of squared hand and foot position errors)."""
+    return_scale: float = 2.0
+    """r_return = exp(-return_scale * |v - v_ref - (p_ref - p) / RETURN_SECONDS|^2), horizontal."""
     goal_scale: float = 2.5
     """r_goal = exp(-goal_scale * max(v_goal - v_proj, 0)^2) (paper eq. 12)."""
     true_com: bool = False

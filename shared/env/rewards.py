@@ -50,6 +50,10 @@ EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
 
 _COS_SIN_SHIFT = np.array([0.5 * np.pi, 0.0])
 
+RETURN_SECONDS = 0.5
+"""The return term's time to take back an offset: a 0.3 m offset asks for 0.6 m/s toward the
+reference on top of its velocity (a 300 N, 0.2 s push gives Bob 0.83 m/s)."""
+
 
 @dataclass(frozen=True)
 class JointGroups:
@@ -172,6 +176,17 @@ def end_effector_reward(
     return np.exp(-scale * np.sum((ref_effectors - effectors) ** 2, axis=(1, 2)))
 
 
+def return_reward(
+    velocity: np.ndarray,
+    ref_velocity: np.ndarray,
+    offset: np.ndarray,
+    scale: float,
+    seconds: float = RETURN_SECONDS,
+) -> np.ndarray:
+    """r_return = exp(-scale * |v_ref + offset / seconds - v|^2), offset = p_ref - p."""
+    return np.exp(-scale * _sum_squares(ref_velocity + offset / seconds - velocity))
+
+
 def goal_reward(
     root_velocity_xy: np.ndarray, heading: np.ndarray, speed: np.ndarray, scale: float
 ) -> np.ndarray:
@@ -261,6 +276,13 @@ def com_term(inputs: RewardInputs, scale: float) -> np.ndarray:
     return com_reward(com, ref_com, scale)
 
 
+def return_term(inputs: RewardInputs, scale: float) -> np.ndarray:
+    """r_return of the pelvis' horizontal velocity: the reference's, plus the way back to it."""
+    sim, ref = inputs.sim, inputs.ref
+    offset = ref.qpos[:, :2] - sim.qpos[:, :2]
+    return return_reward(sim.qvel[:, :2], ref.qvel[:, :2], offset, scale)
+
+
 def end_effector_term(inputs: RewardInputs, scale: float) -> np.ndarray:
     """r_e of the hands and feet, positions relative to the pelvis (world axes)."""
     sim, ref, effectors = inputs.sim, inputs.ref, inputs.tables.effectors
@@ -321,6 +343,7 @@ REWARD_TERMS: dict[str, RewardTerm] = {
     "reward_end_effector": RewardTerm(
         end_effector_term, "end_effector_weight", "end_effector_scale", when=weighted
     ),
+    "reward_return": RewardTerm(return_term, "return_weight", "return_scale", when=weighted),
 }
 """Every reward term by its name in ``info``, in the order they are summed."""
 
