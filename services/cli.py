@@ -73,10 +73,13 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Run a trained policy and render it, or show it live in MuJoCo's viewer."""
-    from services.play import GHOST_PLACES, display_problem, play, render_policy, view
+    from services.play import GHOST_PLACES, PlayPush, display_problem, play, render_policy, view
     from shared.policy import PolicyError
 
     try:
+        push = None
+        if args.push is not None:
+            push = PlayPush(args.push, args.push_at, args.push_toward)
         if args.viewer:
             problem = display_problem()
             if problem:
@@ -99,9 +102,12 @@ def cmd_play(args: argparse.Namespace) -> int:
                 ghost_offset=GHOST_PLACES.get(args.ghost, 0.0),
                 mass_scale=args.mass_scale,
                 progress=None if args.json else "render",
+                push=push,
             )
         else:
-            summary = play(args.checkpoint, args.motion, args.seconds, None, args.mass_scale)
+            summary = play(
+                args.checkpoint, args.motion, args.seconds, None, args.mass_scale, push=push
+            )
     except PolicyError as error:
         print(f"bobmimic play: {error}", file=sys.stderr)
         return 2
@@ -111,6 +117,11 @@ def cmd_play(args: argparse.Namespace) -> int:
         else f"{summary['motion']}: {summary['seconds']:.1f} s "
         f"({'fell' if summary['fell'] else 'did not fall'}), return {summary['return']:.1f}, "
         f"body error {summary['body_pos_error_mm']:.0f} mm, policy v{summary['version']}"
+        + (
+            f", pushed {push.newtons:.0f} N toward {push.toward_deg:.0f} deg at {push.at_s:g} s"
+            if push
+            else ""
+        )
         + (f"; wrote {summary['out']} and {summary['summary_file']}" if args.out else "")
     )
     return 0
@@ -309,6 +320,23 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--seconds", type=float, default=10.0, help="longest episode to run")
     play.add_argument("--mass-scale", type=float, default=1.0, help="mass scale to run at")
     play.add_argument("--json", action="store_true", help="print the summary as JSON")
+    play.add_argument(
+        "--push",
+        type=float,
+        metavar="NEWTONS",
+        help="one 0.2 s horizontal push on the pelvis of this force (the evaluator's test; "
+        "training's own random pushes are always off in play)",
+    )
+    play.add_argument(
+        "--push-at", type=float, default=2.0, metavar="S", help="when the push starts (s)"
+    )
+    play.add_argument(
+        "--push-toward",
+        type=float,
+        default=90.0,
+        metavar="DEG",
+        help="the push's direction against Bob's heading: 0 ahead, 90 to his left",
+    )
     play.add_argument(
         "--ghost",
         choices=("over", "beside", "none"),

@@ -3,12 +3,16 @@
 A policy is a run directory, its checkpoints folder, a ``ckpt-*.json`` (`shared.policy`) or an
 exported ``.onnx`` file (`shared.export`); all of them drive the environment through one episode
 loop, `run_episode`. `render_policy` renders that episode with the reference pose as a translucent
-ghost and the episode's figures on the frames and in a JSON file beside the video.
+ghost and the episode's figures on the frames and in a JSON file beside the video. Bob plays as
+the evaluator runs him: training's random pushes, observation noise and mass spread are off, and
+``--push`` gives one push of its own, written on the frames while it acts.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 import sys
 import threading
@@ -21,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shared.env.config import EnvConfig
+from shared.env.config import EnvConfig, PerturbationConfig
 from shared.env.vec_env import BobVecEnv
 from shared.policy import PolicyError, load_policy
 from shared.rl.model import ActorCritic
@@ -31,6 +35,27 @@ Actor = Callable[[np.ndarray], np.ndarray]
 
 GHOST_PLACES = {"over": 0.0, "beside": 1.0}
 """Where the reference ghost stands: its offset to Bob's left (+Y, metres)."""
+
+
+@dataclass(frozen=True)
+class PlayPush:
+    """One horizontal push on the pelvis during a played episode."""
+
+    newtons: float
+    """Force (N)."""
+    at_s: float = 2.0
+    """When it starts (s from the episode's start)."""
+    toward_deg: float = 90.0
+    """Its direction against Bob's heading when it starts: 0 ahead, 90 to his left."""
+    seconds: float = 0.2
+    """How long it acts (the evaluator's 0.2 s)."""
+
+    def __post_init__(self) -> None:
+        """Refuse a force, start or length that is negative or not finite, naming it."""
+        for name in ("newtons", "at_s", "seconds"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise PolicyError(f"the push's {name} must be finite and >= 0, got {value}")
 
 
 def torch_actor(model: ActorCritic) -> Actor:
@@ -65,6 +90,8 @@ class Episode:
     """Bob's qpos before each step."""
     reference: list[np.ndarray] = field(default_factory=list)
     """The reference qpos at the same times."""
+    pushed: list[bool] = field(default_factory=list)
+    """Whether the push acted during each step."""
     body_error_m: list[float] = field(default_factory=list)
     """Mean body distance to the reference after each step (m)."""
     rewards: list[float] = field(default_factory=list)
@@ -74,9 +101,11 @@ class Episode:
 def start_env(
     env_config: EnvConfig, motion: str | None, mass_scale: float = 1.0, seed: int = 0
 ) -> tuple[BobVecEnv, np.ndarray]:
-    """Return one environment reset to an episode of ``motion`` (or a drawn one), and its obs."""
+    """Return one environment reset to an episode of ``motion`` (or a drawn one), and its obs;
+    training's random pushes, observation noise and mass spread are off."""
     if motion is not None and motion not in env_config.motions:
         raise PolicyError(f"the policy was trained on {list(env_config.motions)}, not {motion!r}")
+    env_config = dataclasses.replace(env_config, perturbations=PerturbationConfig())
     env = BobVecEnv(env_config, 1, seed=seed)
     env.set_mass_scale(mass_scale)
     obs = env.reset()
@@ -94,15 +123,27 @@ def run_episode(
     seconds: float,
     mass_scale: float = 1.0,
     seed: int = 0,
+    push: PlayPush | None = None,
 ) -> Episode:
     """Run one deterministic episode (at most ``seconds``) and return its record and summary."""
     env, obs = start_env(env_config, motion, mass_scale, seed)
     episode = Episode(summary={})
     saturated, target_steps = [], []
     limits, targets = env.model.actuator_forcerange[:, 1], None
-    for _ in range(int(seconds / env_config.control_dt)):
+    dt = env_config.control_dt
+    push_steps = range(0)
+    if push is not None:
+        first = round(push.at_s / dt)
+        push_steps = range(first, first + max(1, round(push.seconds / dt)))
+    for step in range(int(seconds / dt)):
         episode.poses.append(env.datas[0].qpos.copy())
         episode.reference.append(env.reference_state()[0][0].copy())
+        if push is not None and step == push_steps.start:
+            rotation = env.sim.pelvis_rotation[0]
+            angle = math.atan2(rotation[1, 0], rotation[0, 0]) + math.radians(push.toward_deg)
+            force = push.newtons * np.array([[math.cos(angle), math.sin(angle)]])
+            env.push(np.array([0]), force, len(push_steps))
+        episode.pushed.append(step in push_steps)
         obs, reward, terminated, truncated, info = env.step(act(obs))
         episode.rewards.append(float(reward[0]))
         episode.body_error_m.append(float(info["body_error_m"][0]))
@@ -129,6 +170,8 @@ def run_episode(
         # mean |PD target change| per step (rad), for the five that jump most
         "target_step_rad": {names[i]: float(jumps[i]) for i in np.argsort(-jumps)[:5]},
     }
+    if push is not None:
+        episode.summary["push"] = dataclasses.asdict(push)
     return episode
 
 
@@ -137,11 +180,15 @@ def frame_lines(episode: Episode, step: int, dt: float) -> list[str]:
     summary = episode.summary
     done = episode.body_error_m[:step]
     error = f"{1000 * done[-1]:.0f} mm (mean {1000 * np.mean(done):.0f})" if done else "-"
-    return [
+    lines = [
         f"{summary['motion']}  policy v{summary['version']}",
         f"t {step * dt:5.2f} s  return {sum(episode.rewards[:step]):6.1f}",
         f"body error {error}",
     ]
+    if step < len(episode.pushed) and episode.pushed[step]:
+        push = summary["push"]
+        lines.append(f"PUSH {push['newtons']:.0f} N toward {push['toward_deg']:.0f} deg")
+    return lines
 
 
 def render_episode(
@@ -196,13 +243,14 @@ def render_policy(
     seed: int = 0,
     progress: str | None = "render",
     stride: int = 2,
+    push: PlayPush | None = None,
 ) -> dict:
     """Play one episode, render it to ``out`` (.mp4/.gif/.png) and write its summary beside it.
 
     Every ``stride``-th control step becomes a frame (2: 30 frames per second of the episode).
     """
     act, version, env_config = load_actor(policy_path)
-    episode = run_episode(act, version, env_config, motion, seconds, mass_scale, seed)
+    episode = run_episode(act, version, env_config, motion, seconds, mass_scale, seed, push)
     path = render_episode(
         episode, env_config, out, ghost, ghost_offset, width, height, stride, progress
     )
@@ -219,12 +267,15 @@ def play(
     out: str | None,
     mass_scale: float = 1.0,
     seed: int = 0,
+    push: PlayPush | None = None,
 ) -> dict:
     """Run one deterministic episode and optionally render it with the reference ghost."""
     if out:
-        return render_policy(path, motion, out, seconds, mass_scale=mass_scale, seed=seed)
+        return render_policy(
+            path, motion, out, seconds, mass_scale=mass_scale, seed=seed, push=push
+        )
     act, version, env_config = load_actor(path)
-    return run_episode(act, version, env_config, motion, seconds, mass_scale, seed).summary
+    return run_episode(act, version, env_config, motion, seconds, mass_scale, seed, push).summary
 
 
 def display_problem() -> str | None:
