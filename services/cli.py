@@ -102,6 +102,7 @@ def cmd_play(args: argparse.Namespace) -> int:
                 ghost_offset=GHOST_PLACES.get(args.ghost, 0.0),
                 mass_scale=args.mass_scale,
                 progress=None if args.json else "render",
+                stride=args.stride,
                 push=push,
             )
         else:
@@ -342,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("over", "beside", "none"),
         default="over",
         help="draw the reference pose as a translucent ghost over Bob, beside him, or not",
+    )
+    play.add_argument(
+        "--stride", type=int, default=2, help="control steps per frame (2: 30 frames a second)"
     )
     play.add_argument("--width", type=int, default=640, help="frame width in pixels")
     play.add_argument("--height", type=int, default=360, help="frame height in pixels")
