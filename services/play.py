@@ -51,11 +51,14 @@ class PlayPush:
     """How long it acts (the evaluator's 0.2 s)."""
 
     def __post_init__(self) -> None:
-        """Refuse a force, start or length that is negative or not finite, naming it."""
+        """Refuse a force, start or length that is negative or not finite, or a direction that
+        is not finite, naming it."""
         for name in ("newtons", "at_s", "seconds"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise PolicyError(f"the push's {name} must be finite and >= 0, got {value}")
+        if not math.isfinite(self.toward_deg):
+            raise PolicyError(f"the push's toward_deg must be finite, got {self.toward_deg}")
 
 
 def torch_actor(model: ActorCritic) -> Actor:

@@ -43,6 +43,8 @@ def test_a_played_push_moves_bob_and_is_written_on_its_frames():
     assert not any(line.startswith("PUSH") for line in frame_lines(pushed, 40, 1 / 60))
     with pytest.raises(PolicyError, match="newtons"):
         PlayPush(float("nan"))
+    with pytest.raises(PolicyError, match="toward_deg"):
+        PlayPush(300.0, toward_deg=float("inf"))
 
 
 def test_play_turns_off_trainings_random_perturbations():
