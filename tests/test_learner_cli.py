@@ -88,7 +88,7 @@ SKILL_RECIPES = {  # recipe: (policy folder, the flags of its last stage besides
     "walk-push": ("walk-push", ("--lr", "1e-4")),
     "run": ("run-stiff", ("--lr", "1e-4")),  # the recipe names its clip: no --motion
     "jump": ("jump", ("--lr", "1e-4")),
-    "punch": ("punch", ()),
+    "punch": ("punch", ("--lr", "1e-4")),
     "commands": ("commands", ("--lr", "1e-4")),
 }
 
