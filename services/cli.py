@@ -81,6 +81,12 @@ def cmd_play(args: argparse.Namespace) -> int:
         if args.push is not None:
             push = PlayPush(args.push, args.push_at, args.push_toward)
         if args.viewer:
+            if push is not None:
+                print(
+                    "bobmimic play: --push is for --out or a printed episode, not --viewer",
+                    file=sys.stderr,
+                )
+                return 2
             problem = display_problem()
             if problem:
                 print(

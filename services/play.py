@@ -4,8 +4,9 @@ A policy is a run directory, its checkpoints folder, a ``ckpt-*.json`` (`shared.
 exported ``.onnx`` file (`shared.export`); all of them drive the environment through one episode
 loop, `run_episode`. `render_policy` renders that episode with the reference pose as a translucent
 ghost and the episode's figures on the frames and in a JSON file beside the video. Bob plays as
-the evaluator runs him: training's random pushes, observation noise and mass spread are off, and
-``--push`` gives one push of its own, written on the frames while it acts.
+the evaluator runs him (`evaluation_config`: training's random pushes, observation noise and
+mass spread off, uniform starts), and ``--push`` gives one push of its own, written on the
+frames while it acts.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shared.env.config import EnvConfig, PerturbationConfig
+from services.evaluator.evaluate import Push, evaluation_config
+from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
 from shared.policy import PolicyError, load_policy
 from shared.rl.model import ActorCritic
@@ -47,8 +49,8 @@ class PlayPush:
     """When it starts (s from the episode's start)."""
     toward_deg: float = 90.0
     """Its direction against Bob's heading when it starts: 0 ahead, 90 to his left."""
-    seconds: float = 0.2
-    """How long it acts (the evaluator's 0.2 s)."""
+    seconds: float = Push.seconds
+    """How long it acts (the evaluator's)."""
 
     def __post_init__(self) -> None:
         """Refuse a force, start or length that is negative or not finite, or a direction that
@@ -104,11 +106,11 @@ class Episode:
 def start_env(
     env_config: EnvConfig, motion: str | None, mass_scale: float = 1.0, seed: int = 0
 ) -> tuple[BobVecEnv, np.ndarray]:
-    """Return one environment reset to an episode of ``motion`` (or a drawn one), and its obs;
-    training's random pushes, observation noise and mass spread are off."""
+    """Return one environment reset to an episode of ``motion`` (or a drawn one), and its obs,
+    under the evaluator's conditions (`evaluation_config`)."""
     if motion is not None and motion not in env_config.motions:
         raise PolicyError(f"the policy was trained on {list(env_config.motions)}, not {motion!r}")
-    env_config = dataclasses.replace(env_config, perturbations=PerturbationConfig())
+    env_config = evaluation_config(env_config)
     env = BobVecEnv(env_config, 1, seed=seed)
     env.set_mass_scale(mass_scale)
     obs = env.reset()

@@ -20,14 +20,14 @@ gets wrong for a fast clip.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 
 import numpy as np
 import torch
 
-from shared.env.config import EnvConfig, PerturbationConfig
+from services.evaluator.evaluate import evaluation_config
+from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
 from shared.policy import PolicyError, load_policy
 from shared.rl import ActorCritic
@@ -121,7 +121,7 @@ def starts(
         raise PolicyError("a policy under commands has no one reference state per phase")
     torch.set_num_threads(1)
     # as the evaluator runs: no training pushes or noise, uniform starts
-    config = dataclasses.replace(config, perturbations=PerturbationConfig(), start_weighting=0.0)
+    config = evaluation_config(config)
     parts = state_parts(joint_table())
     steps = round(seconds / config.control_dt)
     lasted, root_velocity = {}, {}

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from services.play import PlayPush, play, run_episode, start_env
-from shared.env.config import EnvConfig, PerturbationConfig
+from shared.env.config import EnvConfig, PerturbationConfig, TerminationConfig
 from shared.policy import PolicyError
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "walk"
@@ -47,7 +47,13 @@ def test_a_played_push_moves_bob_and_is_written_on_its_frames():
         PlayPush(300.0, toward_deg=float("inf"))
 
 
-def test_play_turns_off_trainings_random_perturbations():
-    trained = EnvConfig(perturbations=PerturbationConfig(push_force=500.0, observation_noise=0.1))
+def test_play_runs_bob_as_the_evaluator_does():
+    """Training's random pushes, noise, weighted starts and margin are off in play."""
+    trained = EnvConfig(
+        perturbations=PerturbationConfig(push_force=500.0, observation_noise=0.1),
+        start_weighting=0.8,
+        termination=TerminationConfig(max_body_error_m=0.3),
+    )
     env, _ = start_env(trained, "walk")
-    assert env.config.perturbations == PerturbationConfig()
+    assert env.config.perturbations == PerturbationConfig() and env.config.start_weighting == 0
+    assert env.config.termination.max_body_error_m == 0.5

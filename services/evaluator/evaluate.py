@@ -26,6 +26,20 @@ FAIL_BODY_ERROR_M = 0.5
 """An episode fails once the mean distance of Bob's bodies to the reference exceeds this (m)."""
 
 
+def evaluation_config(config: EnvConfig) -> EnvConfig:
+    """Return ``config`` as the evaluator runs it (and `play` and `starts` with it): training's
+    random pushes, observation noise and mass spread off, the paper's uniform starts whatever
+    training weighted, and no episode ended by a training distance limit tighter than
+    FAIL_BODY_ERROR_M (a margin to train under)."""
+    limit = max(config.termination.max_body_error_m, FAIL_BODY_ERROR_M)
+    return dataclasses.replace(
+        config,
+        perturbations=PerturbationConfig(),
+        start_weighting=0.0,
+        termination=dataclasses.replace(config.termination, max_body_error_m=limit),
+    )
+
+
 @dataclass
 class _Tally:
     """Per-environment sums over the steps of each first episode."""
@@ -208,16 +222,7 @@ def evaluate_policy(
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
-    # Training's random pushes and observation noise are off (only ``push`` perturbs), starts
-    # are the paper's uniform ones whatever training weighted, and a training distance limit
-    # tighter than the evaluator's 0.5 m (a margin to train under) does not end its episodes.
-    limit = max(env_config.termination.max_body_error_m, FAIL_BODY_ERROR_M)
-    env_config = dataclasses.replace(
-        env_config,
-        perturbations=PerturbationConfig(),
-        start_weighting=0.0,
-        termination=dataclasses.replace(env_config.termination, max_body_error_m=limit),
-    )
+    env_config = evaluation_config(env_config)  # only ``push`` perturbs
     env = BobVecEnv(env_config, episodes, seed)
     env.set_mass_scale(mass_scale)
     env.pinned_motion = index

@@ -113,7 +113,7 @@ class BobVecEnv:
         set_mass_scale(self.model, scale)
         self._mass_scale = float(scale)
         for i, data in enumerate(self.datas):  # the next step's first half, at the new masses
-            if self.models[i] is not self.model:
+            if self._mass_spread > 0.0:
                 spread_masses(self.models[i], self.model, self.mass_factors[i])
             mujoco.mj_step1(self.models[i], data)
 
