@@ -57,6 +57,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
     ]
     if args.commands:
         learner.append("--commands")
+    push = recipe.eval_push if args.eval_push is None else args.eval_push
     procs = [Child("learner", learner, logs.log("learner"))]
     if recipe.curriculum and not args.no_curriculum:
         procs.append(
@@ -85,6 +86,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                 str(run_dir),
                 "--metrics-port",
                 str(port + 2),
+                *(["--push-force", f"{push:g}"] if push > 0 else []),
             ],
             logs.log("evaluator"),
         )
@@ -170,6 +172,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=sorted(RECIPES),
         default="paper",
         help="; ".join(f"{name}: {r.summary}" for name, r in RECIPES.items()),
+    )
+    parser.add_argument(
+        "--eval-push",
+        type=float,
+        metavar="NEWTONS",
+        help="the evaluator also runs episodes under one push of this force each and reports "
+        "their success (`metrics`, the plot's success panel; default: the recipe's, 300 for "
+        "walk-push, else 0: none)",
     )
     parser.add_argument(
         "--give-up-after",

@@ -43,6 +43,9 @@ class Recipe:
     motions: tuple[str, ...] = ()
     """The clips it is for: `up` and the learner train them when no --motion is given (empty:
     the default walk)."""
+    eval_push: float = 0.0
+    """Force (N) of the pushed evaluation episodes `up`'s evaluator adds (0: none), for the
+    recipes whose figure is the one under a push."""
 
     def __post_init__(self) -> None:
         """Refuse a field that the configs do not have, naming it."""
@@ -93,6 +96,7 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             },
             ppo={**_STRONG_PPO, "gae_lambda": 0.98},
             curriculum=False,
+            eval_push=300.0,  # the walk row's push (skills issue): 300 N for 0.2 s
         ),
         "run": Recipe(
             "dynamic, plus held joints at 3000 N m/rad and the centre-of-mass term at 0.2 "

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from services.evaluator.evaluate import (
+    Push,
     _Tally,
     _Travel,
     evaluate_policy,
@@ -107,10 +108,24 @@ def test_commands_and_several_motions() -> None:
 
 def test_evaluate_weights_runs_every_motion_at_every_scale(model: ActorCritic) -> None:
     config = replace(SHORT, termination=TerminationConfig(episode_seconds=0.2))
-    out = evaluate_weights(weights_to_bytes(model, 4), config.to_dict(), (1.0, 0.3), 2, seed=0)
+    out, pushed = evaluate_weights(
+        weights_to_bytes(model, 4), config.to_dict(), (1.0, 0.3), 2, seed=0
+    )
     assert [list(by_motion) for by_motion in out] == [["walk"], ["walk"]]
     assert [by_motion["walk"]["mass_scale"] for by_motion in out] == [1.0, 0.3]
     assert out[0]["walk"] == evaluate_policy(model, config, "walk", 1.0, 2, seed=0)
+    assert pushed == {}  # no push asked for: no pushed episodes
+
+
+def test_evaluate_weights_adds_the_pushed_episodes_at_full_mass(model: ActorCritic) -> None:
+    config = replace(SHORT, termination=TerminationConfig(episode_seconds=0.6))
+    blob, push = weights_to_bytes(model, 4), Push(3000.0, window=(0.1, 0.2))
+    out, pushed = evaluate_weights(blob, config.to_dict(), (0.5,), 2, 0, push, push_episodes=3)
+    alone = evaluate_policy(model, config, "walk", 1.0, 3, seed=0, push=push)
+    assert pushed == {"walk": alone} and alone["episodes"] == 3 and alone["mass_scale"] == 1.0
+    assert alone["push_force_n"] == 3000.0 and out[0]["walk"]["mass_scale"] == 0.5
+    calm = evaluate_policy(model, config, "walk", 1.0, 3, seed=0)
+    assert alone["episode_fraction"] < calm["episode_fraction"]  # it threw Bob
 
 
 def test_travel_is_measured_over_whole_gait_cycles() -> None:

@@ -141,6 +141,32 @@ def test_evaluates_serves_persists_and_reloads(tmp_path: Path, dims: tuple[int, 
         again.close()
 
 
+def test_pushed_episodes_are_served_persisted_gauged_and_plotted(
+    tmp_path: Path, dims: tuple[int, int]
+) -> None:
+    hub = InProcHub()
+    learner = InProcBus(hub)
+    serve_learner(learner, dims)
+    config = in_dir(replace(FAST, push_force=300.0, push_episodes=3), tmp_path)
+    service = EvaluatorService(InProcBus(hub), config, "e1")
+    service.start()
+    try:
+        poll_until(service, lambda: bool(service.history), timeout=45)
+        service.poll(0.0)
+    finally:
+        service.close()
+    doc = latest(learner)
+    calm, pushed = doc["eval"]["walk"], doc["eval_under_push"]["walk"]
+    assert (calm["episodes"], pushed["episodes"], pushed["push_force_n"]) == (2, 3, 300.0)
+    assert "push_force_n" not in calm and pushed["mass_scale"] == 1.0
+    assert value("bobmimic_eval_push_success_rate", motion="walk") == pushed["success_rate"]
+    (saved,) = load_history(RunDir(tmp_path).eval_history)
+    assert saved["eval_under_push"] == doc["eval_under_push"]
+    table = client.format_table(doc)
+    assert "evaluation under one 300 N push per episode, full mass" in table
+    assert client.plot_history([saved], tmp_path / "p.png").stat().st_size > 10_000
+
+
 def test_evaluates_after_enough_versions_or_seconds(tmp_path: Path, dims: tuple[int, int]) -> None:
     past = {"evaluated_version": 5, "generated_at": time.time(), "eval": {}}
     RunDir(tmp_path).eval_history.write_text(json.dumps(past) + "\n{torn")

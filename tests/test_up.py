@@ -69,6 +69,18 @@ def test_recipes_reach_the_learner_and_decide_the_curriculum(tmp_path):
     assert learner.index("--gamma") > learner.index("--recipe")  # the user's flags are passed
 
 
+def test_the_walk_push_recipe_has_the_evaluator_push_bob_unless_told_otherwise(tmp_path):
+    def evaluator(*argv: str) -> list[str]:
+        return _children(tmp_path, *argv)["evaluator"].argv
+
+    pushed = evaluator("--recipe", "walk-push")
+    assert pushed[pushed.index("--push-force") + 1] == "300"
+    assert "--push-force" not in evaluator("--recipe", "strong")
+    assert "--push-force" not in evaluator("--recipe", "walk-push", "--eval-push", "0")
+    told = evaluator("--recipe", "strong", "--eval-push", "250")
+    assert told[told.index("--push-force") + 1] == "250"
+
+
 def test_a_skill_recipe_picks_the_clip_and_the_run_name_unless_given():
     assert with_defaults(_args()).motion == ["walk"]
     jump = with_defaults(_args("--recipe", "jump"))

@@ -48,6 +48,11 @@ EVAL_COLUMNS = (
     ("speed m/s", "speed_error_mps"),
     ("heading rad", "heading_error_rad"),
 )
+EVAL_TABLES = (
+    ("at full mass", "eval"),
+    ("at curriculum scale", "eval_at_curriculum_scale"),
+    ("under one {force} N push per episode, full mass", "eval_under_push"),
+)
 CURVES = (
     ("return", "imitation return", "return"),
     ("episode_length_s", "episode length (s)", "length"),
@@ -154,13 +159,15 @@ def _cell(v: Any) -> str:
 def format_table(doc: dict[str, Any]) -> str:
     """Return the metrics document as a readable table: system figures, then per motion."""
     lines = [f"{label:<18} {_cell(doc.get(name))}" for label, name in SYSTEM_ROWS]
-    for title, group in (("full mass", "eval"), ("curriculum scale", "eval_at_curriculum_scale")):
+    for title, group in EVAL_TABLES:
         figures = doc.get(group) or {}
         if not figures:
             continue
         columns = [(h, n) for h, n in EVAL_COLUMNS if any(n in f for f in figures.values())]
         width = max(len("motion"), *map(len, figures))
-        lines += ["", f"evaluation at {title}"]
+        force = next(iter(figures.values())).get("push_force_n")
+        title = title.format(force=_cell(force))
+        lines += ["", f"evaluation {title}"]
         lines.append(" ".join([f"{'motion':<{width}}", *(f"{h:>11}" for h, _ in columns)]))
         for motion, figs in figures.items():
             cells = (f"{_cell(figs.get(n)):>11}" for _, n in columns)
@@ -186,10 +193,21 @@ def _x_axis(history: list[dict[str, Any]]) -> tuple[list[float], str]:
     return [float(entry["evaluated_version"]) for entry in history], "weights version"
 
 
-def _series(history: list[dict[str, Any]], motion: str, name: str) -> list[float]:
+def _series(
+    history: list[dict[str, Any]], motion: str, name: str, group: str = "eval"
+) -> list[float]:
     """Return one figure of one motion over the history (NaN where it is missing)."""
-    values = [entry.get("eval", {}).get(motion, {}).get(name) for entry in history]
+    values = [(entry.get(group) or {}).get(motion, {}).get(name) for entry in history]
     return [float("nan") if v is None else float(v) for v in values]
+
+
+def _push_force(history: list[dict[str, Any]], motion: str) -> float | None:
+    """Return the force of the pushed evaluations of one motion in the history, if any."""
+    for entry in reversed(history):
+        force = (entry.get("eval_under_push") or {}).get(motion, {}).get("push_force_n")
+        if force is not None:
+            return force
+    return None
 
 
 def _panel(ax: Any, history: list[dict[str, Any]], x: list[float], curve: tuple[str, ...]) -> None:
@@ -200,6 +218,11 @@ def _panel(ax: Any, history: list[dict[str, Any]], x: list[float], curve: tuple[
         if name == "body_pos_error_mm":
             relative = _series(history, motion, "body_pos_error_relative_mm")
             ax.plot(x, relative, "--", color=line.get_color(), label=f"{motion} root-relative")
+        force = _push_force(history, motion)
+        if name == "success_rate" and force is not None:
+            pushed = _series(history, motion, name, "eval_under_push")
+            label = f"{motion} under one {_cell(force)} N push"
+            ax.plot(x, pushed, "--", marker=".", color=line.get_color(), label=label)
     scale = [entry.get("mass_scale") for entry in history]
     twin = ax.twinx()
     twin.step(x, [float("nan") if s is None else s for s in scale], "k:", where="post", alpha=0.5)

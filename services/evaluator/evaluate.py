@@ -303,14 +303,31 @@ def _start_pushes(env: BobVecEnv, tally: _Tally, start, end, force) -> None:
 
 
 def evaluate_weights(
-    blob: bytes, env: dict, mass_scales: Sequence[float], episodes: int, seed: int
-) -> list[dict[str, dict[str, float]]]:
-    """Evaluate serialised weights on every motion of env at each mass scale (figures per scale)."""
+    blob: bytes,
+    env: dict,
+    mass_scales: Sequence[float],
+    episodes: int,
+    seed: int,
+    push: Push | None = None,
+    push_episodes: int = 0,
+) -> tuple[list[dict[str, dict[str, float]]], dict[str, dict[str, float]]]:
+    """Evaluate serialised weights on every motion of env at each mass scale, and with ``push``
+    also ``push_episodes`` episodes of every motion at full mass under one push each.
+
+    Returns (figures per scale, figures under the push: empty without one).
+    """
     torch.set_num_threads(1)
     model, _version = model_from_bytes(blob)
     model.eval()
     config = EnvConfig.from_dict(env)
-    return [
+    by_scale = [
         {m: evaluate_policy(model, config, m, scale, episodes, seed) for m in config.motions}
         for scale in mass_scales
     ]
+    pushed = {}
+    if push is not None and push_episodes > 0:
+        pushed = {
+            m: evaluate_policy(model, config, m, 1.0, push_episodes, seed, push=push)
+            for m in config.motions
+        }
+    return by_scale, pushed

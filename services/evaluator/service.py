@@ -6,10 +6,13 @@ start for late joining), the learner's status (``status/learner``) and the live 
 liveliness tokens. Every ``every_versions`` new weight versions or ``every_seconds`` seconds,
 whichever comes first, and only when a version newer than the last evaluated one exists, a
 spawned worker process evaluates every motion at full mass and, while the curriculum scale is
-below 1, at that scale too. The latest metrics document is the answer of ``metrics/latest``; the
-evaluations so far (bounded) answer ``metrics/history`` and are appended to the run directory's
-``eval_history.jsonl``, reloaded on restart. Prometheus: bobmimic_eval_*{motion},
-bobmimic_weights_version, bobmimic_live_actors, bobmimic_env_steps, bobmimic_samples_consumed.
+below 1, at that scale too; with ``push_force``, also ``push_episodes`` episodes of every motion
+at full mass under one push each (the figure of `bobmimic evaluate --push`). The latest metrics
+document is the answer of ``metrics/latest``; the evaluations so far (bounded) answer
+``metrics/history`` and are appended to the run directory's ``eval_history.jsonl``, reloaded on
+restart. Prometheus: bobmimic_eval_*{motion},
+bobmimic_eval_push_success_rate{motion}, bobmimic_weights_version, bobmimic_live_actors,
+bobmimic_env_steps, bobmimic_samples_consumed.
 """
 
 from __future__ import annotations
@@ -58,6 +61,8 @@ from shared.wire.metrics import REGISTRY, registered
 SERVICE = "evaluator"
 SYSTEM_FIELDS = ("env_steps", "samples_consumed", "policy_lag", "updates")
 GAUGED_FIGURES = ("success_rate", "episode_fraction", "body_pos_error_mm", "return")
+EVAL_GROUPS = ("eval", "eval_at_curriculum_scale", "eval_under_push")
+"""An evaluation's figure groups: {motion: figures} each (the first at full mass)."""
 
 
 class EvaluatorMetrics:
@@ -74,6 +79,13 @@ class EvaluatorMetrics:
             )
             for name in GAUGED_FIGURES
         }
+        self.push_success = Gauge(
+            "bobmimic_eval_push_success_rate",
+            "Evaluation success rate per motion under one push per episode (latest evaluation; "
+            "only with the evaluator's push_force).",
+            ["motion"],
+            registry=r,
+        )
         self.weights_version = Gauge(
             "bobmimic_weights_version", "Newest policy weights version seen.", registry=r
         )
@@ -114,6 +126,11 @@ class EvaluatorConfig:
     """... or after this many seconds, whichever comes first."""
     seed: int = 0
     """Seed of the evaluation environments (the same initial states for every version)."""
+    push_force: float = 0.0
+    """Also evaluate every motion under one 0.2 s push on the pelvis per episode of this force
+    (N), directions spread over the circle (`bobmimic evaluate --push`); 0: no pushed episodes."""
+    push_episodes: int = 20
+    """Episodes per motion under the push (20: one every 18 degrees)."""
     alive_seconds: float = 3.0
     """Refresh the live-actor count this often."""
     config_retry_seconds: float = 1.0
@@ -171,7 +188,7 @@ class EvaluatorService:
         self.bus.declare_queryable(keys.metrics(self.config.run, "history"))
         self.bus.declare_token(keys.alive(self.config.run, SERVICE, self.instance))
         if self.history:
-            self._gauge_eval(self.history[-1]["eval"])
+            self._gauge_eval(self.history[-1])
         self._publish_history()
         self._config_asked_at = time.monotonic()
         self.fetch_config()
@@ -321,7 +338,9 @@ class EvaluatorService:
         scale = self.mass_scale()
         scales = (1.0, scale) if scale is not None and 0.0 < scale < 1.0 else (1.0,)
         cfg = self.config
-        self.worker.submit(Job(blob, self.run_config["env"], scales, cfg.episodes, cfg.seed))
+        env = self.run_config["env"]
+        job = Job(blob, env, scales, cfg.episodes, cfg.seed, cfg.push_force, cfg.push_episodes)
+        self.worker.submit(job)
         self._pending = {
             **self.system(),
             "evaluated_version": version,
@@ -344,6 +363,7 @@ class EvaluatorService:
             **pending,
             "eval": outcome.figures[0],
             "eval_at_curriculum_scale": outcome.figures[1] if len(outcome.figures) > 1 else {},
+            "eval_under_push": outcome.pushed,
             "eval_seconds": outcome.seconds,
             "generated_at": time.time(),
         }
@@ -353,25 +373,30 @@ class EvaluatorService:
             return
         append_history(self.run_dir.eval_history, entry)
         self.history = [*self.history, entry][-self.config.history_limit :]
-        self._gauge_eval(entry["eval"])
+        self._gauge_eval(entry)
         self._log_tensorboard(entry)
         self._publish_history()
         self._dirty = True
         _log.info("evaluated v%d in %.1f s", entry["evaluated_version"], outcome.seconds)
 
-    def _gauge_eval(self, figures: dict[str, dict[str, float]]) -> None:
-        for motion, figs in figures.items():
+    def _gauge_eval(self, entry: dict[str, Any]) -> None:
+        """Set the gauges from a history entry (the figures at full mass, under the push)."""
+        for motion, figs in entry["eval"].items():
             for name, gauge in self.metrics.eval.items():
                 if (v := number(figs.get(name))) is not None:
                     gauge.labels(motion=motion).set(v)
+        pushed = entry.get("eval_under_push")
+        for motion, figs in (pushed if isinstance(pushed, dict) else {}).items():
+            if isinstance(figs, dict) and (v := number(figs.get("success_rate"))) is not None:
+                self.metrics.push_success.labels(motion=motion).set(v)
 
     def _log_tensorboard(self, entry: dict[str, Any]) -> None:
         step = number(entry.get("env_steps"))
         step = int(step) if step is not None else entry["evaluated_version"]
         values = {
             f"{group}/{motion}/{name}": v
-            for group in ("eval", "eval_at_curriculum_scale")
-            for motion, figs in entry[group].items()
+            for group in EVAL_GROUPS
+            for motion, figs in entry.get(group, {}).items()
             for name, v in figs.items()
         }
         self._tb.log(step, values)
@@ -403,6 +428,7 @@ class EvaluatorService:
             **self.system(),
             "eval": last.get("eval", {}),
             "eval_at_curriculum_scale": last.get("eval_at_curriculum_scale", {}),
+            "eval_under_push": last.get("eval_under_push", {}),
             "evaluated_version": last.get("evaluated_version"),
             "eval_seconds": last.get("eval_seconds"),
             "evaluating": self._pending is not None,

@@ -1,6 +1,7 @@
 """One spawned worker process that runs evaluation jobs, one at a time, off the service's thread.
 
-The service hands a job (weights blob, env config dict, mass scales, episodes, seed) to `submit`
+The service hands a job (weights blob, env config dict, mass scales, episodes, seed, an optional
+push) to `submit`
 and collects the outcome with `result()` without blocking, so it keeps answering queries and
 reading the bus while MuJoCo runs. The process is started lazily, reused between jobs (its
 reference-trajectory cache survives), restarted after a crash, and terminated by `close()`.
@@ -33,6 +34,10 @@ class Job:
     """Episodes per motion and scale."""
     seed: int
     """Seed of the evaluation environments."""
+    push_force: float = 0.0
+    """With a force (N): also ``push_episodes`` episodes per motion under one push each."""
+    push_episodes: int = 0
+    """Episodes per motion under the push."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,8 @@ class Outcome:
 
     figures: list[dict[str, dict[str, float]]] | None
     """One {motion: figures} per mass scale, None on error."""
+    pushed: dict[str, dict[str, float]] | None
+    """{motion: figures} under the push (empty without one), None on error."""
     error: str | None
     """Why the job failed, None on success."""
     seconds: float
@@ -50,15 +57,19 @@ class Outcome:
 def _serve(jobs: mp.Queue, results: mp.Queue) -> None:
     """Run jobs from the queue until a None arrives (the worker process's main)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the service stops us
-    from services.evaluator.evaluate import evaluate_weights
+    from services.evaluator.evaluate import Push, evaluate_weights
 
     while (job := jobs.get()) is not None:
         start = time.perf_counter()
+        push = Push(job.push_force) if job.push_force > 0 else None
         try:
-            figures = evaluate_weights(job.blob, job.env, job.mass_scales, job.episodes, job.seed)
-            outcome = Outcome(figures, None, time.perf_counter() - start)
+            figures, pushed = evaluate_weights(
+                job.blob, job.env, job.mass_scales, job.episodes, job.seed, push, job.push_episodes
+            )
+            outcome = Outcome(figures, pushed, None, time.perf_counter() - start)
         except Exception as err:  # a bad blob or config must not kill the worker
-            outcome = Outcome(None, f"{type(err).__name__}: {err}", time.perf_counter() - start)
+            error = f"{type(err).__name__}: {err}"
+            outcome = Outcome(None, None, error, time.perf_counter() - start)
         results.put(outcome)
 
 
@@ -90,7 +101,7 @@ class EvalWorker:
         except queue.Empty:
             if self._proc.is_alive():
                 return None
-            outcome = Outcome(None, f"worker died (exit code {self._proc.exitcode})", 0.0)
+            outcome = Outcome(None, None, f"worker died (exit code {self._proc.exitcode})", 0.0)
             self._proc = None
         self.busy = False
         return outcome
