@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import shared.env  # noqa: F401  (registers BobMimic-v0)
+from shared.env import events
 from shared.env import rewards as R
 from shared.env.config import CommandConfig, EnvConfig, PerturbationConfig, TerminationConfig
 from shared.env.observation import STATE_DIM
@@ -239,6 +240,59 @@ def test_pushes_keep_to_their_force_range():
     assert len(pushed) > 100 and pushed.min() >= 300.0 - 1e-9 and pushed.max() <= 400.0
     with pytest.raises(ValueError, match="push_force_min"):
         PerturbationConfig(push_force=300.0, push_force_min=500.0)
+
+
+def test_push_sampler_learns_which_pushes_fail_and_draws_toward_them():
+    """A fall within the outcome window fails its push's cell, a window run out passes it, an
+    episode ended by time drops it; weighted draws then land in the failing direction."""
+    dt = EnvConfig().control_dt
+    sampler = events.PushSampler(motions=1, num_envs=3, weighting=1.0, control_dt=dt)
+    rng = np.random.default_rng(0)
+    heading = np.array([0.0, 0.0, 1.0])
+    sampler.observe(np.zeros(3, dtype=int), np.array([0.05, 0.05, 0.55]), heading)
+    relative = [sampler.direction(rng, i) - heading[i] for i in range(3)]  # nothing learnt yet
+    cells = [events.DIRECTION_BINS * r / (2 * np.pi) for r in relative]
+    no, fell = np.zeros(3, dtype=bool), np.array([True, False, False])
+    sampler.settle(fell, no)  # env 0 falls at once; envs 1 and 2 stand
+    sampler.settle(no, np.array([False, True, False]))  # env 1's episode ends by time
+    for _ in range(sampler.window):
+        sampler.settle(no, no)  # env 2's window runs out
+    rates = sampler.fall_rate[0]
+    assert rates[0, int(cells[0])] == pytest.approx(events.RATE)  # the one fall
+    assert rates.sum() == pytest.approx(events.RATE) and (sampler.pending == -1).all()
+    draws = []
+    for _ in range(50):
+        draws.append(sampler.direction(rng, 0) % (2 * np.pi))
+        sampler.pending[0] = -1
+    assert all(int(events.DIRECTION_BINS * d / (2 * np.pi)) == int(cells[0]) for d in draws)
+    sampler.observe(np.zeros(3, dtype=int), np.full(3, 0.55), heading)  # a phase with no falls
+    spread = {
+        int(events.DIRECTION_BINS * sampler.direction(rng, 0) / (2 * np.pi)) % 8 for _ in range(100)
+    }
+    assert len(spread) == events.DIRECTION_BINS  # uniform where nothing has failed
+
+
+def test_weighted_pushes_go_where_bob_falls_and_off_they_change_nothing():
+    """An environment learns its push cells' fall rates from its own episodes; with weighting
+    off it learns nothing and pushes exactly as before (the golden trajectories check the
+    draws)."""
+
+    def pushes(weighting: float) -> BobVecEnv:
+        config = EnvConfig(
+            perturbations=PerturbationConfig(
+                push_force=3000.0, push_interval_seconds=0.05, push_weighting=weighting
+            )
+        )
+        env = BobVecEnv(config, 8, seed=0)
+        env.reset()
+        for _ in range(120):
+            env.step(np.zeros((8, 26)))
+        return env
+
+    assert not pushes(0.0).pushes.fall_rate.any()
+    assert pushes(1.0).pushes.fall_rate.max() > 0.0  # 3000 N pushes fell Bob
+    with pytest.raises(ValueError, match="push_weighting"):
+        PerturbationConfig(push_weighting=1.5)
 
 
 def test_mass_randomisation_draws_each_episodes_masses_within_the_spread():

@@ -92,6 +92,11 @@ class PerturbationConfig:
     """Duration of one push (s)."""
     push_interval_seconds: float = 2.0
     """Mean time between pushes (s)."""
+    push_weighting: float = 0.0
+    """Share of pushes whose direction is drawn where pushes have been failing (shared/env/
+    events.py, PushSampler): per motion and phase bin at the push's start, the fall rate of
+    each direction from Bob's heading within PUSH_OUTCOME_SECONDS; the rest uniform. 0: every
+    direction alike."""
     observation_noise: float = 0.0
     """Standard deviation of Gaussian noise added to observations."""
     body_mass_spread: float = 0.0
@@ -100,13 +105,15 @@ class PerturbationConfig:
     scale. 0: Bob's real masses in every episode."""
 
     def __post_init__(self) -> None:
-        """Refuse a push range that is empty or reaches below zero, or a mass spread that
-        could make a body weightless, naming them."""
+        """Refuse a push range that is empty or reaches below zero, a push weighting outside
+        [0, 1], or a mass spread that could make a body weightless, naming them."""
         if self.push_force > 0 and not 0 <= self.push_force_min <= self.push_force:
             raise ValueError(
                 f"push_force_min must be in [0, push_force = {self.push_force}] N, "
                 f"got {self.push_force_min}"
             )
+        if not 0.0 <= self.push_weighting <= 1.0:
+            raise ValueError(f"push_weighting must lie in [0, 1], got {self.push_weighting}")
         if not 0.0 <= self.body_mass_spread < 1.0:
             raise ValueError(f"body_mass_spread must be in [0, 1), got {self.body_mass_spread}")
 

@@ -3,7 +3,9 @@
 Events draw from the environment's one generator in a fixed order (random pushes before the
 physics, noise on each observation as it is built), so the same seed gives the same pushes.
 A push lives in the episode state (`push_force`, `push_left`), so random and evaluation pushes
-go through the same `push` and `apply_pushes`.
+go through the same `push` and `apply_pushes`. `PushSampler` (``push_weighting`` > 0) draws
+random pushes' directions toward those that have been failing, as failure-weighted starts do for
+start phases.
 """
 
 from __future__ import annotations
@@ -16,6 +18,72 @@ import numpy as np
 from shared.env.config import PerturbationConfig
 from shared.env.state import EpisodeState
 
+PHASE_BINS = 10
+"""Clip-phase bins of a push's start (a walk cycle in tenths)."""
+DIRECTION_BINS = 8
+"""Direction bins of a push from Bob's heading (45 degrees each; bin 0 straight ahead)."""
+PUSH_OUTCOME_SECONDS = 1.5
+"""A push failed when its episode ended by a fall within this long of its start (the pushed
+walk's evaluation failures come 0.6-1.15 s after the push)."""
+RATE = 0.02
+"""Weight of one push's outcome in its cell's running fall rate."""
+
+
+class PushSampler:
+    """Draw random pushes' directions, toward those that fail, and learn which ones fail.
+
+    A cell is (motion, phase bin at the push's start, direction bin from Bob's heading); its
+    fall rate is a running mean over the pushes that started in it. A push that another push
+    follows within PUSH_OUTCOME_SECONDS, or whose episode ends by time or clip, is not counted.
+    """
+
+    def __init__(self, motions: int, num_envs: int, weighting: float, control_dt: float):
+        """``weighting``: share of pushes drawn by fall rate (0: uniform, nothing learnt)."""
+        self.weighting = weighting
+        self.fall_rate = np.zeros((motions, PHASE_BINS, DIRECTION_BINS))
+        self.window = max(1, int(round(PUSH_OUTCOME_SECONDS / control_dt)))
+        self.pending = np.full((num_envs, 3), -1)  # each env's (motion, phase, direction) cell
+        self.age = np.zeros(num_envs, dtype=int)  # control steps since its push started
+        self._motion = np.zeros(num_envs, dtype=int)
+        self._phase = np.zeros(num_envs)
+        self._heading = np.zeros(num_envs)
+
+    def observe(self, motion: np.ndarray, phase: np.ndarray, heading: np.ndarray) -> None:
+        """Set each environment's motion, clip phase and heading (rad) for this step's draws."""
+        self._motion, self._phase, self._heading = motion, phase, heading
+
+    def direction(self, rng: np.random.Generator, i: int) -> float:
+        """Return the world direction (rad) of a push starting now on environment ``i``.
+
+        Off, this is one uniform draw, draw for draw the unweighted pushes."""
+        if self.weighting == 0.0:
+            return rng.uniform(0, 2 * np.pi)
+        motion, phase = self._motion[i], min(int(self._phase[i] * PHASE_BINS), PHASE_BINS - 1)
+        rates = self.fall_rate[motion, phase]
+        if rates.sum() == 0.0 or rng.random() >= self.weighting:
+            relative = rng.uniform(0, 2 * np.pi)
+        else:
+            relative = rng.choice(DIRECTION_BINS, p=rates / rates.sum()) + rng.random()
+            relative *= 2 * np.pi / DIRECTION_BINS
+        direction = min(int(relative / (2 * np.pi) * DIRECTION_BINS), DIRECTION_BINS - 1)
+        self.pending[i] = motion, phase, direction
+        self.age[i] = 0
+        return self._heading[i] + relative
+
+    def settle(self, fell: np.ndarray, ended: np.ndarray) -> None:
+        """Count this step's outcomes: a fall within the window fails its push, a window that
+        ran out passes it; an episode ``ended`` otherwise (time, clip) drops its push."""
+        if self.weighting == 0.0:
+            return
+        waiting = self.pending[:, 0] >= 0
+        self.age[waiting] += 1
+        failed = waiting & fell
+        passed = waiting & ~fell & ~ended & (self.age >= self.window)
+        for rows, outcome in ((failed, 1.0), (passed, 0.0)):
+            for m, p, d in self.pending[rows]:
+                self.fall_rate[m, p, d] += RATE * (outcome - self.fall_rate[m, p, d])
+        self.pending[waiting & (fell | ended | passed)] = -1
+
 
 def push(state: EpisodeState, rows: np.ndarray, force: np.ndarray, steps: int) -> None:
     """Push the pelvis of environments ``rows`` with horizontal ``force`` [len(rows), 2] (N)
@@ -25,20 +93,24 @@ def push(state: EpisodeState, rows: np.ndarray, force: np.ndarray, steps: int) -
 
 
 def start_random_pushes(
-    rng: np.random.Generator, state: EpisodeState, config: PerturbationConfig, control_dt: float
+    rng: np.random.Generator,
+    state: EpisodeState,
+    config: PerturbationConfig,
+    control_dt: float,
+    sampler: PushSampler,
 ) -> None:
     """Start a push on each environment not being pushed with probability dt / interval.
 
-    Pushes then come about once per ``push_interval_seconds``, each in a uniform direction with
-    a force uniform in [push_force_min, push_force], for ``push_seconds``; none while push_force
-    is 0.
+    Pushes then come about once per ``push_interval_seconds``, each in a direction that
+    ``sampler`` draws (uniform unless push_weighting) with a force uniform in [push_force_min,
+    push_force], for ``push_seconds``; none while push_force is 0.
     """
     if config.push_force <= 0:
         return
     idle = state.push_left == 0
     start = idle & (rng.random(len(idle)) < control_dt / config.push_interval_seconds)
     for i in np.flatnonzero(start):
-        angle = rng.uniform(0, 2 * np.pi)
+        angle = sampler.direction(rng, i)
         force = rng.uniform(config.push_force_min, config.push_force) * np.array(
             [np.cos(angle), np.sin(angle)]
         )

@@ -68,6 +68,9 @@ class BobVecEnv:
         self._durations = np.array([r.duration for r in self.references])
         self._looping = np.array([r.loop == "wrap" for r in self.references])
         self.starts = StartSampler(self._looping, config.start_weighting)
+        self.pushes = events.PushSampler(
+            len(config.motions), num_envs, config.perturbations.push_weighting, config.control_dt
+        )
         self._leveller = FootLeveller(self.model) if config.level_feet else None
         self.rewards = R.RewardTable(config, R.reward_tables(self.model, config))
         self.groups = self.rewards.tables.groups
@@ -128,7 +131,9 @@ class BobVecEnv:
         """Apply normalised PD targets [N, 26]; return obs, reward, terminated, truncated, info."""
         st, cfg = self.state, self.config
         ref = self._blocks.next(st.start_time, st.steps, st.motion)  # the reference at t + dt
-        events.start_random_pushes(self.rng, st, cfg.perturbations, cfg.control_dt)
+        if self.pushes.weighting > 0.0:
+            self.pushes.observe(st.motion, self.phase(), self._headings())
+        events.start_random_pushes(self.rng, st, cfg.perturbations, cfg.control_dt, self.pushes)
         self._pushed = events.apply_pushes(self.datas, st, self._pushed)
         self._simulate(self._targets(actions, ref.qpos, ref.qvel))  # residual: around ref.qpos
         st.steps += 1  # the times ref was sampled at are now the environments' times
@@ -143,6 +148,7 @@ class BobVecEnv:
         clock = self._clock()
         terminated = fell | termination.clip_ended(*clock)
         truncated = ~terminated & self.terminations.timed_out(st.steps)
+        self.pushes.settle(fell, (terminated & ~fell) | truncated)
         phase = reference.phase(*clock)
         obs = self._observe(sim, ref.qpos, phase=phase, relative=relative)
         info = {
@@ -285,6 +291,11 @@ class BobVecEnv:
             self.motion_lengths[m] += 0.05 * (self.state.steps[i] - self.motion_lengths[m])
 
     # ---- clock and reference ----------------------------------------------------------------
+
+    def _headings(self) -> np.ndarray:
+        """Return each environment's heading: the yaw of Bob's pelvis' +X axis (rad)."""
+        rotation = self.sim.pelvis_rotation
+        return np.arctan2(rotation[:, 1, 0], rotation[:, 0, 0])
 
     def _times(self) -> np.ndarray:
         """Return each environment's reference time."""
