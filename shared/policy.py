@@ -1,8 +1,10 @@
 """A trained policy on disk: a run directory, its checkpoints folder or a ``ckpt-*.json``.
 
-`load_policy` returns the newest checkpoint's model with the environment config it was trained
-in (the ``learner_config.json`` beside it); the learner's warm start, distillation, offline
-evaluation, export and `bobmimic play` all read policies through it.
+`load_policy` returns the newest checkpoint's model (or the one named by a ``ckpt-*.json``
+path) with the environment config it was trained in (the ``learner_config.json`` beside it; a
+policy without one is refused, since its actions mean nothing in another config); the learner's
+warm start, distillation, offline evaluation, export and `bobmimic play` all read policies
+through it.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import json
 from pathlib import Path
 
 from shared.env.config import EnvConfig
-from shared.rl.checkpoint import list_checkpoints, load_latest
+from shared.rl.checkpoint import CheckpointError, list_checkpoints, load_checkpoint, load_latest
 from shared.rl.model import ActorCritic
 from shared.rl.serialize import model_from_metadata
 from shared.rundir import RunDir
@@ -22,26 +24,27 @@ class PolicyError(RuntimeError):
 
 
 def load_policy(path: str | Path) -> tuple[ActorCritic, int, EnvConfig]:
-    """Return (model, version, env config) from a run directory or a checkpoints folder."""
+    """Return (model, version, env config) from a run directory, a checkpoints folder (their
+    newest valid checkpoint) or a ``ckpt-*.json`` (that one)."""
     path = Path(path)
-    folder = RunDir(path).checkpoint_folder()
-    if path.suffix == ".json" and path.is_file():
-        folder = path.parent
-    candidates = list_checkpoints(folder)
+    named = path.suffix == ".json" and path.is_file()
+    folder = path.parent if named else RunDir(path).checkpoint_folder()
+    candidates = [path] if named else list_checkpoints(folder)
     if not candidates:
         raise PolicyError(f"no checkpoint (ckpt-*.json) in {folder}")
-    model = model_from_metadata(json.loads(candidates[0].read_text())["model"])
-    checkpoint = load_latest(folder, model)
-    config_file = next(
-        (
-            p
-            for p in (RunDir(folder.parent).config("learner"), RunDir(folder).config("learner"))
-            if p.is_file()
-        ),
-        None,
-    )
-    env = EnvConfig()
-    if config_file is not None:
-        env = EnvConfig.from_dict(json.loads(config_file.read_text())["env"])
+    configs = (RunDir(folder.parent).config("learner"), RunDir(folder).config("learner"))
+    config_file = next((p for p in configs if p.is_file()), None)
+    if config_file is None:
+        looked = " and ".join(map(str, configs))
+        raise PolicyError(
+            f"no learner_config.json beside {folder} (looked for {looked}): the environment the "
+            "policy was trained in is unknown; copy the run's learner_config.json beside it"
+        )
+    env = EnvConfig.from_dict(json.loads(config_file.read_text())["env"])
+    try:
+        model = model_from_metadata(json.loads(candidates[0].read_text())["model"])
+        checkpoint = load_checkpoint(path, model) if named else load_latest(folder, model)
+    except (CheckpointError, OSError, ValueError, KeyError) as err:
+        raise PolicyError(f"no usable checkpoint at {path}: {err}") from err
     model.eval()
     return model, checkpoint.version, env

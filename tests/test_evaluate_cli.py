@@ -1,6 +1,8 @@
 """`bobmimic evaluate`: offline figures of a committed policy, with and without pushes."""
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 
@@ -60,6 +62,31 @@ def test_a_missing_policy_or_motion_is_a_clear_error(tmp_path, capsys):
     assert "no checkpoint" in capsys.readouterr().err
     assert main(["evaluate", WALK, "--motion", "backflip"]) == 2
     assert "not ['backflip']" in capsys.readouterr().err
+
+
+def test_a_named_checkpoint_is_the_one_evaluated_and_it_needs_its_config(tmp_path, capsys):
+    """A ``ckpt-*.json`` path evaluates that checkpoint, not the folder's newest; without the
+    run's learner_config.json beside it, or corrupt, it is a clear error, not a policy run in
+    the default environment."""
+    folder = tmp_path / "snaps"
+    folder.mkdir()
+    (ckpt,) = Path(WALK).glob("ckpt-*.json")
+    version = int(ckpt.stem.split("-")[1])
+    for v in (version, version + 5):  # a newer copy beside it
+        doc = {**json.loads(ckpt.read_text()), "version": v}
+        (folder / f"ckpt-{v:012d}.json").write_text(json.dumps(doc))
+        shutil.copy(ckpt.with_suffix(".safetensors"), folder / f"ckpt-{v:012d}.safetensors")
+    older = folder / f"ckpt-{version:012d}.json"
+    assert main(["evaluate", str(older), "--episodes", "1"]) == 2
+    assert "no learner_config.json" in capsys.readouterr().err
+    shutil.copy(Path(WALK) / "learner_config.json", folder)
+    assert main(["evaluate", str(folder), "--episodes", "1"]) == 0
+    assert capsys.readouterr().out.startswith(f"{folder} v{version + 5}:")  # the newest
+    assert main(["evaluate", str(older), "--episodes", "1"]) == 0
+    assert capsys.readouterr().out.startswith(f"{older} v{version}:")
+    older.with_suffix(".safetensors").write_bytes(b"torn")
+    assert main(["evaluate", str(older), "--episodes", "1"]) == 2
+    assert "no usable checkpoint" in capsys.readouterr().err
 
 
 def test_successes_by_start_phase_add_up_to_the_success_rate(capsys):

@@ -132,17 +132,25 @@ def load_latest(
     candidates = list_checkpoints(directory)
     for path in candidates:
         try:
-            doc, model_state, optim_state = _read(path, model, optimizer)
+            return load_checkpoint(path, model, optimizer)
         except CheckpointError as err:
             log.warning("skipping corrupt checkpoint %s: %s", path, err)
-            continue
-        model.load_state_dict(model_state)
-        if optimizer is not None:
-            optimizer.load_state_dict(optim_state)
-        return Checkpoint(doc["version"], doc["counters"], path)
     if candidates:
         raise CheckpointError(f"none of the {len(candidates)} checkpoints in {directory} is valid")
     return None
+
+
+def load_checkpoint(
+    path: str | Path, model: ActorCritic, optimizer: torch.optim.Optimizer | None = None
+) -> Checkpoint:
+    """Restore the checkpoint ``path`` (its JSON) into model (and optimizer); raise
+    CheckpointError, modifying nothing, when it does not validate completely."""
+    path = Path(path)
+    doc, model_state, optim_state = _read(path, model, optimizer)
+    model.load_state_dict(model_state)
+    if optimizer is not None:
+        optimizer.load_state_dict(optim_state)
+    return Checkpoint(doc["version"], doc["counters"], path)
 
 
 def _read(
