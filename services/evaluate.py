@@ -3,7 +3,9 @@
 The same deterministic episodes as the evaluator service (`evaluate_policy`), at full mass by
 default, optionally with one horizontal push on the pelvis per episode, directions spread over
 the circle, at one seed or several (`--seed 123 --seed 7 --seed 2024`: a table per seed and the
-successes over all of them). The README's results table is made with it.
+successes over all of them). The README's results table is made with it. ``--plot`` draws
+where the pushed episodes failed: each episode's push direction from Bob's heading against the
+clip phase it came at, over all seeds.
 """
 
 from __future__ import annotations
@@ -59,6 +61,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="BINS",
         help="also count episodes and successes per start phase, in BINS equal bins of the clip",
     )
+    parser.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="with --push: draw each episode's push, direction from Bob's heading against the "
+        "clip phase it came at, as a success or a failure (all seeds; one panel per motion)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
@@ -106,6 +114,8 @@ def evaluate_seed(args: argparse.Namespace, seed: int) -> dict:
         raise PolicyError("--episodes must be at least 1")
     if args.by_start < 0:
         raise PolicyError("--by-start must be 0 (off) or a number of bins")
+    if args.plot and args.push <= 0:
+        raise PolicyError("--plot draws where pushes fail: add --push NEWTONS")
     push = Push(args.push) if args.push > 0 else None
     results = {}
     for motion in motions:
@@ -215,12 +225,62 @@ def _start_line(motion: str, by_start: dict) -> str:
     return f"{motion} successes by start phase: " + ", ".join(cells)
 
 
+def plot_pushes(report: dict, out_path: str) -> str:
+    """Draw every pushed episode of a report (one seed or several) on a polar panel per motion:
+    the push's direction from Bob's heading (ahead up, his left to the left) against the clip
+    phase it came at (the radius), a green dot where the episode succeeded, a red cross where
+    it failed. Return the path written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    reports = report.get("reports", [report])
+    motions = list(reports[0]["eval"])
+    fig = plt.figure(figsize=(5.2 * len(motions), 5.6))
+    for k, motion in enumerate(motions):
+        ax = fig.add_subplot(1, len(motions), k + 1, projection="polar")
+        ax.set_theta_zero_location("N")  # ahead up, counter-clockwise: his left to the left
+        pushes = [r["eval"][motion]["pushes"] for r in reports]
+        rows = [
+            (math.radians(a), p, ok)
+            for push in pushes
+            for a, p, ok in zip(push["toward_deg"], push["phase"], push["succeeded"], strict=True)
+            if a is not None
+        ]
+        for ok, style in (
+            (True, dict(c="tab:green", marker="o")),
+            (False, dict(c="tab:red", marker="x")),
+        ):
+            chosen = [(a, p) for a, p, good in rows if good is ok]
+            if chosen:
+                label = f"{'succeeded' if ok else 'failed'} ({len(chosen)})"
+                ax.scatter(*zip(*chosen, strict=True), s=28, label=label, **style)
+        ax.set_rlim(0.0, 1.0)
+        ax.set_rlabel_position(200)
+        ax.set_thetagrids(range(0, 360, 45), ["ahead", "", "left", "", "behind", "", "right", ""])
+        force = reports[0]["eval"][motion].get("push_force_n", 0.0)
+        ax.set_title(f"{motion}: {force:.0f} N pushes; radius: clip phase at the push", pad=18)
+        ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.12), fontsize="small")
+    seeds = ", ".join(str(r["seed"]) for r in reports)
+    fig.suptitle(f"{report['policy']} v{report['version']}, seeds {seeds}")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=100)
+    plt.close(fig)
+    return out_path
+
+
 def main(args: argparse.Namespace) -> int:
-    """Print the figures as a table or JSON; 2 on a policy that cannot be loaded."""
+    """Print the figures as a table or JSON (and draw the pushes with --plot); 2 on a policy
+    that cannot be loaded."""
     try:
         report = evaluate(args)
     except PolicyError as error:
         print(f"bobmimic evaluate: {error}", file=sys.stderr)
         return 2
     print(json.dumps(report, indent=2) if args.json else text(report))
+    if args.plot:
+        print(
+            f"wrote {plot_pushes(report, args.plot)}", file=sys.stderr if args.json else sys.stdout
+        )
     return 0

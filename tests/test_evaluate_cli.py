@@ -51,6 +51,26 @@ def test_failed_episodes_say_where_the_push_took_the_pelvis(capsys):
     assert line.endswith(")") and " s after the push's start (median 0." in line
 
 
+def test_every_pushed_episode_is_drawn_where_its_push_came(tmp_path, capsys):
+    """Each episode's push: its direction from Bob's heading (episode i of 4 toward 90 i
+    degrees in the world, Bob walking along +x), the phase it came at and its outcome; --plot
+    draws them and is refused without a push."""
+    out = tmp_path / "pushes.png"
+    argv = ["evaluate", WALK, "--episodes", "4", "--push", "2000", "--seed", "1", "--seed", "2"]
+    assert main([*argv, "--json", "--plot", str(out)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    for seed in report["reports"]:
+        walk = seed["eval"]["walk"]
+        pushes = walk["pushes"]
+        toward = np.array(pushes["toward_deg"])
+        assert (np.abs((toward - [0, 90, 180, 270] + 180) % 360 - 180) < 25).all()
+        assert all(0.0 <= p < 1.0 for p in pushes["phase"])
+        assert sum(pushes["succeeded"]) == round(walk["success_rate"] * 4)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
+    assert main(["evaluate", WALK, "--episodes", "2", "--plot", str(out)]) == 2
+    assert "add --push" in capsys.readouterr().err
+
+
 def test_the_table_names_the_policy_and_its_motion(capsys):
     assert main(["evaluate", WALK, "--episodes", "2", "--motion", "walk"]) == 0
     out = capsys.readouterr().out

@@ -64,6 +64,8 @@ class _Tally:
         self.windows = np.zeros(self.n, dtype=int)  # travel windows counted (commands)
         self.offset = np.full((self.n, 2), np.nan)  # pelvis ahead, left at the failure (m)
         self.failed_step = np.zeros(self.n, dtype=int)  # the step an episode failed on
+        self.push_phase = np.full(self.n, np.nan)  # clip phase at each push's start
+        self.push_toward = np.full(self.n, np.nan)  # push direction from Bob's heading (rad)
 
     def add(self, name: str, values: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Add values to the sums of the running environments (and rows, when given)."""
@@ -218,7 +220,7 @@ def evaluate_policy(
     far_from_reference), and ``failed_at``: for each failed episode (its index), where Bob's
     pelvis was against the reference's (ahead_m, left_m: in his heading frame) and the phase;
     under a push also the seconds from the push's start to the failure (after_push_s, negative
-    where the episode failed before its push).
+    where the episode failed before its push), and ``pushes``: every episode's push (`_pushes`).
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
@@ -263,6 +265,8 @@ def evaluate_policy(
         failures = zip(FALL_CAUSES, counts, strict=True)
         figures["failures"] = {cause: int(n) for cause, n in failures if n}
         figures["failed_at"] = _failed_at(env, tally, start_phase, pushes)
+        if pushes is not None:
+            figures["pushes"] = _pushes(tally)
     return {**figures, "mass_scale": mass_scale}
 
 
@@ -285,6 +289,19 @@ def _failed_at(env: BobVecEnv, tally: _Tally, start_phase: np.ndarray, pushes) -
     return at
 
 
+def _pushes(tally: _Tally) -> dict[str, list]:
+    """Return every episode's push: its direction from Bob's heading (degrees, 90 his left),
+    the clip phase it started at (None: the episode failed before it) and whether the episode
+    succeeded."""
+    pushed = np.isfinite(tally.push_phase)
+    toward, phase = np.degrees(tally.push_toward), tally.push_phase
+    return {
+        "toward_deg": [float(a) if p else None for a, p in zip(toward, pushed, strict=True)],
+        "phase": [float(x) if p else None for x, p in zip(phase, pushed, strict=True)],
+        "succeeded": (~tally.failed).tolist(),
+    }
+
+
 def _by_start_phase(phase: np.ndarray, succeeded: np.ndarray, bins: int) -> dict[str, list]:
     """Return the episodes and successes per bin of their start phase over [0, 1)."""
     index = np.minimum((phase * bins).astype(int), bins - 1)
@@ -296,10 +313,16 @@ def _by_start_phase(phase: np.ndarray, succeeded: np.ndarray, bins: int) -> dict
 
 
 def _start_pushes(env: BobVecEnv, tally: _Tally, start, end, force) -> None:
-    """Start the push of each running episode that reaches its first push step now."""
+    """Start the push of each running episode that reaches its first push step now, noting
+    the clip phase and the push's direction from Bob's heading."""
     rows = np.flatnonzero(tally.running & (tally.steps == start))
     if len(rows):
         env.push(rows, force[rows], int(end[rows[0]] - start[rows[0]]))
+        rotation = env.sim.pelvis_rotation[rows]
+        heading = np.arctan2(rotation[:, 1, 0], rotation[:, 0, 0])
+        toward = np.arctan2(force[rows, 1], force[rows, 0]) - heading
+        tally.push_toward[rows] = np.mod(toward, 2 * np.pi)
+        tally.push_phase[rows] = env.phase(rows)
 
 
 def evaluate_weights(
