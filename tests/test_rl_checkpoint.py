@@ -92,6 +92,18 @@ def test_keeps_only_the_newest_k(tmp_path):
     assert sorted(p.suffix for p in tmp_path.iterdir()) == [".json"] * 2 + [".safetensors"] * 2
 
 
+def test_keep_every_keeps_the_first_checkpoint_of_each_span_besides_the_newest(tmp_path):
+    ppo = trained_ppo(updates=1)
+    for version in range(10, 260, 10):  # every 10 updates, as the learner checkpoints
+        save_checkpoint(tmp_path, ppo.model, ppo.optimizer, version, {}, keep=3, keep_every=100)
+    versions = [int(p.stem.split("-")[1]) for p in list_checkpoints(tmp_path)]
+    assert versions == [250, 240, 230, 200, 100, 10]
+    assert len(list(tmp_path.glob("*.safetensors"))) == 6
+    save_checkpoint(tmp_path, ppo.model, ppo.optimizer, 260, {}, keep=3)  # the option off
+    versions = [int(p.stem.split("-")[1]) for p in list_checkpoints(tmp_path)]
+    assert versions == [260, 250, 240]
+
+
 def corrupt_flip(path):
     tensors = path.with_suffix(".safetensors")
     data = bytearray(tensors.read_bytes())

@@ -140,6 +140,9 @@ class LearnerConfig:
     """Larger chunks are rejected before decoding (64 envs x 64 steps is about 2 MB)."""
     checkpoint_every: int = 10
     """Checkpoint every this many updates (and at shutdown)."""
+    keep_every_versions: int = 0
+    """Besides the newest three checkpoints, keep the first of every this many versions (a
+    long run's history, for `bobmimic evaluate runs/R/checkpoints/ckpt-*.json`); 0: none."""
     status_every_s: float = 2.0
     """Publish the learner status this often."""
     resume: bool = True
@@ -431,7 +434,12 @@ class LearnerService:
         counters = {**self.counters, "env_steps_base": self.env_steps()}
         try:
             save_checkpoint(
-                self.run_dir.checkpoints, self.model, self.ppo.optimizer, self.version, counters
+                self.run_dir.checkpoints,
+                self.model,
+                self.ppo.optimizer,
+                self.version,
+                counters,
+                keep_every=self.config.keep_every_versions,
             )
         except OSError as err:
             level = "disk full" if err.errno == errno.ENOSPC else "OS error"

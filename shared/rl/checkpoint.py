@@ -65,8 +65,10 @@ def save_checkpoint(
     version: int,
     counters: dict[str, float],
     keep: int = 3,
+    keep_every: int = 0,
 ) -> Path:
-    """Write a checkpoint atomically, delete all but the newest `keep`, return its JSON path."""
+    """Write a checkpoint atomically, delete all but the newest `keep` (and, with
+    ``keep_every``, the first of every ``keep_every`` versions), return its JSON path."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     optim_tensors, optim_json = _flatten_optimizer(optimizer)
@@ -92,7 +94,7 @@ def save_checkpoint(
         path.unlink(missing_ok=True)
         tensors_path.unlink(missing_ok=True)
         raise
-    _prune(directory, keep)
+    _prune(directory, keep, keep_every)
     return path
 
 
@@ -108,6 +110,11 @@ def remove_stale_temporaries(directory: str | Path) -> int:
     for path in stale:
         path.unlink(missing_ok=True)
     return len(stale)
+
+
+def _version(path: Path) -> int:
+    """Return the version a checkpoint's file name carries."""
+    return int(_NAME.match(path.name)[1])
 
 
 def list_checkpoints(directory: str | Path) -> list[Path]:
@@ -266,8 +273,18 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _prune(directory: Path, keep: int) -> None:
-    """Delete checkpoints beyond the newest `keep` (JSON first, so none is ever half visible)."""
-    for path in list_checkpoints(directory)[max(keep, 1) :]:
+def _prune(directory: Path, keep: int, keep_every: int = 0) -> None:
+    """Delete checkpoints beyond the newest `keep` (JSON first, so none is ever half visible),
+    but with ``keep_every`` > 0 not the oldest of each span of ``keep_every`` versions (a long
+    run's history, to evaluate offline)."""
+    checkpoints = list_checkpoints(directory)
+    first_of_span = {}  # span -> its oldest checkpoint (the list runs newest first)
+    for path in checkpoints:
+        if keep_every > 0:
+            first_of_span[_version(path) // keep_every] = path
+    kept = set(first_of_span.values())
+    for path in checkpoints[max(keep, 1) :]:
+        if path in kept:
+            continue
         path.unlink(missing_ok=True)
         path.with_suffix(".safetensors").unlink(missing_ok=True)
