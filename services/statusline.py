@@ -105,16 +105,26 @@ class StatusLine:
         return text
 
     def _success(self) -> str:
-        """Ask the evaluator for the latest success rates."""
+        """Ask the evaluator for the latest success rates (and under its push, if any)."""
         for data in self.bus.get(keys.metrics(self.run, "latest"), timeout=0.5):
             message = validate("metrics", data)
             if message is not None:
-                evals = message.payload["body"].get("eval", {})
+                body = message.payload["body"]
+                evals, pushed = body.get("eval", {}), body.get("eval_under_push")
+                pushed = pushed if isinstance(pushed, dict) else {}
                 if isinstance(evals, dict):
                     return " ".join(
-                        f"{m} success {num(f, 'success_rate'):.2f}" for m, f in evals.items()
+                        f"{m} success {num(f, 'success_rate'):.2f}" + _pushed(pushed.get(m))
+                        for m, f in evals.items()
                     )
         return ""
+
+
+def _pushed(figures: Any) -> str:
+    """Return ' (0.75 under 300 N)' for a motion's figures under the evaluator's push."""
+    if not isinstance(figures, dict) or "success_rate" not in figures:
+        return ""
+    return f" ({num(figures, 'success_rate'):.2f} under {num(figures, 'push_force_n'):.0f} N)"
 
 
 def dropped_transitions(body: dict) -> float:

@@ -44,6 +44,25 @@ def test_the_status_line_shows_no_mass_before_the_curriculum_announces_one():
     assert "mass 0.01 (stage 0)" in waiting.refresh()
 
 
+def test_the_status_line_shows_the_success_under_the_evaluators_push_when_there_is_one():
+    bus = InProcBus()
+    key = keys.metrics("r", "latest")
+    bus.declare_queryable(key)
+    calm = {"walk": {"success_rate": 1.0}}
+    for pushed, shown in (
+        (
+            {"walk": {"success_rate": 0.75, "push_force_n": 300.0}},
+            "walk success 1.00 (0.75 under 300 N)",
+        ),
+        ({}, "walk success 1.00"),
+        ("garbage", "walk success 1.00"),
+    ):
+        body = {"eval": calm, "eval_under_push": pushed}
+        bus.set_latest(key, encode("metrics", {"generated_at": time.time(), "body": body}))
+        line = StatusLine(bus, "r")
+        assert line.refresh().endswith(f"| {shown}")
+
+
 def _args(*argv: str) -> argparse.Namespace:
     """Parse `bobmimic up` options."""
     parser = argparse.ArgumentParser()
