@@ -107,6 +107,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                     str(1000 + i),
                     "--metrics-port",
                     str(port + 3 + i),
+                    *(x for setting in args.actor_set for x in ("--set", setting)),
                 ],
                 logs.log(f"actor-{i}"),
             )
@@ -180,6 +181,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the evaluator also runs episodes under one push of this force each and reports "
         "their success (`metrics`, the plot's success panel; default: the recipe's, 300 for "
         "walk-push, else 0: none)",
+    )
+    parser.add_argument(
+        "--actor-set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="set an actor config field on every actor (repeatable), e.g. noise_correlation=0.9 "
+        "(exploration noise that lasts about 10 control steps; `bobmimic actor --help`)",
     )
     parser.add_argument(
         "--give-up-after",

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from shared.env import BobVecEnv
 from shared.rl.inference import NumpyPolicy
 from shared.rl.model import ActorCritic
 
@@ -42,6 +43,72 @@ def test_load_follows_new_weights():
     policy.load(model)
     assert np.allclose(policy.mean_action(obs), before + 1.0, atol=1e-6)
     assert np.allclose(policy.std_action, np.exp(model.log_std.detach().numpy()))
+
+
+def _noise_series(policy: NumpyPolicy, steps: int, fresh=None) -> np.ndarray:
+    """Return the sampled noise (a - mu) / sigma of ``steps`` steps [steps, rows, act_dim]."""
+    obs = np.zeros((200, 6), dtype=np.float32)
+    mean = policy.mean_action(obs)
+    return np.stack(
+        [(policy.act(obs, fresh=fresh)[0] - mean) / policy.std_action for _ in range(steps)]
+    )
+
+
+def test_correlated_noise_is_standard_normal_at_each_step_and_lasts():
+    """AR(1) noise of rho 0.9: unit variance per step, lag-one correlation 0.9, restarted on
+    fresh rows; the log-probability is the policy's own; rho 0 is the independent sampler,
+    draw for draw."""
+    torch.manual_seed(0)
+    model = ActorCritic(6, 3, (8,), init_log_std=-1.0)
+    noise = _noise_series(NumpyPolicy(model, seed=0, correlation=0.9), 60)
+    assert abs(noise.var() - 1.0) < 0.05
+    lag = np.mean(noise[1:] * noise[:-1]) / np.mean(noise * noise)
+    assert abs(lag - 0.9) < 0.03
+    restarted = _noise_series(
+        NumpyPolicy(model, seed=0, correlation=0.9), 60, fresh=np.ones(200, dtype=bool)
+    )
+    assert abs(np.mean(restarted[1:] * restarted[:-1])) < 0.03  # every row fresh: independent
+    independent = _noise_series(NumpyPolicy(model, seed=0), 5)
+    draws = np.random.default_rng(0)
+    expected = np.stack([draws.standard_normal((200, 3), np.float32) for _ in range(5)])
+    assert np.allclose(independent, expected, atol=1e-5)
+    policy = NumpyPolicy(model, seed=0, correlation=0.9)
+    obs = np.zeros((4, 6), dtype=np.float32)
+    for _ in range(3):
+        action, logp = policy.act(obs)
+    with torch.no_grad():
+        mean = model.mean_action(torch.from_numpy(obs))
+        assert np.allclose(logp, model.log_prob(mean, torch.from_numpy(action)).numpy(), atol=1e-4)
+    with pytest.raises(ValueError, match="correlation"):
+        NumpyPolicy(model, correlation=1.0)
+
+
+def test_an_actor_restarts_its_correlated_noise_with_each_episode():
+    """The actor hands the policy the rows whose episodes just began: their noise restarts
+    (an independent draw), the other rows' carries on."""
+    from services.actor.service import ActorConfig, ActorService
+    from shared.rl.chunk import ChunkBuilder
+    from shared.wire.bus import InProcBus, InProcHub
+    from tests.test_evaluator_service import ENV, RUN, serve_learner
+
+    hub = InProcHub()
+    env = BobVecEnv(ENV, 1, 0)
+    serve_learner(InProcBus(hub), (env.obs_dim, env.act_dim))
+    config = ActorConfig(run=RUN, envs=8, seed=0, curriculum_wait_s=0.1, noise_correlation=0.9)
+    actor = ActorService(InProcBus(hub), config, "a")
+    actor.start()
+    builder = ChunkBuilder(300, 8, env.obs_dim, env.act_dim)
+    obs, pairs = actor.env.reset(), {True: [], False: []}
+    for _ in range(300):
+        before, fresh = actor.policy._noise, actor._fresh
+        obs = actor._step(builder, obs)
+        if before is not None and fresh is not None:
+            for began in (True, False):
+                rows = fresh == began
+                pairs[began].append(np.stack([before[rows], actor.policy._noise[rows]]))
+    began, went_on = (np.concatenate(pairs[k], axis=1).reshape(2, -1) for k in (True, False))
+    assert began.shape[1] > 500  # the fresh policy's episodes end within a second
+    assert abs(np.corrcoef(began)[0, 1]) < 0.15 and np.corrcoef(went_on)[0, 1] > 0.85
 
 
 def _threads_after_a_matrix_product(prelude: str) -> int:

@@ -100,6 +100,16 @@ def test_the_walk_push_recipe_has_the_evaluator_push_bob_unless_told_otherwise(t
     assert told[told.index("--push-force") + 1] == "250"
 
 
+def test_actor_settings_reach_every_actor(tmp_path):
+    procs = _children(tmp_path, "--actors", "2", "--actor-set", "noise_correlation=0.9")
+    for name in ("actor-0", "actor-1"):
+        argv = procs[name].argv
+        assert argv[argv.index("--set") + 1] == "noise_correlation=0.9"
+    assert (
+        "--set" not in procs["learner"].argv and "--set" not in _children(tmp_path)["actor-0"].argv
+    )
+
+
 def test_a_skill_recipe_picks_the_clip_and_the_run_name_unless_given():
     assert with_defaults(_args()).motion == ["walk"]
     jump = with_defaults(_args("--recipe", "jump"))

@@ -91,6 +91,12 @@ class ActorConfig:
     """How long to wait for the learner's config and weights before giving up."""
     curriculum_wait_s: float = 5.0
     """How long to wait for a curriculum answer before using the config's mass scale."""
+    noise_correlation: float = 0.0
+    """Correlation rho in [0, 1) of the exploration noise from one control step to the next
+    (an AR(1) process per environment, restarted with each episode; `shared.rl.inference`):
+    0, independent noise at every step (PPO's own); 0.9, noise that lasts about 10 steps
+    (0.17 s), as long as a step aside. The learner needs nothing: each action's log-probability
+    is the policy's own."""
 
 
 class ActorService:
@@ -109,6 +115,7 @@ class ActorService:
         self.env: BobVecEnv | None = None
         self.model: ActorCritic | None = None
         self.policy: NumpyPolicy | None = None  # the model's actor, for sampling
+        self._fresh: np.ndarray | None = None  # rows whose episode began at the last step
         self._weights = bus.subscribe(keys.weights(config.run), maxsize=4)
         self._curriculum = bus.subscribe(keys.curriculum(config.run), maxsize=64)
 
@@ -129,7 +136,7 @@ class ActorService:
         self.model, self.policy_version = model_from_bytes(weights_msg.payload["blob"])
         self.policy_epoch = weights_rank(weights_msg.payload)[0]
         self.model.eval()
-        self.policy = NumpyPolicy(self.model, seed=seed)
+        self.policy = NumpyPolicy(self.model, seed=seed, correlation=self.config.noise_correlation)
         curriculum = self._fetch(
             "curriculum", keys.curriculum(run), self.config.curriculum_wait_s, stop, required=False
         )
@@ -190,10 +197,11 @@ class ActorService:
 
     def _step(self, builder: ChunkBuilder, obs: np.ndarray) -> np.ndarray:
         """Act once on every environment and record the transition."""
-        action, logp = self.policy.act(obs)
+        action, logp = self.policy.act(obs, fresh=self._fresh)
         next_obs, reward, terminated, truncated, info = self.env.step(action)
         builder.add(obs, action, logp, reward, terminated, truncated, info.get("final_obs"))
         done = terminated | truncated
+        self._fresh = done  # those rows' next observations begin new episodes
         for i in np.flatnonzero(done):
             self._publish_episode(info, i, bool(terminated[i]))
         return next_obs

@@ -25,10 +25,21 @@ _ACTIVATIONS = {
 
 
 class NumpyPolicy:
-    """Sample actions and their log-probabilities as `ActorCritic.act` does, in float32."""
+    """Sample actions and their log-probabilities as `ActorCritic.act` does, in float32.
 
-    def __init__(self, model: ActorCritic, seed: int | None = None) -> None:
+    With ``correlation`` rho > 0 the exploration noise of each row is an AR(1) process in time,
+    eps_t = rho eps_(t-1) + sqrt(1 - rho^2) xi_t, restarted at a fresh episode: still N(0, I)
+    at every step (the action's log-probability is the policy's own), but steps of noise that
+    last about 1 / (1 - rho) control steps instead of one, so that exploring tries whole
+    motions (a step aside) rather than jitter that the servos average out.
+    """
+
+    def __init__(self, model: ActorCritic, seed: int | None = None, correlation: float = 0.0):
+        if not 0.0 <= correlation < 1.0:
+            raise ValueError(f"the noise correlation must lie in [0, 1), got {correlation}")
         self.rng = np.random.default_rng(seed)
+        self.correlation = correlation
+        self._noise: np.ndarray | None = None  # each row's last noise (correlation > 0)
         self.load(model)
 
     @torch.no_grad()
@@ -58,12 +69,31 @@ class NumpyPolicy:
         weight, bias = self.layers[-1]
         return x @ weight + bias
 
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """Sample a = mu + sigma * N(0, I); return (action, log-prob of that action)."""
+    def act(
+        self, obs: np.ndarray, deterministic: bool = False, fresh: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Sample a = mu + sigma * N(0, I); return (action, log-prob of that action).
+
+        ``fresh`` [N] bool: rows whose episode starts with this observation (their correlated
+        noise starts anew; nothing to do without correlation)."""
         mean = self.mean_action(obs)
-        if deterministic:
-            action = mean
-        else:
-            action = mean + self.std_action * self.rng.standard_normal(mean.shape, np.float32)
+        noise = 0.0 if deterministic else self.std_action * self._draw(mean.shape, fresh)
+        action = mean + noise
         z = (action - mean) / self.std_action
         return action, -0.5 * np.einsum("ij,ij->i", z, z) - self._logp_constant
+
+    def _draw(self, shape: tuple[int, ...], fresh: np.ndarray | None) -> np.ndarray:
+        """Return this step's standard-normal noise [N, act_dim]: independent draws, or the
+        AR(1) process of ``correlation`` (one draw per step either way)."""
+        xi = self.rng.standard_normal(shape, np.float32)
+        if self.correlation == 0.0:
+            return xi
+        if self._noise is None or self._noise.shape != shape:
+            self._noise = xi
+            return xi
+        rho = np.float32(self.correlation)
+        noise = rho * self._noise + np.sqrt(np.float32(1.0) - rho * rho) * xi
+        if fresh is not None:
+            noise[fresh] = xi[fresh]
+        self._noise = noise
+        return noise
