@@ -174,6 +174,21 @@ def test_a_candidate_runs_the_main_command_with_its_learner_flags_and_is_paired(
 
     assert walk_flags() == MAIN_COMMAND
     assert walk_flags(["--lr", "6e-4"]) == (*MAIN_COMMAND, "--learner-args", "--lr", "6e-4")
+    mixed = ["--actor-set", "noise_correlation=0.5", "--lr", "6e-4", "--actor-set=chunk=32"]
+    assert walk_flags(mixed) == (
+        *MAIN_COMMAND,
+        "--actor-set",
+        "noise_correlation=0.5",
+        "--actor-set=chunk=32",
+        "--learner-args",
+        "--lr",
+        "6e-4",
+    )
+    assert walk_flags(["--actor-set", "noise_correlation=0.5"]) == (
+        *MAIN_COMMAND,
+        "--actor-set",
+        "noise_correlation=0.5",
+    )
 
     def run(reached: float, minutes: float, steps: float) -> dict:
         return {

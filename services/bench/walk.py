@@ -6,8 +6,9 @@ on a fresh run directory and free ports, and follows the evaluator's history on 
 reaches the target ends the part. The clock starts when `up` is started, so it counts what a
 user waits for: start-up, training and the evaluator's own lag behind the weights.
 
-With candidates (learner flags, `bench time-to-walk --candidate "--lr 6e-4" --candidate ...`),
-the main command runs again with each one's flags after `--learner-args`, and the part prints
+With candidates (learner flags, `bench time-to-walk --candidate "--lr 6e-4" --candidate ...`;
+``--actor-set FIELD=VALUE`` among them goes to `up` for every actor instead), the main command
+runs again with each one's flags after `--learner-args`, and the part prints
 every run's figures and each candidate's ratios to the baseline: levers measured against the
 baseline on the same machine, one after the other, as every lever of the README's time-to-walk
 tables was.
@@ -91,9 +92,23 @@ def paired(baseline: dict, candidate: dict[str, float], number: int = 1) -> dict
     return figures
 
 
+UP_FLAGS = ("--actor-set",)
+"""Candidate flags (each with its value) that `up` takes itself rather than the learner."""
+
+
 def walk_flags(candidate: Sequence[str] = ()) -> tuple[str, ...]:
-    """Return `up`'s flags: the main command, the candidate's learner flags after it."""
-    return (*MAIN_COMMAND, "--learner-args", *candidate) if candidate else MAIN_COMMAND
+    """Return `up`'s flags: the main command, the candidate's `up` flags (UP_FLAGS with their
+    values), then its other flags after `--learner-args`."""
+    own, learner, rest = [], [], list(candidate)
+    while rest:
+        flag = rest.pop(0)
+        if flag in UP_FLAGS and rest:
+            own += [flag, rest.pop(0)]
+        elif flag.split("=", 1)[0] in UP_FLAGS:
+            own.append(flag)
+        else:
+            learner.append(flag)
+    return (*MAIN_COMMAND, *own, *(("--learner-args", *learner) if learner else ()))
 
 
 def _kept(keep: Path | None, number: int) -> Path | None:
