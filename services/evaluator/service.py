@@ -10,9 +10,8 @@ below 1, at that scale too; with ``push_force``, also ``push_episodes`` episodes
 at full mass under one push each (the figure of `bobmimic evaluate --push`). The latest metrics
 document is the answer of ``metrics/latest``; the evaluations so far (bounded) answer
 ``metrics/history`` and are appended to the run directory's ``eval_history.jsonl``, reloaded on
-restart. Prometheus: bobmimic_eval_*{motion},
-bobmimic_eval_push_success_rate{motion}, bobmimic_weights_version, bobmimic_live_actors,
-bobmimic_env_steps, bobmimic_samples_consumed.
+restart. Prometheus: bobmimic_eval_*{motion}, bobmimic_eval_push_success_rate{motion},
+bobmimic_weights_version, bobmimic_live_actors, bobmimic_env_steps, bobmimic_samples_consumed.
 """
 
 from __future__ import annotations
