@@ -59,7 +59,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
         learner.append("--commands")
     push = recipe.eval_push if args.eval_push is None else args.eval_push
     procs = [Child("learner", learner, logs.log("learner"))]
-    if recipe.curriculum and not args.no_curriculum:
+    if (recipe.curriculum or args.curriculum) and not args.no_curriculum:
         procs.append(
             Child(
                 "curriculum",
@@ -71,6 +71,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                     str(run_dir),
                     "--metrics-port",
                     str(port + 1),
+                    *(x for setting in args.curriculum_set for x in ("--set", setting)),
                 ],
                 logs.log("curriculum"),
             )
@@ -167,7 +168,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--commands", action="store_true", help="velocity and heading commands")
-    parser.add_argument("--no-curriculum", action="store_true", help="train at full mass")
+    curriculum = parser.add_mutually_exclusive_group()
+    curriculum.add_argument("--no-curriculum", action="store_true", help="train at full mass")
+    curriculum.add_argument(
+        "--curriculum",
+        action="store_true",
+        help="run the mass curriculum also under a recipe that trains at full mass (strong, "
+        "dynamic, the skill recipes)",
+    )
+    parser.add_argument(
+        "--curriculum-set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="set a curriculum config field (repeatable), e.g. rules.start_scale=0.5 (the "
+        "paper starts at 0.01; `bobmimic curriculum --help`)",
+    )
     parser.add_argument(
         "--recipe",
         choices=sorted(RECIPES),

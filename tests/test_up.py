@@ -110,6 +110,17 @@ def test_actor_settings_reach_every_actor(tmp_path):
     )
 
 
+def test_the_curriculum_can_run_under_a_full_mass_recipe_with_its_own_settings(tmp_path):
+    assert "curriculum" not in _children(tmp_path, "--recipe", "strong")
+    procs = _children(
+        tmp_path, "--recipe", "strong", "--curriculum", "--curriculum-set", "rules.start_scale=0.5"
+    )
+    argv = procs["curriculum"].argv
+    assert argv[argv.index("--set") + 1] == "rules.start_scale=0.5"
+    with pytest.raises(SystemExit):
+        _args("--curriculum", "--no-curriculum")
+
+
 def test_a_skill_recipe_picks_the_clip_and_the_run_name_unless_given():
     assert with_defaults(_args()).motion == ["walk"]
     jump = with_defaults(_args("--recipe", "jump"))

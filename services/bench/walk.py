@@ -7,7 +7,8 @@ reaches the target ends the part. The clock starts when `up` is started, so it c
 user waits for: start-up, training and the evaluator's own lag behind the weights.
 
 With candidates (learner flags, `bench time-to-walk --candidate "--lr 6e-4" --candidate ...`;
-``--actor-set FIELD=VALUE`` among them goes to `up` for every actor instead), the main command
+``--actor-set FIELD=VALUE``, ``--curriculum`` and ``--curriculum-set FIELD=VALUE`` among them
+go to `up` instead), the main command
 runs again with each one's flags after `--learner-args`, and the part prints
 every run's figures and each candidate's ratios to the baseline: levers measured against the
 baseline on the same machine, one after the other, as every lever of the README's time-to-walk
@@ -92,8 +93,10 @@ def paired(baseline: dict, candidate: dict[str, float], number: int = 1) -> dict
     return figures
 
 
-UP_FLAGS = ("--actor-set",)
+UP_FLAGS = ("--actor-set", "--curriculum-set")
 """Candidate flags (each with its value) that `up` takes itself rather than the learner."""
+UP_SWITCHES = ("--curriculum",)
+"""Candidate flags without a value that `up` takes itself."""
 
 
 def walk_flags(candidate: Sequence[str] = ()) -> tuple[str, ...]:
@@ -104,7 +107,7 @@ def walk_flags(candidate: Sequence[str] = ()) -> tuple[str, ...]:
         flag = rest.pop(0)
         if flag in UP_FLAGS and rest:
             own += [flag, rest.pop(0)]
-        elif flag.split("=", 1)[0] in UP_FLAGS:
+        elif flag.split("=", 1)[0] in UP_FLAGS or flag in UP_SWITCHES:
             own.append(flag)
         else:
             learner.append(flag)
