@@ -41,10 +41,14 @@ def load_policy(path: str | Path) -> tuple[ActorCritic, int, EnvConfig]:
             "policy was trained in is unknown; copy the run's learner_config.json beside it"
         )
     env = EnvConfig.from_dict(json.loads(config_file.read_text())["env"])
-    try:
-        model = model_from_metadata(json.loads(candidates[0].read_text())["model"])
-        checkpoint = load_checkpoint(path, model) if named else load_latest(folder, model)
-    except (CheckpointError, OSError, ValueError, KeyError) as err:
-        raise PolicyError(f"no usable checkpoint at {path}: {err}") from err
-    model.eval()
-    return model, checkpoint.version, env
+    errors = []
+    for candidate in candidates:  # newest first: a torn newest falls back to the one before
+        try:
+            model = model_from_metadata(json.loads(candidate.read_text())["model"])
+            checkpoint = load_checkpoint(path, model) if named else load_latest(folder, model)
+        except (CheckpointError, OSError, ValueError, KeyError, TypeError) as err:
+            errors.append(f"{candidate.name}: {err}")
+            continue
+        model.eval()
+        return model, checkpoint.version, env
+    raise PolicyError(f"no usable checkpoint at {path}: {'; '.join(errors)}")

@@ -104,6 +104,10 @@ def test_a_named_checkpoint_is_the_one_evaluated_and_it_needs_its_config(tmp_pat
     assert capsys.readouterr().out.startswith(f"{folder} v{version + 5}:")  # the newest
     assert main(["evaluate", str(older), "--episodes", "1"]) == 0
     assert capsys.readouterr().out.startswith(f"{older} v{version}:")
+    newer = folder / f"ckpt-{version + 5:012d}.json"
+    newer.write_text('{"torn')  # a torn newest: the folder falls back to the one before it
+    assert main(["evaluate", str(folder), "--episodes", "1"]) == 0
+    assert capsys.readouterr().out.startswith(f"{folder} v{version}:")
     older.with_suffix(".safetensors").write_bytes(b"torn")
     assert main(["evaluate", str(older), "--episodes", "1"]) == 2
     assert "no usable checkpoint" in capsys.readouterr().err
