@@ -71,7 +71,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                     str(run_dir),
                     "--metrics-port",
                     str(port + 1),
-                    *(x for setting in args.curriculum_set for x in ("--set", setting)),
+                    *_sets(args.curriculum_set),
                 ],
                 logs.log("curriculum"),
             )
@@ -108,12 +108,17 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                     str(1000 + i),
                     "--metrics-port",
                     str(port + 3 + i),
-                    *(x for setting in args.actor_set for x in ("--set", setting)),
+                    *_sets(args.actor_set),
                 ],
                 logs.log(f"actor-{i}"),
             )
         )
     return procs
+
+
+def _sets(settings: list[str]) -> list[str]:
+    """Return FIELD=VALUE settings as a service's ``--set`` flags."""
+    return [flag for setting in settings for flag in ("--set", setting)]
 
 
 def metrics_ports(procs: list[Child]) -> list[int]:

@@ -41,14 +41,22 @@ def load_policy(path: str | Path) -> tuple[ActorCritic, int, EnvConfig]:
             "policy was trained in is unknown; copy the run's learner_config.json beside it"
         )
     env = EnvConfig.from_dict(json.loads(config_file.read_text())["env"])
+    model = _model_of(candidates)
+    try:  # load_latest itself falls back past corrupt checkpoints
+        checkpoint = load_checkpoint(path, model) if named else load_latest(folder, model)
+    except (CheckpointError, OSError) as err:
+        raise PolicyError(f"no usable checkpoint at {path}: {err}") from err
+    model.eval()
+    return model, checkpoint.version, env
+
+
+def _model_of(candidates: list[Path]) -> ActorCritic:
+    """Return a fresh model of the shape the first readable checkpoint JSON describes (newest
+    first: a torn newest falls back to the one before it)."""
     errors = []
-    for candidate in candidates:  # newest first: a torn newest falls back to the one before
+    for candidate in candidates:
         try:
-            model = model_from_metadata(json.loads(candidate.read_text())["model"])
-            checkpoint = load_checkpoint(path, model) if named else load_latest(folder, model)
-        except (CheckpointError, OSError, ValueError, KeyError, TypeError) as err:
-            errors.append(f"{candidate.name}: {err}")
-            continue
-        model.eval()
-        return model, checkpoint.version, env
-    raise PolicyError(f"no usable checkpoint at {path}: {'; '.join(errors)}")
+            return model_from_metadata(json.loads(candidate.read_text())["model"])
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            errors.append(f"{candidate.name}: {err!r}")
+    raise PolicyError(f"no readable checkpoint: {'; '.join(errors)}")

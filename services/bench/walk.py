@@ -8,8 +8,8 @@ user waits for: start-up, training and the evaluator's own lag behind the weight
 
 With candidates (learner flags, `bench time-to-walk --candidate "--lr 6e-4" --candidate ...`;
 ``--actor-set FIELD=VALUE``, ``--curriculum`` and ``--curriculum-set FIELD=VALUE`` among them
-go to `up` instead), the main command
-runs again with each one's flags after `--learner-args`, and the part prints
+go to `up` instead), the main command runs again with each one's flags after `--learner-args`,
+and the part prints
 every run's figures and each candidate's ratios to the baseline: levers measured against the
 baseline on the same machine, one after the other, as every lever of the README's time-to-walk
 tables was.
@@ -101,7 +101,7 @@ UP_SWITCHES = ("--curriculum",)
 
 def walk_flags(candidate: Sequence[str] = ()) -> tuple[str, ...]:
     """Return `up`'s flags: the main command, the candidate's `up` flags (UP_FLAGS with their
-    values), then its other flags after `--learner-args`."""
+    values, UP_SWITCHES), then its other flags after `--learner-args`."""
     own, learner, rest = [], [], list(candidate)
     while rest:
         flag = rest.pop(0)

@@ -218,8 +218,8 @@ def _panel(ax: Any, history: list[dict[str, Any]], x: list[float], curve: tuple[
         if name == "body_pos_error_mm":
             relative = _series(history, motion, "body_pos_error_relative_mm")
             ax.plot(x, relative, "--", color=line.get_color(), label=f"{motion} root-relative")
-        force = _push_force(history, motion)
-        if name == "success_rate" and force is not None:
+        force = _push_force(history, motion) if name == "success_rate" else None
+        if force is not None:
             pushed = _series(history, motion, name, "eval_under_push")
             label = f"{motion} under one {_cell(force)} N push"
             ax.plot(x, pushed, "--", marker=".", color=line.get_color(), label=label)

@@ -318,9 +318,7 @@ def _start_pushes(env: BobVecEnv, tally: _Tally, start, end, force) -> None:
     rows = np.flatnonzero(tally.running & (tally.steps == start))
     if len(rows):
         env.push(rows, force[rows], int(end[rows[0]] - start[rows[0]]))
-        rotation = env.sim.pelvis_rotation[rows]
-        heading = np.arctan2(rotation[:, 1, 0], rotation[:, 0, 0])
-        toward = np.arctan2(force[rows, 1], force[rows, 0]) - heading
+        toward = np.arctan2(force[rows, 1], force[rows, 0]) - env.headings(rows)
         tally.push_toward[rows] = np.mod(toward, 2 * np.pi)
         tally.push_phase[rows] = env.phase(rows)
 

@@ -132,7 +132,7 @@ class BobVecEnv:
         st, cfg = self.state, self.config
         ref = self._blocks.next(st.start_time, st.steps, st.motion)  # the reference at t + dt
         if self.pushes.weighting > 0.0:
-            self.pushes.observe(st.motion, self.phase(), self._headings())
+            self.pushes.observe(st.motion, self.phase(), self.headings())
         events.start_random_pushes(self.rng, st, cfg.perturbations, cfg.control_dt, self.pushes)
         self._pushed = events.apply_pushes(self.datas, st, self._pushed)
         self._simulate(self._targets(actions, ref.qpos, ref.qvel))  # residual: around ref.qpos
@@ -292,9 +292,9 @@ class BobVecEnv:
 
     # ---- clock and reference ----------------------------------------------------------------
 
-    def _headings(self) -> np.ndarray:
+    def headings(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         """Return each environment's heading: the yaw of Bob's pelvis' +X axis (rad)."""
-        rotation = self.sim.pelvis_rotation
+        rotation = self.sim.pelvis_rotation[rows]
         return np.arctan2(rotation[:, 1, 0], rotation[:, 0, 0])
 
     def _times(self) -> np.ndarray:

@@ -278,11 +278,10 @@ def _prune(directory: Path, keep: int, keep_every: int = 0) -> None:
     but with ``keep_every`` > 0 not the oldest of each span of ``keep_every`` versions (a long
     run's history, to evaluate offline)."""
     checkpoints = list_checkpoints(directory)
-    first_of_span = {}  # span -> its oldest checkpoint (the list runs newest first)
-    for path in checkpoints:
-        if keep_every > 0:
-            first_of_span[_version(path) // keep_every] = path
-    kept = set(first_of_span.values())
+    spans = {}  # span -> its oldest checkpoint (the list runs newest first: the last one wins)
+    if keep_every > 0:
+        spans = {_version(path) // keep_every: path for path in checkpoints}
+    kept = set(spans.values())
     for path in checkpoints[max(keep, 1) :]:
         if path in kept:
             continue

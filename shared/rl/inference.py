@@ -77,8 +77,7 @@ class NumpyPolicy:
         ``fresh`` [N] bool: rows whose episode starts with this observation (their correlated
         noise starts anew; nothing to do without correlation)."""
         mean = self.mean_action(obs)
-        noise = 0.0 if deterministic else self.std_action * self._draw(mean.shape, fresh)
-        action = mean + noise
+        action = mean if deterministic else mean + self.std_action * self._draw(mean.shape, fresh)
         z = (action - mean) / self.std_action
         return action, -0.5 * np.einsum("ij,ij->i", z, z) - self._logp_constant
 
