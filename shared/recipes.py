@@ -68,10 +68,12 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
         ),
         "strong": Recipe(
             "residual actions, gamma 0.99, policy std 0.1, KL target 0.05, DeepMimic's torque "
-            "limits scaled to Bob's mass, full mass from the start (README, Results: what taught "
-            "Bob to walk)",
+            "limits scaled to Bob's mass, full mass from the start, exploration noise "
+            "correlated at 0.5 from step to step (README, Results: what taught Bob to walk)",
             env=_STRONG_ENV,
-            ppo=_STRONG_PPO,
+            # rho 0.5: the walk sooner in three paired benches (0.90 of the minutes) and tighter
+            # at equal steps (53 mm root-relative against 61; README, Benchmarks: time to walk)
+            ppo={**_STRONG_PPO, "noise_correlation": 0.5},
             curriculum=False,
         ),
         "dynamic": Recipe(

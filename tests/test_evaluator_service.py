@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import pytest
@@ -54,9 +55,11 @@ def weights(version: int, dims: tuple[int, int]) -> bytes:
     return encode("weights", {"version": version, "blob": blob, "published_at": time.time()})
 
 
-def serve_learner(bus: Bus, dims: tuple[int, int], version: int = 3) -> None:
-    """Answer the config and weights queryables as the learner does."""
+def serve_learner(bus: Bus, dims: tuple[int, int], version: int = 3, **config: Any) -> None:
+    """Answer the config and weights queryables as the learner does (``config``: more run
+    config fields)."""
     run_config = {"env": ENV.to_dict(), "obs_dim": dims[0], "act_dim": dims[1], "run": RUN}
+    run_config.update(config)
     for key, data in (
         (keys.config(RUN), encode("run_config", run_config)),
         (keys.weights(RUN), weights(version, dims)),

@@ -65,7 +65,10 @@ def test_a_recipe_sets_its_fields_and_a_given_flag_wins(tmp_path):
     # a recipe changes nothing it does not name
     strong, paper = _config(tmp_path, "--recipe", "strong"), _config(tmp_path)
     assert strong.ppo.target_kl == 0.05
-    unnamed = dataclasses.replace(strong.ppo, gamma=0.95, init_log_std=-1.0, target_kl=0.02)
+    assert strong.ppo.noise_correlation == 0.5 and paper.ppo.noise_correlation == 0.0
+    unnamed = dataclasses.replace(
+        strong.ppo, gamma=0.95, init_log_std=-1.0, target_kl=0.02, noise_correlation=0.0
+    )
     assert unnamed == paper.ppo
     assert strong.env.commands == paper.env.commands and strong.env.reward == paper.env.reward
 

@@ -103,6 +103,36 @@ def test_the_return_term_is_reported_when_weighted():
     assert "reward_return" not in BobVecEnv(EnvConfig(), 1).step(np.zeros((1, 26)))[-1]
 
 
+def test_capture_reward_asks_for_the_step_under_a_push_not_for_the_path():
+    """As the reference, anywhere in the world, scores 1; a push's velocity lowers it, more the
+    harder the push; feet stepped out by the push's v / omega score 1 again, the wrong way less."""
+    pelvis, feet, height = np.array([[0.0, 0.0]]), np.array([[0.1, 0.0]]), np.array([0.9])
+    ref_velocity = np.array([[1.2, 0.0]])
+
+    def capture(velocity, bob_feet, shift=0.0):
+        return R.capture_reward(
+            pelvis + shift, velocity, bob_feet + shift, pelvis, ref_velocity, feet, height, 20.0
+        )[0]
+
+    assert capture(ref_velocity, feet) == pytest.approx(1.0)
+    assert capture(ref_velocity, feet, shift=np.array([[-0.4, 0.3]])) == pytest.approx(1.0)
+    push = np.array([[0.0, 0.83]])  # 300 N for 0.2 s on 72 kg, to Bob's left
+    values = [capture(ref_velocity + s * push, feet) for s in SCALES]
+    assert strictly_falling(values)
+    step = push / np.sqrt(R.GRAVITY / height[0])
+    assert capture(ref_velocity + push, feet + step) == pytest.approx(1.0)
+    assert capture(ref_velocity + push, feet - step) < values[-1]
+
+
+def test_the_capture_term_is_reported_when_weighted():
+    config = EnvConfig(reward=RewardConfig(capture_weight=0.2))
+    env = BobVecEnv(config, 2, seed=0)
+    env.reset()
+    info = env.step(np.zeros((2, 26)))[-1]
+    assert np.all((info["reward_capture"] > 0.0) & (info["reward_capture"] <= 1.0))
+    assert "reward_capture" not in BobVecEnv(EnvConfig(), 1).step(np.zeros((1, 26)))[-1]
+
+
 def test_goal_reward_only_penalises_being_too_slow():
     heading, speed = np.array([np.pi / 2]), np.array([1.5])
     on_goal = R.goal_reward(np.array([[0.0, 1.5]]), heading, speed, 2.5)[0]

@@ -111,6 +111,49 @@ def test_an_actor_restarts_its_correlated_noise_with_each_episode():
     assert abs(np.corrcoef(began)[0, 1]) < 0.15 and np.corrcoef(went_on)[0, 1] > 0.85
 
 
+@pytest.mark.parametrize(
+    ("served", "own", "used"),
+    [
+        ({}, None, 0.0),
+        ({"noise_correlation": 0.5}, None, 0.5),
+        ({"noise_correlation": 0.5}, 0.0, 0.0),
+    ],
+)
+def test_an_actor_takes_the_runs_noise_correlation_unless_given_its_own(served, own, used):
+    """The learner serves its ppo.noise_correlation in the run config; an actor started
+    without one of its own (compose's, up's) explores with it, one given its own keeps that."""
+    from services.actor.service import ActorConfig, ActorService
+    from shared.wire.bus import InProcBus, InProcHub
+    from tests.test_evaluator_service import ENV, RUN, serve_learner
+
+    hub = InProcHub()
+    env = BobVecEnv(ENV, 1, 0)
+    serve_learner(InProcBus(hub), (env.obs_dim, env.act_dim), **served)
+    config = ActorConfig(run=RUN, envs=2, seed=0, curriculum_wait_s=0.1, noise_correlation=own)
+    actor = ActorService(InProcBus(hub), config, "a")
+    actor.start()
+    assert actor.policy.correlation == used
+
+
+def test_the_learner_serves_its_noise_correlation_to_the_actors(tmp_path):
+    """What the learner's run config carries is its PPO config's correlation."""
+    from services.learner.service import LearnerConfig, LearnerService
+    from shared.rl.config import PPOConfig
+    from shared.wire import keys
+    from shared.wire.bus import InProcBus, InProcHub
+    from shared.wire.messages import validate
+    from tests.test_evaluator_service import ENV, RUN
+
+    hub = InProcHub()
+    ppo = PPOConfig(noise_correlation=0.5)
+    config = LearnerConfig(run=RUN, run_dir=str(tmp_path), env=ENV, ppo=ppo)
+    LearnerService(InProcBus(hub), config).start()
+    (answer,) = InProcBus(hub).get(keys.config(RUN))
+    assert validate("run_config", answer).payload["noise_correlation"] == 0.5
+    with pytest.raises(ValueError, match="noise_correlation"):
+        PPOConfig(noise_correlation=1.0)
+
+
 def _threads_after_a_matrix_product(prelude: str) -> int:
     """Return the threads of a fresh interpreter after ``prelude`` and one numpy product."""
     import os

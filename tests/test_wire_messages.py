@@ -177,6 +177,21 @@ def test_policy_epoch_is_optional() -> None:
     assert m.validate("traj_chunk", m.encode("traj_chunk", payload)) is not None
 
 
+def test_the_run_configs_noise_correlation_is_optional_and_below_one() -> None:
+    """A run config may name the actors' noise correlation (a learner before it did not); one
+    of 1 or more (noise that never forgets its start) or below 0 is refused."""
+    config = PAYLOADS["run_config"]
+    for rho in (0.0, 0.5, 0.99):
+        msg = m.validate("run_config", m.encode("run_config", dict(config, noise_correlation=rho)))
+        assert msg is not None and msg.payload["noise_correlation"] == rho
+    for rho in (1.0, -0.1, 3e9):
+        bad = envelope("run_config", dict(config, noise_correlation=rho))
+        assert_rejected("run_config", bad, "range")
+    assert_rejected(
+        "run_config", envelope("run_config", dict(config, noise_correlation="0.5")), "field"
+    )
+
+
 def test_a_bad_scale_is_rejected() -> None:
     episode = PAYLOADS["episode"]
     assert_rejected("episode", envelope("episode", dict(episode, mass_scale=0.0)), "range")

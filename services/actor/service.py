@@ -91,12 +91,13 @@ class ActorConfig:
     """How long to wait for the learner's config and weights before giving up."""
     curriculum_wait_s: float = 5.0
     """How long to wait for a curriculum answer before using the config's mass scale."""
-    noise_correlation: float = 0.0
+    noise_correlation: float | None = None
     """Correlation rho in [0, 1) of the exploration noise from one control step to the next
     (an AR(1) process per environment, restarted with each episode; `shared.rl.inference`):
     0, independent noise at every step (PPO's own); 0.9, noise that lasts about 10 steps
-    (0.17 s), as long as a step aside. The learner needs nothing: each action's log-probability
-    is the policy's own."""
+    (0.17 s), as long as a step aside. None: the run's (the learner's ppo.noise_correlation,
+    served in the run config). The learner needs nothing: each action's log-probability is the
+    policy's own."""
 
 
 class ActorService:
@@ -136,7 +137,7 @@ class ActorService:
         self.model, self.policy_version = model_from_bytes(weights_msg.payload["blob"])
         self.policy_epoch = weights_rank(weights_msg.payload)[0]
         self.model.eval()
-        self.policy = NumpyPolicy(self.model, seed=seed, correlation=self.config.noise_correlation)
+        self.policy = NumpyPolicy(self.model, seed=seed, correlation=self._correlation(config_msg))
         curriculum = self._fetch(
             "curriculum", keys.curriculum(run), self.config.curriculum_wait_s, stop, required=False
         )
@@ -154,12 +155,19 @@ class ActorService:
         self.bus.declare_token(keys.alive(run, SERVICE, self.instance))
         self._publish_status()
         _log.info(
-            "actor %s ready: %d envs, weights v%d, mass scale %.2f",
+            "actor %s ready: %d envs, weights v%d, mass scale %.2f, noise correlation %.2f",
             self.instance,
             self.config.envs,
             self.policy_version,
             self.env.mass_scale,
+            self.policy.correlation,
         )
+
+    def _correlation(self, config_msg) -> float:
+        """Return the exploration noise correlation: this actor's own if set, else the run's."""
+        if self.config.noise_correlation is not None:
+            return self.config.noise_correlation
+        return float(config_msg.payload.get("noise_correlation", 0.0))
 
     def _fetch(self, kind: str, key: str, timeout: float, stop, required: bool = True):
         """Query ``key`` until a valid ``kind`` message answers (or time runs out)."""

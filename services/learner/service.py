@@ -280,6 +280,7 @@ class LearnerService:
             "obs_dim": self.obs_dim,
             "act_dim": self.act_dim,
             "run": run,
+            "noise_correlation": self.config.ppo.noise_correlation,
         }
         self.bus.declare_queryable(keys.config(run))
         self.bus.set_latest(keys.config(run), encode("run_config", run_config))

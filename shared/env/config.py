@@ -29,6 +29,10 @@ class RewardConfig:
     """Weight of a term on the pelvis' horizontal velocity against the reference's plus the
     velocity that would take back Bob's offset from the reference in RETURN_SECONDS (pushed
     walks: a reward for stepping back, not only for being back; 0: off, the paper's)."""
+    capture_weight: float = 0.0
+    """Weight of a term on the pelvis' capture point (p + v / omega) against the feet's mean,
+    as the reference has them (pushed walks: a reward for the step that catches a push, paid
+    when the foot lands, before Bob drifts back; 0: off, the paper's)."""
     pose_scale: float = 2.0
     """r_p = exp(-pose_scale * sum of squared joint rotation errors)."""
     velocity_scale: float = 0.1
@@ -39,6 +43,9 @@ class RewardConfig:
     """r_e = exp(-end_effector_scale * sum of squared hand and foot position errors)."""
     return_scale: float = 2.0
     """r_return = exp(-return_scale * |v - v_ref - (p_ref - p) / RETURN_SECONDS|^2), horizontal."""
+    capture_scale: float = 20.0
+    """r_capture = exp(-capture_scale * |(xi - f) - (xi_ref - f_ref)|^2), horizontal: 0.95 at
+    5 cm, 0.29 at the 25 cm a 300 N, 0.2 s push moves Bob's capture point."""
     goal_scale: float = 2.5
     """r_goal = exp(-goal_scale * max(v_goal - v_proj, 0)^2) (paper eq. 12)."""
     true_com: bool = False

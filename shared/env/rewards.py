@@ -50,6 +50,11 @@ EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
 
 _COS_SIN_SHIFT = np.array([0.5 * np.pi, 0.0])
 
+FEET = ("lFoot", "rFoot")
+"""The capture term's support: the mean of the two feet."""
+
+GRAVITY = 9.81
+
 RETURN_SECONDS = 0.5
 """The return term's time to take back an offset: a 0.3 m offset asks for 0.6 m/s toward the
 reference on top of its velocity (a 300 N, 0.2 s push gives Bob 0.83 m/s)."""
@@ -187,6 +192,26 @@ def return_reward(
     return np.exp(-scale * _sum_squares(ref_velocity + offset / seconds - velocity))
 
 
+def capture_reward(
+    pelvis: np.ndarray,
+    velocity: np.ndarray,
+    feet: np.ndarray,
+    ref_pelvis: np.ndarray,
+    ref_velocity: np.ndarray,
+    ref_feet: np.ndarray,
+    height: np.ndarray,
+    scale: float,
+) -> np.ndarray:
+    """r_capture = exp(-scale * |(xi - f) - (xi_ref - f_ref)|^2), horizontal: the capture point
+    xi = p + v / omega (omega = sqrt(g / height), the linear inverted pendulum's) against the
+    feet's mean f, as the reference has them. A push moves Bob's xi away from his feet and
+    the term falls until a step puts the feet under it again (or the push's velocity is
+    taken back); where Bob stands in the world does not enter."""
+    omega = np.sqrt(GRAVITY / height)[:, None]
+    error = (pelvis + velocity / omega - feet) - (ref_pelvis + ref_velocity / omega - ref_feet)
+    return np.exp(-scale * _sum_squares(error))
+
+
 def goal_reward(
     root_velocity_xy: np.ndarray, heading: np.ndarray, speed: np.ndarray, scale: float
 ) -> np.ndarray:
@@ -211,6 +236,7 @@ class RewardTables:
     groups: JointGroups
     velocity_columns: np.ndarray  # qvel columns of r_v: driven joints (and root under no command)
     effectors: np.ndarray  # body_pos rows of EFFECTORS
+    feet: np.ndarray  # body_pos rows of FEET
     mass_fractions: np.ndarray | None  # m_b / sum m (true_com; scaling keeps it); None: pelvis
     include_root_rotation: bool  # the root orientation counts as a joint of r_p
 
@@ -223,6 +249,7 @@ def reward_tables(model: mujoco.MjModel, config: EnvConfig) -> RewardTables:
         groups=joint_groups(model),
         velocity_columns=driven_qvel if config.commands.enabled else np.r_[0:6, driven_qvel],
         effectors=np.array([model.body(n).id - 1 for n in EFFECTORS]),
+        feet=np.array([model.body(n).id - 1 for n in FEET]),
         mass_fractions=masses / masses.sum() if config.reward.true_com else None,
         include_root_rotation=config.reward.include_root_rotation,
     )
@@ -281,6 +308,22 @@ def return_term(inputs: RewardInputs, scale: float) -> np.ndarray:
     sim, ref = inputs.sim, inputs.ref
     offset = ref.qpos[:, :2] - sim.qpos[:, :2]
     return return_reward(sim.qvel[:, :2], ref.qvel[:, :2], offset, scale)
+
+
+def capture_term(inputs: RewardInputs, scale: float) -> np.ndarray:
+    """r_capture of the pelvis' capture point against the feet's mean, at the reference's
+    pelvis height."""
+    sim, ref, feet = inputs.sim, inputs.ref, inputs.tables.feet
+    return capture_reward(
+        sim.qpos[:, :2],
+        sim.qvel[:, :2],
+        sim.body_pos[:, feet, :2].mean(axis=1),
+        ref.qpos[:, :2],
+        ref.qvel[:, :2],
+        ref.body_pos[:, feet, :2].mean(axis=1),
+        ref.qpos[:, 2],
+        scale,
+    )
 
 
 def end_effector_term(inputs: RewardInputs, scale: float) -> np.ndarray:
@@ -344,6 +387,7 @@ REWARD_TERMS: dict[str, RewardTerm] = {
         end_effector_term, "end_effector_weight", "end_effector_scale", when=weighted
     ),
     "reward_return": RewardTerm(return_term, "return_weight", "return_scale", when=weighted),
+    "reward_capture": RewardTerm(capture_term, "capture_weight", "capture_scale", when=weighted),
 }
 """Every reward term by its name in ``info``, in the order they are summed."""
 

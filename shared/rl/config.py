@@ -62,6 +62,11 @@ class PPOConfig:
     """Upper bound of the adaptive learning rate."""
     device: str = "auto"
     """Torch device for learning: "auto" (cuda when available), "cpu" or "cuda[:N]"."""
+    noise_correlation: float = 0.0
+    """Correlation rho in [0, 1) of the actors' exploration noise from one control step to the
+    next (an AR(1) process per environment, restarted with each episode; served to the actors
+    in the run config): 0, independent noise at every step (PPO's own); 0.5, noise that lasts
+    about two steps. Each action's log-probability stays the policy's own."""
 
     def __post_init__(self) -> None:
         """Reject inconsistent values early, with the field name in the message."""
@@ -79,6 +84,10 @@ class PPOConfig:
             raise ValueError(f"kl_mode must be early_stop or adaptive_lr, got {self.kl_mode!r}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError("gamma and gae_lambda must lie in [0, 1]")
+        if not 0.0 <= self.noise_correlation < 1.0:
+            raise ValueError(
+                f"noise_correlation must lie in [0, 1), got {self.noise_correlation}"
+            )
         if self.epochs < 1 or self.minibatch_size < 1:
             raise ValueError("epochs and minibatch_size must be at least 1")
         if self.clip_ratio <= 0.0 or self.max_grad_norm <= 0.0 or self.obs_clip <= 0.0:

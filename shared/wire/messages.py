@@ -19,6 +19,8 @@ run_config (learner queryable ``config``)
     obs_dim      int    >= 1
     act_dim      int    >= 1
     run          str    run name
+    noise_correlation  float  optional (default 0): in [0, 1), the actors' exploration noise
+                        correlation from one step to the next (PPOConfig.noise_correlation)
 
 traj_chunk (actor -> learner, ``traj/<actor>``)
     actor_id            str
@@ -227,6 +229,10 @@ def check_run_config(
     """Check a run_config payload; raise WireError if it breaks the schema."""
     _json_dict(p, "env")
     _str(p, "run")
+    if "noise_correlation" in p:  # absent from a learner before it: independent noise
+        rho = _float(p, "noise_correlation")
+        if not 0.0 <= rho < 1.0:
+            raise WireError("range", f"'noise_correlation'={rho} outside [0, 1)")
     _expect_dim("obs_dim", _int(p, "obs_dim", lo=1), obs_dim)
     _expect_dim("act_dim", _int(p, "act_dim", lo=1), act_dim)
 
