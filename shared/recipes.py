@@ -77,8 +77,9 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             curriculum=False,
         ),
         "dynamic": Recipe(
-            "strong, plus servos that damp toward the reference's joint velocity instead of "
-            "toward rest (fast skills: run, jump; README, Results)",
+            "strong with independent exploration noise, plus servos that damp toward the "
+            "reference's joint velocity instead of toward rest (fast skills: run, jump; README, "
+            "Results)",
             env=_DYNAMIC_ENV,
             ppo=_STRONG_PPO,
             curriculum=False,
@@ -89,8 +90,9 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
         # Their policies came through several stages (each folder's train_command.md); a run
         # from scratch under one of these is untried unless the README says otherwise.
         "walk-push": Recipe(
-            "strong, plus training pushes of up to 500 N every 2 s, the centre-of-mass term "
-            "at 0.3 and GAE's lambda at 0.98 (policies/walk-push)",
+            "strong with independent exploration noise, plus training pushes of up to 500 N "
+            "every 2 s, the centre-of-mass term at 0.3 and GAE's lambda at 0.98 "
+            "(policies/walk-push)",
             env={
                 **_STRONG_ENV,
                 "perturbations": {"push_force": 500.0},
