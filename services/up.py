@@ -59,7 +59,10 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
         learner.append("--commands")
     push = recipe.eval_push if args.eval_push is None else args.eval_push
     procs = [Child("learner", learner, logs.log("learner"))]
-    if (recipe.curriculum or args.curriculum) and not args.no_curriculum:
+    curriculum = (recipe.curriculum or args.curriculum) and not args.no_curriculum
+    # without a curriculum service no actor waits for its answer at start-up (5 s)
+    no_wait = [] if curriculum else ["--set", "curriculum_wait_s=0"]
+    if curriculum:
         procs.append(
             Child(
                 "curriculum",
@@ -108,6 +111,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                     str(1000 + i),
                     "--metrics-port",
                     str(port + 3 + i),
+                    *no_wait,
                     *_sets(args.actor_set),
                 ],
                 logs.log(f"actor-{i}"),

@@ -110,6 +110,21 @@ def test_actor_settings_reach_every_actor(tmp_path):
     )
 
 
+def test_actors_wait_for_a_curriculum_only_where_one_runs(tmp_path):
+    """Without a curriculum service the actors start at once (they waited 5 s for an answer
+    that could not come); an --actor-set given goes after, so it wins."""
+
+    def settings(*argv):
+        actor = _children(tmp_path, *argv)["actor-0"].argv
+        return [actor[i + 1] for i, flag in enumerate(actor) if flag == "--set"]
+
+    assert settings("--recipe", "strong") == ["curriculum_wait_s=0"]
+    assert settings("--recipe", "strong", "--curriculum") == []
+    assert settings("--recipe", "paper") == []
+    told = settings("--recipe", "strong", "--actor-set", "curriculum_wait_s=2")
+    assert told == ["curriculum_wait_s=0", "curriculum_wait_s=2"]
+
+
 def test_the_curriculum_can_run_under_a_full_mass_recipe_with_its_own_settings(tmp_path):
     assert "curriculum" not in _children(tmp_path, "--recipe", "strong")
     procs = _children(

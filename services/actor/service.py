@@ -90,7 +90,8 @@ class ActorConfig:
     startup_timeout_s: float = 120.0
     """How long to wait for the learner's config and weights before giving up."""
     curriculum_wait_s: float = 5.0
-    """How long to wait for a curriculum answer before using the config's mass scale."""
+    """How long to wait for a curriculum answer before using the config's mass scale (0: no
+    wait, for a run without a curriculum service; updates that come later are applied)."""
     noise_correlation: float | None = None
     """Correlation rho in [0, 1) of the exploration noise from one control step to the next
     (an AR(1) process per environment, restarted with each episode; `shared.rl.inference`):
@@ -138,12 +139,11 @@ class ActorService:
         self.policy_epoch = weights_rank(weights_msg.payload)[0]
         self.model.eval()
         self.policy = NumpyPolicy(self.model, seed=seed, correlation=self._correlation(config_msg))
-        curriculum = self._fetch(
-            "curriculum", keys.curriculum(run), self.config.curriculum_wait_s, stop, required=False
-        )
+        wait = self.config.curriculum_wait_s
+        curriculum = self._fetch("curriculum", keys.curriculum(run), wait, stop, required=False)
         if curriculum is not None:
             self._apply_curriculum(curriculum)
-        else:
+        elif wait > 0:
             _log.warning(
                 "no curriculum answered within %.0f s: running at the config's mass scale %.2f "
                 "until the curriculum service announces its state (it does every few seconds)",
