@@ -145,7 +145,7 @@ class ActorService:
             self._apply_curriculum(curriculum)
         elif wait > 0:
             _log.warning(
-                "no curriculum answered within %.0f s: running at the config's mass scale %.2f "
+                "no curriculum answered within %g s: running at the config's mass scale %.2f "
                 "until the curriculum service announces its state (it does every few seconds)",
                 self.config.curriculum_wait_s,
                 self.env.mass_scale,
