@@ -85,9 +85,7 @@ class PPOConfig:
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
             raise ValueError("gamma and gae_lambda must lie in [0, 1]")
         if not 0.0 <= self.noise_correlation < 1.0:
-            raise ValueError(
-                f"noise_correlation must lie in [0, 1), got {self.noise_correlation}"
-            )
+            raise ValueError(f"noise_correlation must lie in [0, 1), got {self.noise_correlation}")
         if self.epochs < 1 or self.minibatch_size < 1:
             raise ValueError("epochs and minibatch_size must be at least 1")
         if self.clip_ratio <= 0.0 or self.max_grad_norm <= 0.0 or self.obs_clip <= 0.0:
