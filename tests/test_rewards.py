@@ -106,12 +106,13 @@ def test_the_return_term_is_reported_when_weighted():
 def test_capture_reward_asks_for_the_step_under_a_push_not_for_the_path():
     """As the reference, anywhere in the world, scores 1; a push's velocity lowers it, more the
     harder the push; feet stepped out by the push's v / omega score 1 again, the wrong way less."""
-    pelvis, feet, height = np.array([[0.0, 0.0]]), np.array([[0.1, 0.0]]), np.array([0.9])
+    pelvis, feet = np.array([[0.0, 0.0]]), np.array([[0.1, 0.0]])
+    omega = np.sqrt(9.81 / np.array([[0.9]]))  # a pelvis 0.9 m high
     ref_velocity = np.array([[1.2, 0.0]])
 
     def capture(velocity, bob_feet, shift=0.0):
         return R.capture_reward(
-            pelvis + shift, velocity, bob_feet + shift, pelvis, ref_velocity, feet, height, 20.0
+            pelvis + shift, velocity, bob_feet + shift, pelvis, ref_velocity, feet, omega, 20.0
         )[0]
 
     assert capture(ref_velocity, feet) == pytest.approx(1.0)
@@ -119,13 +120,14 @@ def test_capture_reward_asks_for_the_step_under_a_push_not_for_the_path():
     push = np.array([[0.0, 0.83]])  # 300 N for 0.2 s on 72 kg, to Bob's left
     values = [capture(ref_velocity + s * push, feet) for s in SCALES]
     assert strictly_falling(values)
-    step = push / np.sqrt(R.GRAVITY / height[0])
+    step = push / omega
     assert capture(ref_velocity + push, feet + step) == pytest.approx(1.0)
     assert capture(ref_velocity + push, feet - step) < values[-1]
 
 
 def test_the_capture_term_is_reported_when_weighted():
     config = EnvConfig(reward=RewardConfig(capture_weight=0.2))
+    assert R.reward_tables(load_model(), config).gravity == pytest.approx(9.81)  # the model's
     env = BobVecEnv(config, 2, seed=0)
     env.reset()
     info = env.step(np.zeros((2, 26)))[-1]

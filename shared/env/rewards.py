@@ -53,8 +53,6 @@ _COS_SIN_SHIFT = np.array([0.5 * np.pi, 0.0])
 FEET = ("lFoot", "rFoot")
 """The capture term's support: the mean of the two feet."""
 
-GRAVITY = 9.81
-
 RETURN_SECONDS = 0.5
 """The return term's time to take back an offset: a 0.3 m offset asks for 0.6 m/s toward the
 reference on top of its velocity (a 300 N, 0.2 s push gives Bob 0.83 m/s)."""
@@ -199,15 +197,14 @@ def capture_reward(
     ref_pelvis: np.ndarray,
     ref_velocity: np.ndarray,
     ref_feet: np.ndarray,
-    height: np.ndarray,
+    omega: np.ndarray,
     scale: float,
 ) -> np.ndarray:
     """r_capture = exp(-scale * |(xi - f) - (xi_ref - f_ref)|^2), horizontal: the capture point
-    xi = p + v / omega (omega = sqrt(g / height), the linear inverted pendulum's) against the
-    feet's mean f, as the reference has them. A push moves Bob's xi away from his feet and
+    xi = p + v / omega (omega [N, 1] = sqrt(g / height), the linear inverted pendulum's) against
+    the feet's mean f, as the reference has them. A push moves Bob's xi away from his feet and
     the term falls until a step puts the feet under it again (or the push's velocity is
     taken back); where Bob stands in the world does not enter."""
-    omega = np.sqrt(GRAVITY / height)[:, None]
     error = (pelvis + velocity / omega - feet) - (ref_pelvis + ref_velocity / omega - ref_feet)
     return np.exp(-scale * _sum_squares(error))
 
@@ -237,6 +234,7 @@ class RewardTables:
     velocity_columns: np.ndarray  # qvel columns of r_v: driven joints (and root under no command)
     effectors: np.ndarray  # body_pos rows of EFFECTORS
     feet: np.ndarray  # body_pos rows of FEET
+    gravity: float  # the model's |g| (m/s^2)
     mass_fractions: np.ndarray | None  # m_b / sum m (true_com; scaling keeps it); None: pelvis
     include_root_rotation: bool  # the root orientation counts as a joint of r_p
 
@@ -250,6 +248,7 @@ def reward_tables(model: mujoco.MjModel, config: EnvConfig) -> RewardTables:
         velocity_columns=driven_qvel if config.commands.enabled else np.r_[0:6, driven_qvel],
         effectors=np.array([model.body(n).id - 1 for n in EFFECTORS]),
         feet=np.array([model.body(n).id - 1 for n in FEET]),
+        gravity=float(np.linalg.norm(model.opt.gravity)),
         mass_fractions=masses / masses.sum() if config.reward.true_com else None,
         include_root_rotation=config.reward.include_root_rotation,
     )
@@ -311,9 +310,11 @@ def return_term(inputs: RewardInputs, scale: float) -> np.ndarray:
 
 
 def capture_term(inputs: RewardInputs, scale: float) -> np.ndarray:
-    """r_capture of the pelvis' capture point against the feet's mean, at the reference's
-    pelvis height."""
-    sim, ref, feet = inputs.sim, inputs.ref, inputs.tables.feet
+    """r_capture of the pelvis' capture point against the feet's mean, the pendulum as long
+    as the reference's pelvis is high."""
+    sim, ref, tables = inputs.sim, inputs.ref, inputs.tables
+    feet = tables.feet
+    omega = np.sqrt(tables.gravity / ref.qpos[:, 2:3])
     return capture_reward(
         sim.qpos[:, :2],
         sim.qvel[:, :2],
@@ -321,7 +322,7 @@ def capture_term(inputs: RewardInputs, scale: float) -> np.ndarray:
         ref.qpos[:, :2],
         ref.qvel[:, :2],
         ref.body_pos[:, feet, :2].mean(axis=1),
-        ref.qpos[:, 2],
+        omega,
         scale,
     )
 
