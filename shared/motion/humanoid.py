@@ -129,14 +129,23 @@ def humanoid_model(assets: str | None = None) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(ET.tostring(top, encoding="unicode"))
 
 
+def humanoid_poses(clip: Clip) -> np.ndarray:
+    """Return the humanoid's qpos [frames, nq] (`humanoid_model`) for every frame of ``clip``."""
+    model = humanoid_model()
+    poses = np.zeros((clip.frames, model.nq))
+    for frame in range(clip.frames):
+        for address, values in humanoid_qpos(model, clip, frame).items():
+            poses[frame, address : address + len(values)] = values
+    return poses
+
+
 def humanoid_lowest_points(clip: Clip) -> np.ndarray:
     """Return the humanoid's lowest foot point for every frame of ``clip``."""
     model = humanoid_model()
     data = mujoco.MjData(model)
     lows = np.empty(clip.frames)
-    for frame in range(clip.frames):
-        for address, values in humanoid_qpos(model, clip, frame).items():
-            data.qpos[address : address + len(values)] = values
+    for frame, pose in enumerate(humanoid_poses(clip)):
+        data.qpos[:] = pose
         mujoco.mj_kinematics(model, data)
         lows[frame] = foot_bottom_heights(model, data)
     return lows

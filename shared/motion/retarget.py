@@ -23,9 +23,15 @@ import numpy as np
 
 from shared.motion import quat
 from shared.motion.clip import Clip, interpolate
-from shared.motion.humanoid import humanoid_lowest_points, rest_hip_to_sole
+from shared.motion.flight import flight_momentum_per_kg
+from shared.motion.humanoid import (
+    humanoid_lowest_points,
+    humanoid_model,
+    humanoid_poses,
+    rest_hip_to_sole,
+)
 from shared.motion.limit_ik import solve_clamped_frames
-from shared.motion.takeoff import takeoff_gaps
+from shared.motion.takeoff import flights, takeoff_gaps
 from shared.robot.constants import (
     CONTROL_DT,
     DM_REVOLUTE_AXIS_MJ,
@@ -279,6 +285,7 @@ def build_reference(
     fk = BobFK(model)
     body_pos = fk.body_positions(qpos)
     table = slice(1, len(qpos) - 1)  # drop the padding rows used for central differences
+    airborne = flights(dm_low, dt)
     stats = {
         "motion": clip.name,
         "frames": clip.frames,
@@ -296,6 +303,10 @@ def build_reference(
         "foot_float_m": float(np.mean(np.maximum(bob_low[contact], 0.0))) if contact.any() else 0.0,
         "feet_off_clip_m": _feet_off(model, data, qpos, unclamped),
         "feet_up_at_takeoff_m": max(takeoff_gaps(bob_low, dm_low, dt), default=0.0),
+        "flight_momentum_per_kg": flight_momentum_per_kg(model, qpos, dt, airborne),
+        "humanoid_flight_momentum_per_kg": flight_momentum_per_kg(
+            humanoid_model(), humanoid_poses(samples), dt, airborne
+        ),
         "fk_agreement_m": fk.agreement(qpos[table], body_pos[table], data),
     }
     return Reference(
