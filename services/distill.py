@@ -88,7 +88,8 @@ def round_line(stats: dict, iterations: int) -> str:
     lengths = " ".join(f"{m} {s / 60:.2f} s" for m, s in stats["episode_steps"].items())
     return (
         f"round {stats['round']}/{iterations}: action loss {stats['action_loss']:.4f}, "
-        f"value loss {stats['value_loss']:.3f}; episodes {lengths or '-'}"
+        f"value loss {stats['value_loss']:.3f}, lr {stats['learning_rate']:.2g}; "
+        f"episodes {lengths or '-'}"
     )
 
 

@@ -9,7 +9,14 @@ from services.distill import round_line, student_env
 from shared.env.config import EnvConfig, PerturbationConfig
 from shared.env.vec_env import BobVecEnv
 from shared.policy import load_policy
-from shared.rl.distill import DistillConfig, DistillError, check_teachers, distill, teacher_labels
+from shared.rl.distill import (
+    DistillConfig,
+    DistillError,
+    check_teachers,
+    distill,
+    round_learning_rate,
+    teacher_labels,
+)
 from shared.rl.model import ActorCritic
 
 
@@ -46,6 +53,40 @@ def test_the_student_learns_the_committed_walk():
     distill(student, [walk], env, config)
     assert error() < 0.3 * before
     assert torch.equal(student.log_std, walk.log_std)  # the teachers' exploration noise
+
+
+def test_the_learning_rate_decays_linearly_to_the_last_round_when_asked():
+    constant = DistillConfig(iterations=5)
+    assert [round_learning_rate(constant, r) for r in range(5)] == [1e-3] * 5
+    decaying = DistillConfig(iterations=4, learning_rate=1e-3, final_learning_rate=1e-4)
+    rates = [round_learning_rate(decaying, r) for r in range(4)]
+    assert rates == pytest.approx([1e-3, 7e-4, 4e-4, 1e-4])
+    one = DistillConfig(iterations=1, final_learning_rate=1e-4)
+    assert round_learning_rate(one, 0) == 1e-3
+    with pytest.raises(ValueError, match="final_learning_rate must be positive"):
+        DistillConfig(final_learning_rate=0.0)
+    with pytest.raises(ValueError, match="learning_rate must be positive"):
+        DistillConfig(learning_rate=-1e-3)
+
+
+def test_each_round_regresses_at_its_own_rate_and_records_it(monkeypatch):
+    walk, _version, env_config = load_policy("policies/walk")
+    student = ActorCritic(walk.obs_dim, walk.act_dim, (16, 16))
+    env = BobVecEnv(env_config, 4, seed=3, diagnostics=False)
+    config = DistillConfig(
+        iterations=3, envs=4, steps_per_iteration=8, minibatch_size=16, final_learning_rate=2e-4
+    )
+    rates = []  # the rate of every optimiser step taken
+    step = torch.optim.Adam.step
+
+    def counted_step(optimizer, *args, **kwargs):
+        rates.append(optimizer.param_groups[0]["lr"])
+        return step(optimizer, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", counted_step)
+    history = distill(student, [walk], env, config)
+    assert [h["learning_rate"] for h in history] == pytest.approx([1e-3, 6e-4, 2e-4])
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(2e-4)
 
 
 def test_teachers_must_share_their_environment_and_know_one_motion_each():
@@ -89,7 +130,8 @@ def test_distill_writes_a_policy_folder_that_play_reads(tmp_path, capsys):
 
 
 def test_a_round_in_which_no_episode_ended_says_so():
-    stats = {"round": 2, "action_loss": 0.01, "value_loss": 0.5, "episode_steps": {}}
+    stats = {"round": 2, "action_loss": 0.01, "value_loss": 0.5, "learning_rate": 1e-3}
+    stats["episode_steps"] = {}
     assert round_line(stats, 4).endswith("; episodes -")
     stats["episode_steps"] = {"walk": 120.0}
     assert round_line(stats, 4).endswith("; episodes walk 2.00 s")

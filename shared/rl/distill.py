@@ -38,7 +38,19 @@ class DistillConfig:
     minibatch_size: int = 1024
     """Samples per gradient step."""
     learning_rate: float = 1e-3
-    """Adam learning rate."""
+    """Adam learning rate (of the first round, when it decays)."""
+    final_learning_rate: float | None = None
+    """The learning rate of the last round, reached linearly over the rounds, so that the
+    student settles on the labels instead of moving by the first rounds' steps to the end
+    (None: learning_rate throughout)."""
+
+    def __post_init__(self) -> None:
+        """Refuse a learning rate that is not positive, naming it."""
+        for name in ("learning_rate", "final_learning_rate"):
+            rate = getattr(self, name)
+            if rate is not None and not rate > 0:
+                raise ValueError(f"{name} must be positive, got {rate}")
+
     buffer_samples: int = 300_000
     """Labelled states kept (the oldest are forgotten)."""
     value_coef: float = 0.5
@@ -114,8 +126,11 @@ def distill(
     for round_ in range(config.iterations):
         by_teacher = round_ < config.teacher_iterations
         obs, lengths = _collect(student, teachers, env, obs, buffer, config, by_teacher)
+        rate = round_learning_rate(config, round_)
+        for group in optimizer.param_groups:
+            group["lr"] = rate
         losses = _regress(student, optimizer, buffer, config)
-        stats = {"round": round_ + 1, "samples": buffer.size, **losses}
+        stats = {"round": round_ + 1, "samples": buffer.size, "learning_rate": rate, **losses}
         stats["episode_steps"] = {
             env.config.motions[m]: float(np.mean(v)) for m, v in lengths.items() if v
         }
@@ -123,6 +138,16 @@ def distill(
         if on_round is not None:
             on_round(stats)
     return history
+
+
+def round_learning_rate(config: DistillConfig, round_: int) -> float:
+    """Return the learning rate of round ``round_`` (from 0): constant, or linear from
+    learning_rate at the first round to final_learning_rate at the last."""
+    final = config.final_learning_rate
+    if final is None or config.iterations == 1:
+        return config.learning_rate
+    share = round_ / (config.iterations - 1)
+    return config.learning_rate + share * (final - config.learning_rate)
 
 
 def _collect(student, teachers, env, obs, buffer, config, by_teacher):
