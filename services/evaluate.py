@@ -46,6 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NEWTONS",
         help="one 0.2 s horizontal push on the pelvis per episode, of this force",
     )
+    parser.add_argument(
+        "--falls-only",
+        action="store_true",
+        help="fail an episode only when Bob falls, not when his mean body distance to the "
+        "reference passes 0.5 m: DeepMimic's push test (did he stay up?), not the evaluator's "
+        "success (did he stay on the clip?); the episodes run on however far he strays",
+    )
     parser.add_argument("--mass-scale", type=float, default=1.0, help="mass scale to run at")
     parser.add_argument(
         "--seed",
@@ -136,6 +143,7 @@ def evaluate_seed(args: argparse.Namespace, seed: int) -> dict:
                 follow,
                 args.by_start,
                 causes=True,
+                falls_only=args.falls_only,
             )
         if "heading_error_rad" in figures:
             figures["heading_error_deg"] = math.degrees(figures["heading_error_rad"])
@@ -171,9 +179,10 @@ def table(report: dict) -> str:
     widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
     first = next(iter(rows.values()))
     push = f", push {first['push_force_n']:.0f} N" if "push_force_n" in first else ""
+    rule = ", falls only (no 0.5 m rule)" if first.get("falls_only") else ""
     title = (
         f"{report['policy']} v{report['version']}: {first['episodes']} episodes per motion, "
-        f"mass {first['mass_scale']:.2f}{push}, seed {report['seed']}"
+        f"mass {first['mass_scale']:.2f}{push}{rule}, seed {report['seed']}"
     )
     body = [
         "  ".join(cell.rjust(w) for cell, w in zip(line, widths, strict=True)) for line in lines

@@ -32,6 +32,24 @@ def test_the_committed_walk_succeeds_and_a_hard_push_topples_it(capsys):
     assert pushed["success_rate"] < 1.0 and pushed["episode_length_s"] < 10.0
 
 
+def test_falls_only_counts_the_falls_and_lets_bob_stray(capsys):
+    """Under 300 N the pushed walk strays past 0.5 m in some episodes without falling: those
+    fail the evaluator's rule and pass DeepMimic's; a 2000 N push still topples him."""
+    argv = ["evaluate", "policies/walk-push", "--episodes", "8", "--push", "300", "--seed", "7"]
+    assert main([*argv, "--json"]) == 0
+    strict = json.loads(capsys.readouterr().out)["eval"]["walk"]
+    assert main([*argv, "--falls-only", "--json"]) == 0
+    falls = json.loads(capsys.readouterr().out)["eval"]["walk"]
+    assert strict["failures"].get("far_from_reference", 0) > 0 and "falls_only" not in strict
+    assert falls["falls_only"] and "far_from_reference" not in falls.get("failures", {})
+    assert falls["success_rate"] > strict["success_rate"]
+    assert falls["episode_length_s"] > strict["episode_length_s"]  # run on past 0.5 m
+    assert main(["evaluate", WALK, "--episodes", "4", "--push", "2000", "--falls-only"]) == 0
+    out = capsys.readouterr().out
+    assert "falls only (no 0.5 m rule)" in out.splitlines()[0]
+    assert "  walk     0.00" in out
+
+
 def test_failed_episodes_say_where_the_push_took_the_pelvis(capsys):
     """Episode i is pushed toward 2 pi i / 4 in the world, and Bob walks along +x: the four
     pushes put his pelvis ahead of, left of, behind and right of the reference's."""

@@ -26,12 +26,14 @@ FAIL_BODY_ERROR_M = 0.5
 """An episode fails once the mean distance of Bob's bodies to the reference exceeds this (m)."""
 
 
-def evaluation_config(config: EnvConfig) -> EnvConfig:
+def evaluation_config(config: EnvConfig, falls_only: bool = False) -> EnvConfig:
     """Return ``config`` as the evaluator runs it (and `play` and `starts` with it): training's
     random pushes, observation noise and mass spread off, the paper's uniform starts whatever
     training weighted, and no episode ended by a training distance limit tighter than
-    FAIL_BODY_ERROR_M (a margin to train under)."""
+    FAIL_BODY_ERROR_M (a margin to train under); ``falls_only``: none ended by distance at all."""
     limit = max(config.termination.max_body_error_m, FAIL_BODY_ERROR_M)
+    if falls_only:
+        limit = math.inf
     return dataclasses.replace(
         config,
         perturbations=PerturbationConfig(),
@@ -136,14 +138,11 @@ class _Travel:
         self.start_step = np.where(closes, reached, self.start_step)
 
 
-def _record(
-    tally: _Tally,
-    reward: np.ndarray,
-    info: dict,
-) -> np.ndarray:
-    """Add one step of every running environment to the tally; return which failed on it."""
+def _record(tally: _Tally, reward: np.ndarray, info: dict, fail_body_error_m: float) -> np.ndarray:
+    """Add one step of every running environment to the tally; return which failed on it (a
+    fall, or the mean body distance above ``fail_body_error_m``)."""
     tally.steps += tally.running
-    far = info["body_error_m"] > FAIL_BODY_ERROR_M
+    far = info["body_error_m"] > fail_body_error_m
     failing = tally.running & ~tally.failed & (info["fell"] | far)
     if failing.any():
         tally.failed_step[failing] = tally.steps[failing]
@@ -210,6 +209,7 @@ def evaluate_policy(
     on_step=None,
     start_bins: int = 0,
     causes: bool = False,
+    falls_only: bool = False,
 ) -> dict[str, float]:
     """Run deterministic first episodes of one motion at one mass scale; return its figures.
 
@@ -221,10 +221,13 @@ def evaluate_policy(
     pelvis was against the reference's (ahead_m, left_m: in his heading frame) and the phase;
     under a push also the seconds from the push's start to the failure (after_push_s, negative
     where the episode failed before its push), and ``pushes``: every episode's push (`_pushes`).
+    ``falls_only``: only a fall fails an episode, however far Bob strays from the reference
+    (DeepMimic's push test; the figures say ``falls_only``).
     """
     torch.set_num_threads(1)
     index = env_config.motions.index(motion)
-    env_config = evaluation_config(env_config)  # only ``push`` perturbs
+    env_config = evaluation_config(env_config, falls_only)  # only ``push`` perturbs
+    fail_body_error_m = math.inf if falls_only else FAIL_BODY_ERROR_M
     env = BobVecEnv(env_config, episodes, seed)
     env.set_mass_scale(mass_scale)
     env.pinned_motion = index
@@ -247,7 +250,7 @@ def evaluate_policy(
         before = env.sim.qpos[:, :2].copy()
         obs, reward, terminated, truncated, info = env.step(action.numpy())
         done = terminated | truncated
-        failing = _record(tally, reward, info)
+        failing = _record(tally, reward, info, fail_body_error_m)
         if causes and failing.any():
             tally.offset[failing] = _pelvis_offset(obs, info, done)[failing]
         if travel is not None:
@@ -258,6 +261,8 @@ def evaluate_policy(
     figures = _figures(tally, full_steps, env_config.control_dt, commands)
     if push is not None:
         figures["push_force_n"] = push.force
+    if falls_only:
+        figures["falls_only"] = True
     if start_bins > 0:
         figures["by_start_phase"] = _by_start_phase(start_phase, ~tally.failed, start_bins)
     if causes:
