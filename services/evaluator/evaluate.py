@@ -31,9 +31,7 @@ def evaluation_config(config: EnvConfig, falls_only: bool = False) -> EnvConfig:
     random pushes, observation noise and mass spread off, the paper's uniform starts whatever
     training weighted, and no episode ended by a training distance limit tighter than
     FAIL_BODY_ERROR_M (a margin to train under); ``falls_only``: none ended by distance at all."""
-    limit = max(config.termination.max_body_error_m, FAIL_BODY_ERROR_M)
-    if falls_only:
-        limit = math.inf
+    limit = math.inf if falls_only else max(config.termination.max_body_error_m, FAIL_BODY_ERROR_M)
     return dataclasses.replace(
         config,
         perturbations=PerturbationConfig(),
