@@ -19,7 +19,7 @@ BOX = """
 """
 
 
-def _spinning(model: mujoco.MjModel, pose: np.ndarray, omega: float, frames: int) -> np.ndarray:
+def _spinning(pose: np.ndarray, omega: float, frames: int) -> np.ndarray:
     """Return ``frames`` rows of ``pose`` with the root turned about world y at ``omega``."""
     rows = np.repeat(pose[None], frames, axis=0)
     angles = omega * DT * np.arange(frames)
@@ -32,7 +32,7 @@ def test_a_rigid_box_turning_through_a_flight_needs_its_inertia_times_its_rate()
     I_yy = m (x^2 + z^2) / 12 = 0.34 kg m^2, so L = 3.06 N m s."""
     model = mujoco.MjModel.from_xml_string(BOX)
     pose = np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]
-    rows = _spinning(model, pose, 9.0, 64)
+    rows = _spinning(pose, 9.0, 64)
     assert flight_momentum(model, rows, DT, 0, 63) == pytest.approx(3.06, rel=1e-6)
     assert flight_momentum_per_kg(model, rows, DT, [(0, 20), (10, 63)]) == pytest.approx(0.51)
     assert flight_momentum_per_kg(model, rows, DT, []) == 0.0
