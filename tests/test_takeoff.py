@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 
 from shared.motion.clip import load_clip
-from shared.motion.humanoid import humanoid_lowest_points
+from shared.motion.humanoid import humanoid_lowest_points, humanoid_poses
 from shared.motion.retarget import build_reference
 from shared.motion.takeoff import FLIGHT_HEIGHT, flights, takeoff_gaps
 from shared.robot.model import foot_sphere_geoms, load_model
@@ -17,7 +17,7 @@ def test_a_flight_runs_from_the_last_frame_on_the_ground_to_the_first_after():
     low[20:40] = 0.2  # 20 frames, 0.33 s, in the air
     low[50:53] = 0.2  # 3 frames, 0.05 s: a step, not a flight
     assert flights(low, DT) == [(19, 40)]
-    assert takeoff_gaps(np.arange(60) / 1000.0, low, DT) == [0.019]
+    assert takeoff_gaps(np.arange(60) / 1000.0, flights(low, DT)) == [0.019]
 
 
 def test_a_clip_that_ends_or_starts_in_the_air_has_no_flight_there():
@@ -39,7 +39,9 @@ def test_bob_leaves_the_floor_before_the_humanoid_in_the_jump():
     assert build_reference(load_clip("walk")).stats["feet_up_at_takeoff_m"] == 0.0
 
     # the figure independently: the humanoid's take-off frame, Bob's spheres there
-    ((takeoff, landing),) = flights(humanoid_lowest_points(clip), float(clip.durations.mean()))
+    ((takeoff, landing),) = flights(
+        humanoid_lowest_points(humanoid_poses(clip)), float(clip.durations.mean())
+    )
     assert 0.3 < takeoff / clip.frames < 0.5 < landing / clip.frames < 0.8
     model = load_model()
     data = mujoco.MjData(model)

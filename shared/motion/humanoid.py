@@ -139,12 +139,12 @@ def humanoid_poses(clip: Clip) -> np.ndarray:
     return poses
 
 
-def humanoid_lowest_points(clip: Clip) -> np.ndarray:
-    """Return the humanoid's lowest foot point for every frame of ``clip``."""
+def humanoid_lowest_points(poses: np.ndarray) -> np.ndarray:
+    """Return the humanoid's lowest foot point in each of ``poses`` (`humanoid_poses`)."""
     model = humanoid_model()
     data = mujoco.MjData(model)
-    lows = np.empty(clip.frames)
-    for frame, pose in enumerate(humanoid_poses(clip)):
+    lows = np.empty(len(poses))
+    for frame, pose in enumerate(poses):
         data.qpos[:] = pose
         mujoco.mj_kinematics(model, data)
         lows[frame] = foot_bottom_heights(model, data)

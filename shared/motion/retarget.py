@@ -266,7 +266,8 @@ def build_reference(
     qpos[:, :3] += cycles[:, None] * offset
 
     # Height rule: Bob's lowest foot point meets the humanoid's where the humanoid stands.
-    dm_low = humanoid_lowest_points(samples)
+    dm_poses = humanoid_poses(samples)
+    dm_low = humanoid_lowest_points(dm_poses)
     bob_low = _lowest_points(model, data, qpos)
     contact = dm_low < CONTACT_HEIGHT
     height = float(np.median((dm_low - bob_low)[contact])) if contact.any() else 0.0
@@ -302,10 +303,10 @@ def build_reference(
         "foot_penetration_m": float(max(0.0, -bob_low.min())),
         "foot_float_m": float(np.mean(np.maximum(bob_low[contact], 0.0))) if contact.any() else 0.0,
         "feet_off_clip_m": _feet_off(model, data, qpos, unclamped),
-        "feet_up_at_takeoff_m": max(takeoff_gaps(bob_low, dm_low, dt), default=0.0),
+        "feet_up_at_takeoff_m": max(takeoff_gaps(bob_low, airborne), default=0.0),
         "flight_momentum_per_kg": flight_momentum_per_kg(model, qpos, dt, airborne),
         "humanoid_flight_momentum_per_kg": flight_momentum_per_kg(
-            humanoid_model(), humanoid_poses(samples), dt, airborne
+            humanoid_model(), dm_poses, dt, airborne
         ),
         "fk_agreement_m": fk.agreement(qpos[table], body_pos[table], data),
     }

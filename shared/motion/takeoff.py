@@ -42,7 +42,7 @@ def flights(humanoid_low: np.ndarray, dt: float) -> list[tuple[int, int]]:
     return out
 
 
-def takeoff_gaps(lows: np.ndarray, humanoid_low: np.ndarray, dt: float) -> list[float]:
-    """Return, per flight, how far Bob's feet (his lowest foot points ``lows``, per frame) are
-    above the floor at the humanoid's take-off."""
-    return [float(lows[a]) for a, _ in flights(humanoid_low, dt)]
+def takeoff_gaps(lows: np.ndarray, humanoid_flights: list[tuple[int, int]]) -> list[float]:
+    """Return, per flight of the humanoid (`flights`), how far Bob's feet (his lowest foot
+    points ``lows``, per frame) are above the floor at its take-off."""
+    return [float(lows[a]) for a, _ in humanoid_flights]

@@ -43,6 +43,10 @@ class DistillConfig:
     """The learning rate of the last round, reached linearly over the rounds, so that the
     student settles on the labels instead of moving by the first rounds' steps to the end
     (None: learning_rate throughout)."""
+    buffer_samples: int = 300_000
+    """Labelled states kept (the oldest are forgotten)."""
+    value_coef: float = 0.5
+    """Weight of the critic's regression (on values standardised by the labels' spread)."""
 
     def __post_init__(self) -> None:
         """Refuse a learning rate that is not positive, naming it."""
@@ -50,11 +54,6 @@ class DistillConfig:
             rate = getattr(self, name)
             if rate is not None and not rate > 0:
                 raise ValueError(f"{name} must be positive, got {rate}")
-
-    buffer_samples: int = 300_000
-    """Labelled states kept (the oldest are forgotten)."""
-    value_coef: float = 0.5
-    """Weight of the critic's regression (on values standardised by the labels' spread)."""
 
 
 class DistillError(ValueError):
