@@ -12,4 +12,5 @@ PYTHON=${PYTHON:-python3}
 echo "setup.sh: installing torch 2.13.0 and bobmimic into .venv (minutes the first time)" >&2
 # torch first and pinned, so that nothing else pulls another build of it.
 .venv/bin/pip install -q --disable-pip-version-check ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} torch==2.13.0
-.venv/bin/pip install -q --disable-pip-version-check -e '.[dev,onnx,bench]'
+# the rest at the versions the recorded trajectories were made with (constraints.txt)
+.venv/bin/pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev,onnx,bench]'
