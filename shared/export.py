@@ -6,7 +6,8 @@ running normaliser and its clip baked in:
     action = actor(clip((obs - mean) / sqrt(var + eps), -obs_clip, obs_clip))
 
 - input ``obs``: float32 [batch, obs_dim], the environment's raw observation (SI units), laid
-  out as the ``observation`` metadata says;
+  out as the ``observation`` metadata says, less any critic-only inputs at its end (the policy
+  never reads them; ``obs_dim`` counts the inputs the graph takes);
 - output ``action``: float32 [batch, act_dim], the Gaussian mean: normalised PD targets of the
   driven joints (``action_joints``), to be clipped to [-1, 1] as the environment does.
 
@@ -71,7 +72,7 @@ def metadata(model: ActorCritic, env: EnvConfig, version: int) -> dict[str, str]
     return {
         "format": FORMAT,
         "observation": observation_table(),
-        "obs_dim": str(model.obs_dim),
+        "obs_dim": str(model.policy_dim),
         "act_dim": str(model.act_dim),
         "obs_clip": str(model.obs_clip),
         "observation_joints": json.dumps(list(table.names)),
@@ -105,7 +106,7 @@ def write_onnx(model: ActorCritic, env: EnvConfig, version: int, out: str | Path
     import onnx
 
     module = MeanAction(model).eval()
-    example = torch.zeros(2, model.obs_dim)
+    example = torch.zeros(2, model.policy_dim)
     with _quiet_exporter(), torch.no_grad():
         program = torch.onnx.export(
             module,
@@ -118,7 +119,7 @@ def write_onnx(model: ActorCritic, env: EnvConfig, version: int, out: str | Path
         )
     proto = program.model_proto
     proto.doc_string = (__doc__ or "").strip()
-    shapes = f"{INPUT} [batch, {model.obs_dim}] -> {OUTPUT} [batch, {model.act_dim}]"
+    shapes = f"{INPUT} [batch, {model.policy_dim}] -> {OUTPUT} [batch, {model.act_dim}]"
     proto.graph.doc_string = shapes
     onnx.helper.set_model_props(proto, metadata(model, env, version))
     onnx.checker.check_model(proto)
@@ -154,8 +155,10 @@ class OnnxPolicy:
         return int(self.metadata["policy_version"])
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """Return the mean actions [batch, act_dim] for observations [batch, obs_dim]."""
-        return self.session.run([OUTPUT], {INPUT: np.asarray(obs, dtype=np.float32)})[0]
+        """Return the mean actions [batch, act_dim] for observations [batch, obs_dim] (an
+        environment's whole observation: critic-only inputs at its end are left out)."""
+        inputs = np.asarray(obs, dtype=np.float32)[:, : int(self.metadata["obs_dim"])]
+        return self.session.run([OUTPUT], {INPUT: inputs})[0]
 
 
 def real_observations(
@@ -197,7 +200,7 @@ def export(
         "onnx": str(path),
         "bytes": path.stat().st_size,
         "version": version,
-        INPUT: [-1, model.obs_dim],
+        INPUT: [-1, model.policy_dim],
         OUTPUT: [-1, model.act_dim],
         "motions": list(env_config.motions),
         "checked_observations": len(obs),

@@ -56,7 +56,6 @@ from services.supervise import REFUSED
 from shared.chunk import TrajectoryChunk
 from shared.configs import replace_fields
 from shared.env.config import EnvConfig
-from shared.env.observation import observation_dim
 from shared.recipes import RECIPES
 from shared.rl import (
     PPO,
@@ -223,12 +222,12 @@ class LearnerService:
         self.metrics = registered(LearnerMetrics)
         self.run_dir = RunDir.of(config.run, config.run_dir)
         env = config.env
-        self.obs_dim = observation_dim(
-            env.commands.enabled, len(env.motions), len(env.future_frames)
-        )
+        self.obs_dim = env.obs_dim
         self.act_dim = NUM_DRIVEN
         torch.manual_seed(config.seed)
-        self.model = ActorCritic.from_config(self.obs_dim, self.act_dim, config.ppo)
+        self.model = ActorCritic.from_config(
+            self.obs_dim, self.act_dim, config.ppo, env.critic_inputs
+        )
         self.ppo = PPO(self.model, config.ppo, seed=config.seed)
         self.storage = RolloutStorage(4 * config.batch_samples, self.obs_dim, self.act_dim)
         self.version = 0

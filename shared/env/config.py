@@ -6,6 +6,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 
+from shared.env.observation import CRITIC_PUSH_DIM, observation_dim
 from shared.robot.constants import CONTROL_DT, HOLD_STIFFNESS, SIM_DT
 
 
@@ -177,6 +178,11 @@ class EnvConfig:
     (MimicKit's target frames): per frame the reference pelvis against Bob's and the
     reference's driven joint angles (shared/env/observation.py). Empty: the phase alone stands
     for what the clip does next, as in the paper."""
+    critic_sees_push: bool = False
+    """End the observation in inputs that only the value network reads: the push under way
+    (force in Bob's heading frame and seconds left; shared/env/observation.py). The policy
+    never sees them; the critic then need not guess how much of a push is still to come.
+    Off: policy and critic read the same observation, as in the paper."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)
@@ -192,6 +198,18 @@ class EnvConfig:
         """Refuse future frames that are not whole steps ahead, naming them."""
         if any(int(k) != k or k < 1 for k in self.future_frames):
             raise ValueError(f"future_frames must be steps ahead >= 1, got {self.future_frames}")
+
+    @property
+    def obs_dim(self) -> int:
+        """Return the observation's size, the critic's own inputs included."""
+        return observation_dim(
+            self.commands.enabled, len(self.motions), len(self.future_frames), self.critic_sees_push
+        )
+
+    @property
+    def critic_inputs(self) -> int:
+        """Return how many of the observation's last inputs only the critic reads."""
+        return CRITIC_PUSH_DIM if self.critic_sees_push else 0
 
     @property
     def substeps(self) -> int:

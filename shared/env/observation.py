@@ -14,10 +14,15 @@ Layout, in order (all in SI units; the learner's running normaliser standardises
 | +3 | 3 | with commands: goal speed (m/s), cos and sin of goal heading minus Bob's heading |
 | +M | M | with the skill selector: one-hot of the episode's motion |
 | +32 F | 32 F | with F future frames (`future_frames`): 32 per frame, below |
+| +3 | 3 | with `critic_sees_push`, the critic's alone: push force (x, y, heading frame), s left |
 
 Per future frame k steps ahead: the reference pelvis at t + k dt minus Bob's (x, y in Bob's
 heading frame), the reference pelvis' height, the rotation vector of q_ref(t + k dt)^-1 q, and
 the reference's 26 driven joint angles (actuator order).
+
+The critic-only inputs come last, so the policy reads a prefix of the observation (the first
+`policy_dim`, `shared.rl.model.ActorCritic`): training knows of a push that Bob's senses would
+only show through its effect, and a value that knows it judges his answer to it more fairly.
 
 The heading frame is Bob's pelvis yaw about +Z, so the state is invariant to where Bob stands
 and which way he faces.
@@ -35,9 +40,13 @@ PHASE_DIM = 2
 COMMAND_DIM = 3
 FUTURE_DIM = 6 + len(MAPPED_JOINTS)
 """Per future frame: pelvis offset and height (3), relative rotation (3), driven angles (26)."""
+CRITIC_PUSH_DIM = 3
+"""The critic's own inputs under `critic_sees_push`: the push's force (2) and seconds left."""
 
 
-def observation_dim(commands: bool, motions: int, future_frames: int = 0) -> int:
+def observation_dim(
+    commands: bool, motions: int, future_frames: int = 0, critic_push: bool = False
+) -> int:
     """Return the observation size for a configuration."""
     return (
         STATE_DIM
@@ -45,6 +54,7 @@ def observation_dim(commands: bool, motions: int, future_frames: int = 0) -> int
         + (COMMAND_DIM if commands else 0)
         + (motions if motions > 1 else 0)
         + FUTURE_DIM * future_frames
+        + (CRITIC_PUSH_DIM if critic_push else 0)
     )
 
 
@@ -58,13 +68,15 @@ def build_observation(
     root_rotation: np.ndarray | None = None,
     relative_rotation: np.ndarray | None = None,
     future: tuple[np.ndarray, np.ndarray] | None = None,
+    push: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Assemble observations [N, dim] from simulated and reference states.
 
     When already known: ``root_rotation``, the pelvis rotation matrices [N, 3, 3] (MuJoCo's
     xmat), and ``relative_rotation``, the pelvis quaternion relative to the reference's.
     ``future``: the reference's qpos at the future frames [F, N, nq] and the driven joints'
-    qpos columns, for the future-frame block.
+    qpos columns, for the future-frame block. ``push``: the push under way, its horizontal
+    force in the world [N, 2] (N) and seconds left [N], for the critic's block.
     """
     n = len(qpos)
     rotation = quat.to_matrix(qpos[:, 3:7]) if root_rotation is None else root_rotation
@@ -82,6 +94,7 @@ def build_observation(
     dim = STATE_DIM + PHASE_DIM
     extra = (0 if command is None else COMMAND_DIM) + (0 if skill is None else skill.shape[1])
     extra += 0 if future is None else FUTURE_DIM * len(future[0])
+    extra += 0 if push is None else CRITIC_PUSH_DIM
     obs = np.empty((n, dim + extra), dtype=np.float32)
     obs[:, 0:2] = local[:, 0, :2]
     obs[:, 2] = qpos[:, 2]
@@ -109,4 +122,11 @@ def build_observation(
             obs[:, dim + 3 : dim + 6] = quat.to_rotvec(quat.conj_mul(ahead[:, 3:7], qpos[:, 3:7]))
             obs[:, dim + 6 : dim + FUTURE_DIM] = ahead[:, driven]
             dim += FUTURE_DIM
+    if push is not None:
+        force, seconds = push
+        obs[:, dim], obs[:, dim + 1] = (
+            c * force[:, 0] + s * force[:, 1],
+            c * force[:, 1] - s * force[:, 0],
+        )
+        obs[:, dim + 2] = seconds
     return obs

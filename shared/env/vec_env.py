@@ -20,7 +20,7 @@ import numpy as np
 from shared.env import events, reference, termination
 from shared.env import rewards as R
 from shared.env.config import EnvConfig
-from shared.env.observation import build_observation, observation_dim
+from shared.env.observation import build_observation
 from shared.env.starts import FootLeveller, StartSampler
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
@@ -56,9 +56,7 @@ class BobVecEnv:
         self.substeps = config.substeps
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.table = joint_table()
-        self.obs_dim = observation_dim(
-            config.commands.enabled, len(config.motions), len(config.future_frames)
-        )
+        self.obs_dim = config.obs_dim
         self.act_dim = len(self.table.driven)
         # the parts: reference, reward table (masses as loaded), terminations
         self.references = [
@@ -426,9 +424,13 @@ class BobVecEnv:
             command = np.stack([self.state.speed[rows], self.state.heading[rows]], axis=1)
         if self.config.skill_selector:
             skill = np.eye(len(self.references))[self.state.motion[rows]]
-        future = None
+        future = push = None
         if self.config.future_frames:
             future = (self._future_frames(rows), self._driven_qpos)
+        if self.config.critic_sees_push:
+            left = self.state.push_left[rows]
+            force = self.state.push_force[rows] * (left > 0)[:, None]
+            push = (force, left * self.config.control_dt)
         obs = build_observation(
             sim.qpos[rows],
             sim.qvel[rows],
@@ -439,6 +441,8 @@ class BobVecEnv:
             root_rotation=sim.pelvis_rotation[rows],
             relative_rotation=relative,
             future=future,
+            push=push,
         )
-        events.add_observation_noise(self.rng, obs, self.config.perturbations.observation_noise)
+        senses = obs[:, : self.obs_dim - self.config.critic_inputs]  # the critic's own: exact
+        events.add_observation_noise(self.rng, senses, self.config.perturbations.observation_noise)
         return obs

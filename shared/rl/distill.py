@@ -100,6 +100,11 @@ def check_teachers(student: ActorCritic, teachers: Sequence[ActorCritic]) -> Non
                 f"a teacher with {teacher.obs_dim} inputs and {teacher.act_dim} actions cannot "
                 f"teach a student with {student.obs_dim} and {student.act_dim}"
             )
+        if teacher.critic_inputs:
+            raise DistillError(
+                f"a teacher whose critic reads {teacher.critic_inputs} inputs of its own (a push "
+                "under way) cannot label the student's values: distill from teachers without them"
+            )
 
 
 def distill(

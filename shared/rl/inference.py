@@ -45,9 +45,10 @@ class NumpyPolicy:
     @torch.no_grad()
     def load(self, model: ActorCritic) -> None:
         """Copy the normaliser, the actor MLP and the log std out of ``model``."""
-        norm = model.normalizer
-        self.mean = norm.mean.to(torch.float32).numpy().copy()
-        self.std = (norm.var + norm.eps).sqrt().to(torch.float32).numpy().copy()
+        norm, width = model.normalizer, model.policy_dim  # the policy's inputs: a prefix
+        self.width = width
+        self.mean = norm.mean[:width].to(torch.float32).numpy().copy()
+        self.std = (norm.var[:width] + norm.eps).sqrt().to(torch.float32).numpy().copy()
         self.clip = float(norm.clip)
         linears = [layer for layer in model.actor if isinstance(layer, nn.Linear)]
         self.layers = [
@@ -60,10 +61,10 @@ class NumpyPolicy:
         self._logp_constant = float(self.log_std.sum() + len(self.log_std) * _LOG_SQRT_2PI)
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
-        """Return the Gaussian mean mu(obs) [N, act_dim] of raw observations [N, obs_dim]."""
-        x = np.clip(
-            (np.asarray(obs, dtype=np.float32) - self.mean) / self.std, -self.clip, self.clip
-        )
+        """Return the Gaussian mean mu(obs) [N, act_dim] of raw observations [N, obs_dim] (or
+        of their policy inputs alone)."""
+        x = np.asarray(obs, dtype=np.float32)[:, : self.width]
+        x = np.clip((x - self.mean) / self.std, -self.clip, self.clip)
         for weight, bias in self.layers[:-1]:
             x = self.activation(x @ weight + bias)
         weight, bias = self.layers[-1]

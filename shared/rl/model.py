@@ -42,9 +42,11 @@ class RunningNormalizer(nn.Module):
         self.count.copy_(total)
 
     def forward(self, x: Tensor) -> Tensor:
-        """Return clip((x - mean) / sqrt(var + eps)) in x's dtype."""
-        mean = self.mean.to(x.dtype)
-        std = (self.var + self.eps).sqrt().to(x.dtype)
+        """Return clip((x - mean) / sqrt(var + eps)) in x's dtype; x may hold a prefix of the
+        features (the policy's inputs of an observation that ends in critic-only ones)."""
+        width = x.shape[-1]
+        mean = self.mean[:width].to(x.dtype)
+        std = (self.var[:width] + self.eps).sqrt().to(x.dtype)
         return ((x - mean) / std).clamp(-self.clip, self.clip)
 
 
@@ -72,6 +74,10 @@ class ActorCritic(nn.Module):
     Every method takes raw observations and normalises them with `normalizer`; the normaliser is
     only changed by an explicit `normalizer.update(raw_obs)`. Actions are unbounded Gaussian
     samples (the environment clips them to [-1, 1]); log-probabilities are of the unclipped sample.
+
+    The last ``critic_inputs`` of the ``obs_dim`` inputs are the critic's alone (privileged
+    inputs: what training knows and Bob could not sense, such as a push under way): the policy
+    reads the first ``policy_dim``, and takes observations of either width.
     """
 
     def __init__(
@@ -83,23 +89,30 @@ class ActorCritic(nn.Module):
         init_log_std: float = -1.0,
         obs_clip: float = 10.0,
         critic_hidden_sizes: tuple[int, ...] = (),
+        critic_inputs: int = 0,
     ) -> None:
         super().__init__()
         if activation not in _ACTIVATIONS:
             raise ValueError(f"activation must be one of {list(_ACTIVATIONS)}, got {activation!r}")
+        if not 0 <= critic_inputs < obs_dim:
+            raise ValueError(f"critic_inputs must lie in [0, {obs_dim}), got {critic_inputs}")
         self.obs_dim = obs_dim
+        self.critic_inputs = critic_inputs
+        self.policy_dim = obs_dim - critic_inputs
         self.act_dim = act_dim
         self.hidden_sizes = tuple(hidden_sizes)
         self.critic_hidden_sizes = tuple(critic_hidden_sizes) or self.hidden_sizes
         self.activation = activation
         self.normalizer = RunningNormalizer(obs_dim, clip=obs_clip)
-        self.actor = mlp(obs_dim, self.hidden_sizes, act_dim, activation, out_gain=0.01)
+        self.actor = mlp(self.policy_dim, self.hidden_sizes, act_dim, activation, out_gain=0.01)
         self.critic = mlp(obs_dim, self.critic_hidden_sizes, 1, activation, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
 
     @classmethod
-    def from_config(cls, obs_dim: int, act_dim: int, config: PPOConfig) -> ActorCritic:
-        """Build the network that `config` describes."""
+    def from_config(
+        cls, obs_dim: int, act_dim: int, config: PPOConfig, critic_inputs: int = 0
+    ) -> ActorCritic:
+        """Build the network that `config` describes (``critic_inputs``: the class's)."""
         return cls(
             obs_dim,
             act_dim,
@@ -108,6 +121,7 @@ class ActorCritic(nn.Module):
             config.init_log_std,
             config.obs_clip,
             config.critic_hidden_sizes,
+            critic_inputs,
         )
 
     @property
@@ -120,8 +134,9 @@ class ActorCritic(nn.Module):
         return self.critic(self.normalizer(obs)).squeeze(-1)
 
     def mean_action(self, obs: Tensor) -> Tensor:
-        """Return the Gaussian mean mu(obs) [..., act_dim]."""
-        return self.actor(self.normalizer(obs))
+        """Return the Gaussian mean mu(obs) [..., act_dim] of observations [..., obs_dim] or
+        of their policy inputs alone [..., policy_dim]."""
+        return self.actor(self.normalizer(obs[..., : self.policy_dim]))
 
     def log_prob(self, mean: Tensor, actions: Tensor) -> Tensor:
         """Return sum_i log N(a_i; mu_i, sigma_i) over the action dimension."""

@@ -32,15 +32,17 @@ def model_metadata(model: ActorCritic) -> dict[str, Any]:
         "critic_hidden_sizes": list(model.critic_hidden_sizes),
         "activation": model.activation,
         "obs_clip": model.obs_clip,
+        "critic_inputs": model.critic_inputs,
     }
 
 
 def read_model_metadata(meta: Any) -> dict[str, Any]:
     """Validate a model description and return it with what older files lack filled in
-    (`critic_hidden_sizes`: the policy's widths); raise WeightsError naming a bad field."""
+    (`critic_hidden_sizes`: the policy's widths; `critic_inputs`: none); raise WeightsError
+    naming a bad field."""
     if not isinstance(meta, dict):
         raise WeightsError("metadata must be a JSON object")
-    meta = {"critic_hidden_sizes": meta.get("hidden_sizes"), **meta}
+    meta = {"critic_hidden_sizes": meta.get("hidden_sizes"), "critic_inputs": 0, **meta}
     _check_metadata(meta)
     return meta
 
@@ -59,6 +61,7 @@ def _build(meta: dict[str, Any]) -> ActorCritic:
         meta["activation"],
         obs_clip=float(meta["obs_clip"]),
         critic_hidden_sizes=tuple(meta["critic_hidden_sizes"]),
+        critic_inputs=meta["critic_inputs"],
     )
 
 
@@ -158,6 +161,11 @@ def _check_metadata(meta: dict[str, Any]) -> None:
         widths = isinstance(hidden, list) and all(_is_int(h) and h > 0 for h in hidden)
         if not widths or not hidden:
             raise WeightsError(f"{key} must be a list of positive integers, got {hidden!r}")
+    critic = meta.get("critic_inputs")
+    if not _is_int(critic) or not 0 <= critic < meta["obs_dim"]:
+        raise WeightsError(
+            f"critic_inputs must be an integer in [0, obs_dim = {meta['obs_dim']}), got {critic!r}"
+        )
     if meta.get("activation") not in ACTIVATIONS:
         raise WeightsError(f"activation must be in {ACTIVATIONS}, got {meta.get('activation')!r}")
     clip = meta.get("obs_clip")

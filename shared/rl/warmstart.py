@@ -6,6 +6,9 @@ every weight is copied, the first layers' columns of the new inputs start at zer
 exactly as its source until learning moves them), and the normaliser keeps the source's
 statistics for the shared inputs and starts the new ones at mean 0, variance 1.
 
+The target may also end its observation in inputs that only its critic reads (a push under way,
+`ActorCritic.critic_inputs`): they are appended inputs like any other, into the critic alone.
+
 The target's hidden layers may also be wider than the source's (as many layers, none narrower):
 a wider value network, say. The new units keep the target's fresh initial weights into them and
 start with zero weights out of them, so again the copy acts exactly as its source.
@@ -39,6 +42,19 @@ def warm_start(target: ActorCritic, source: ActorCritic) -> None:
     if target.obs_dim < source.obs_dim:
         raise WarmStartError(
             f"the source observes {source.obs_dim} inputs, more than the target's {target.obs_dim}"
+        )
+    if source.critic_inputs and (source.obs_dim, source.critic_inputs) != (
+        target.obs_dim,
+        target.critic_inputs,
+    ):
+        raise WarmStartError(
+            f"the source's last {source.critic_inputs} inputs are its critic's alone: it seeds "
+            "only a target with the same observation"
+        )
+    if not source.critic_inputs and source.obs_dim > target.policy_dim:
+        raise WarmStartError(
+            f"the source's policy reads {source.obs_dim} inputs, the target's only "
+            f"{target.policy_dim} (its last {target.critic_inputs} are its critic's alone)"
         )
     shared = source.obs_dim
     theirs = source.state_dict()
