@@ -1,5 +1,8 @@
 """Refactors keep behaviour: every recorded case steps to the same numbers (tests/golden.py)."""
 
+from importlib import metadata
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,13 +17,48 @@ def recorded():
         return {key: data[key] for key in data.files}
 
 
+CONSTRAINTS = Path(__file__).parent.parent / "constraints.txt"
+NUMERIC = ("mujoco", "numpy", "torch")
+"""The packages whose versions move Bob's floats: a failure names them beside the record's."""
+
+
+def pinned_versions() -> dict[str, str]:
+    """Return constraints.txt's pins (the versions the record was made with), by package."""
+    pins = {}
+    for line in CONSTRAINTS.read_text().splitlines():
+        name, sep, version = line.partition("==")
+        if sep and not line.startswith("#"):
+            pins[name.strip().lower().replace("_", "-")] = version.strip()
+    return pins
+
+
+def versions_note() -> str:
+    """Say which numeric packages differ from the record's pins (a drift, not a refactor)."""
+    pins = pinned_versions()
+    moved = [
+        f"{p} {metadata.version(p)} (record: {pins[p]})"
+        for p in NUMERIC
+        if p in pins and metadata.version(p) != pins[p]
+    ]
+    return "; installed, against constraints.txt: " + ", ".join(moved) if moved else ""
+
+
+def test_the_record_names_the_versions_it_was_made_with():
+    """setup.sh installs under constraints.txt, which pins the packages that move floats."""
+    pins = pinned_versions()
+    assert {"mujoco", "numpy"} <= pins.keys()
+    setup = (CONSTRAINTS.parent / "setup.sh").read_text()
+    assert "-c constraints.txt" in setup and "torch==" in setup
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_the_same_seed_gives_the_recorded_trajectory(name, recorded):
     now = run_case(name)
     kept = {key.split("/", 1)[1]: v for key, v in recorded.items() if key.startswith(name + "/")}
     assert sorted(now) == sorted(kept), "the info keys the environment reports changed"
+    note = versions_note()
     for key, value in kept.items():
-        np.testing.assert_allclose(now[key], value, rtol=1e-9, atol=1e-9, err_msg=key)
+        np.testing.assert_allclose(now[key], value, rtol=1e-9, atol=1e-9, err_msg=key + note)
 
 
 def test_the_cases_see_falls_resets_pushes_and_their_optional_parts(recorded):
@@ -43,5 +81,5 @@ def test_acting_storing_and_two_ppo_updates_give_the_recorded_numbers(recorded):
     now = run_learning()
     for key, value in now.items():
         np.testing.assert_allclose(
-            value, recorded[f"learning/{key}"], rtol=1e-6, atol=1e-7, err_msg=key
+            value, recorded[f"learning/{key}"], rtol=1e-6, atol=1e-7, err_msg=key + versions_note()
         )
