@@ -123,10 +123,8 @@ def build_observation(
             obs[:, dim + 6 : dim + FUTURE_DIM] = ahead[:, driven]
             dim += FUTURE_DIM
     if push is not None:
-        force, seconds = push
-        obs[:, dim], obs[:, dim + 1] = (
-            c * force[:, 0] + s * force[:, 1],
-            c * force[:, 1] - s * force[:, 0],
-        )
+        (fx, fy), seconds = push[0].T, push[1]
+        obs[:, dim] = c * fx + s * fy  # in Bob's heading frame, as the velocities are
+        obs[:, dim + 1] = c * fy - s * fx
         obs[:, dim + 2] = seconds
     return obs
