@@ -143,6 +143,8 @@ class OnnxPolicy:
         self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
         if self.metadata.get("format") != FORMAT:
             raise ValueError(f"{path} is not a bobmimic policy (format {FORMAT!r} missing)")
+        self.obs_dim = int(self.metadata["obs_dim"])
+        """The inputs the graph takes: the observation less any critic-only ones at its end."""
 
     @property
     def env_config(self) -> EnvConfig:
@@ -157,7 +159,7 @@ class OnnxPolicy:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Return the mean actions [batch, act_dim] for observations [batch, obs_dim] (an
         environment's whole observation: critic-only inputs at its end are left out)."""
-        inputs = np.asarray(obs, dtype=np.float32)[:, : int(self.metadata["obs_dim"])]
+        inputs = np.asarray(obs, dtype=np.float32)[:, : self.obs_dim]
         return self.session.run([OUTPUT], {INPUT: inputs})[0]
 
 

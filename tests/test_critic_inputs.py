@@ -105,7 +105,10 @@ def test_observation_noise_leaves_the_critics_inputs_exact():
         critic_sees_push=True, perturbations=PerturbationConfig(observation_noise=0.5)
     )
     env = BobVecEnv(config, 3, seed=1)
-    env.reset()
+    noisy = env.reset()
+    exact = BobVecEnv(PUSHED, 3, seed=1).reset()  # the same reset, drawn before the noise
+    assert np.abs(noisy[:, :-CRITIC_PUSH_DIM] - exact[:, :-CRITIC_PUSH_DIM]).mean() > 0.2
+    assert np.array_equal(noisy[:, -CRITIC_PUSH_DIM:], exact[:, -CRITIC_PUSH_DIM:])
     env.push(np.array([0, 1, 2]), np.array([[200.0, 0.0]] * 3), steps=4)
     obs = env.step(np.zeros((3, 26)))[0]
     assert np.allclose(obs[:, -1], 3 * config.control_dt)  # seconds left: no noise on them
@@ -151,7 +154,7 @@ def test_the_exported_policy_takes_the_policys_inputs_alone(tmp_path):
     model = ActorCritic(PUSHED.obs_dim, 26, (16, 16), critic_inputs=CRITIC_PUSH_DIM)
     path = write_onnx(model, PUSHED, 3, tmp_path / "policy.onnx")
     onnx = OnnxPolicy(path)
-    assert int(onnx.metadata["obs_dim"]) == model.policy_dim
+    assert onnx.obs_dim == int(onnx.metadata["obs_dim"]) == model.policy_dim
     obs = BobVecEnv(PUSHED, 2, seed=0).reset()
     with torch.no_grad():
         expected = model.mean_action(torch.from_numpy(obs)).numpy()

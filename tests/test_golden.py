@@ -18,8 +18,9 @@ def recorded():
 
 
 CONSTRAINTS = Path(__file__).parent.parent / "constraints.txt"
-NUMERIC = ("mujoco", "numpy", "torch")
-"""The packages whose versions move Bob's floats: a failure names them beside the record's."""
+NUMERIC = ("mujoco", "numpy")
+"""The packages whose versions move Bob's floats: a failure names them beside the record's
+(torch is pinned in setup.sh itself)."""
 
 
 def pinned_versions() -> dict[str, str]:

@@ -17,7 +17,6 @@ import torch
 
 from services.common import ENVS_PER_ACTOR, free_port
 from shared.env.config import EnvConfig
-from shared.env.observation import observation_dim
 from shared.rl.config import PPOConfig
 from shared.rl.model import ActorCritic
 from shared.rl.ppo import PPO
@@ -29,7 +28,7 @@ from shared.robot.constants import NUM_DRIVEN
 def policy_dims(env: EnvConfig | None = None) -> tuple[int, int]:
     """Return (observation size, action size) of the policy an env config trains."""
     env = env or EnvConfig()
-    return observation_dim(env.commands.enabled, len(env.motions)), NUM_DRIVEN
+    return env.obs_dim, NUM_DRIVEN
 
 
 def bench_learner(
