@@ -511,6 +511,41 @@ def test_stiffer_held_springs_keep_the_unmapped_hinges_still(mass_scale):
         BobVecEnv(EnvConfig(held_stiffness=0.0), 1)
 
 
+@pytest.mark.parametrize("velocity_feedforward", [False, True])
+def test_servo_gain_scale_multiplies_each_servos_torque_for_the_same_error(velocity_feedforward):
+    """At servo_gain_scale 2 every servo pushes twice as hard against the same target error and
+    joint velocity (kp and kd both doubled, the feed-forward's kd / kp kept), up to the same
+    torque limits; absurd scales are refused by name."""
+
+    def servo_torques(scale: float) -> tuple[np.ndarray, np.ndarray, BobVecEnv]:
+        config = EnvConfig(
+            servo_gain_scale=scale,
+            torque_limits="deepmimic",
+            velocity_feedforward=velocity_feedforward,
+        )
+        env = BobVecEnv(config, 1, seed=3)
+        env.reset()
+        model, data = env.model, env.datas[0]
+        rng = np.random.default_rng(7)
+        data.qvel[6:] = rng.normal(0.0, 0.5, model.nv - 6)
+        data.ctrl[:] = data.qpos[7 + env.table.driven] + rng.normal(0.0, 0.05, model.nu)
+        mujoco.mj_forward(model, data)
+        return data.actuator_force.copy(), model.actuator_forcerange.copy(), env
+
+    base, base_limits, env = servo_torques(1.0)
+    doubled, limits, stiff = servo_torques(2.0)
+    assert np.abs(base).max() > 1.0  # the error and velocity above do load the servos
+    unclipped = np.abs(2.0 * base) < limits[:, 1]
+    assert unclipped.sum() > env.model.nu // 2
+    np.testing.assert_allclose(doubled[unclipped], 2.0 * base[unclipped], rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(limits, base_limits)
+    if velocity_feedforward:
+        np.testing.assert_allclose(stiff._feedforward, env._feedforward)
+    for bad in (0.0, -1.0, 11.0, float("nan")):
+        with pytest.raises(ValueError, match="servo_gain_scale"):
+            EnvConfig(servo_gain_scale=bad)
+
+
 def test_future_frames_append_the_reference_ahead_and_leave_the_rest_as_it_was():
     """With future frames the observation is the usual one plus, per frame, the reference k
     steps ahead against Bob; with none, the same trajectory as before (a prefix, so a trained

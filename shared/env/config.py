@@ -9,6 +9,9 @@ from dataclasses import asdict, dataclass, field
 from shared.env.observation import CRITIC_PUSH_DIM, observation_dim
 from shared.robot.constants import CONTROL_DT, HOLD_STIFFNESS, SIM_DT
 
+MAX_SERVO_GAIN_SCALE = 10.0
+"""Largest servo_gain_scale accepted: kp 3000 at the 120 Hz physics is already stiff."""
+
 
 @dataclass(frozen=True)
 class RewardConfig:
@@ -173,6 +176,11 @@ class EnvConfig:
     angles (the paper holds them still; damping is a tenth of it). At 300 a run or jump bends
     the lower back up to 0.64 rad, a pose no reset starts from; 3000 keeps it within 0.1 rad
     (stable at every mass scale: MuJoCo integrates the damping implicitly)."""
+    servo_gain_scale: float = 1.0
+    """Factor on every servo's kp and kd (300 and 50 N m s/rad; the torque limits unchanged).
+    Per kilogram Bob's servos are about a third as stiff as DeepMimic's humanoid's (its hips and
+    knees 500, on 45 kg): a step placed in a hurry, as a push asks, is slower to follow its
+    target. 1: Bob's own gains, as in the paper."""
     future_frames: tuple[int, ...] = ()
     """Control steps ahead whose reference pose the observation also holds, e.g. (1, 5, 15)
     (MimicKit's target frames): per frame the reference pelvis against Bob's and the
@@ -195,9 +203,15 @@ class EnvConfig:
     """Assets directory (None: $BOBMIMIC_ASSETS or ../shared/assets)."""
 
     def __post_init__(self) -> None:
-        """Refuse future frames that are not whole steps ahead, naming them."""
+        """Refuse future frames that are not whole steps ahead and absurd servo gains, naming
+        them."""
         if any(int(k) != k or k < 1 for k in self.future_frames):
             raise ValueError(f"future_frames must be steps ahead >= 1, got {self.future_frames}")
+        if not 0.0 < self.servo_gain_scale <= MAX_SERVO_GAIN_SCALE:
+            raise ValueError(
+                f"servo_gain_scale must be in (0, {MAX_SERVO_GAIN_SCALE:g}], "
+                f"got {self.servo_gain_scale}"
+            )
 
     @property
     def obs_dim(self) -> int:

@@ -24,7 +24,12 @@ from shared.env.observation import build_observation
 from shared.env.starts import FootLeveller, StartSampler
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
-from shared.robot.actuation import set_held_stiffness, set_torque_limits, torque_limits
+from shared.robot.actuation import (
+    scale_servo_gains,
+    set_held_stiffness,
+    set_torque_limits,
+    torque_limits,
+)
 from shared.robot.model import joint_table, load_model, set_mass_scale, spread_masses
 
 _QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
@@ -53,6 +58,7 @@ class BobVecEnv:
         set_torque_limits(
             self.model, torque_limits(self.model, config.torque_limits, config.assets)
         )
+        scale_servo_gains(self.model, config.servo_gain_scale)
         self.substeps = config.substeps
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.table = joint_table()

@@ -61,3 +61,10 @@ def set_held_stiffness(model: mujoco.MjModel, stiffness: float) -> None:
         if model.joint(j).name not in MAPPED_JOINTS:
             model.jnt_stiffness[j] = stiffness
             model.dof_damping[model.jnt_dofadr[j]] = stiffness * (HOLD_DAMPING / HOLD_STIFFNESS)
+
+
+def scale_servo_gains(model: mujoco.MjModel, scale: float) -> None:
+    """Multiply every servo's kp and kd by ``scale`` (their ratio, and so the velocity
+    feed-forward's kd / kp, unchanged); the torque limits stay as they are."""
+    model.actuator_gainprm[:, 0] *= scale  # kp on the target
+    model.actuator_biasprm[:, 1:3] *= scale  # -kp q and -kd qdot
