@@ -34,6 +34,7 @@ _SAME = (
     "torque_limits",
     "velocity_feedforward",
     "held_stiffness",
+    "servo_gain_scale",
     "control_dt",
     "sim_dt",
 )

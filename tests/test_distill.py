@@ -106,6 +106,9 @@ def test_teachers_must_share_their_environment_and_know_one_motion_each():
     stiff = (None, EnvConfig(motions=("run",), action_mode="residual", held_stiffness=3000.0))
     with pytest.raises(DistillError, match="held_stiffness"):
         student_env([walk, stiff])
+    geared = (None, EnvConfig(motions=("run",), action_mode="residual", servo_gain_scale=2.0))
+    with pytest.raises(DistillError, match="servo_gain_scale"):
+        student_env([walk, geared])
 
 
 def test_the_student_imitates_each_reference_as_its_teacher_learnt_it():
