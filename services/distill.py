@@ -66,6 +66,12 @@ def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
     for _model, env in teachers:
         if len(env.motions) != 1 or env.commands.enabled:
             raise DistillError(f"a teacher must know one motion, no commands; got {env.motions}")
+        if env.future_frames or env.velocity_history:  # their blocks follow the skill one-hot
+            raise DistillError(
+                "a teacher that observes future frames or past velocities cannot read the "
+                "student's observation, whose skill one-hot comes before them: distill from "
+                "teachers without them"
+            )
         differ = [f for f in _SAME if getattr(env, f) != getattr(first, f)]
         if differ:
             raise DistillError(f"the teachers' environments differ in {differ}")

@@ -109,6 +109,10 @@ def test_teachers_must_share_their_environment_and_know_one_motion_each():
     geared = (None, EnvConfig(motions=("run",), action_mode="residual", servo_gain_scale=2.0))
     with pytest.raises(DistillError, match="servo_gain_scale"):
         student_env([walk, geared])
+    for layout in ({"future_frames": (1,)}, {"velocity_history": (1,)}):
+        sighted = (None, EnvConfig(motions=("run",), action_mode="residual", **layout))
+        with pytest.raises(DistillError, match="future frames or past velocities"):
+            student_env([walk, sighted])
 
 
 def test_the_student_imitates_each_reference_as_its_teacher_learnt_it():

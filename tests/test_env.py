@@ -6,6 +6,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+import torch
 
 import shared.env  # noqa: F401  (registers BobMimic-v0)
 from shared.env import events
@@ -544,6 +545,64 @@ def test_servo_gain_scale_multiplies_each_servos_torque_for_the_same_error(veloc
     for bad in (0.0, -1.0, 11.0, float("nan")):
         with pytest.raises(ValueError, match="servo_gain_scale"):
             EnvConfig(servo_gain_scale=bad)
+
+
+def test_velocity_history_appends_the_pelvis_velocities_of_past_steps_in_the_heading_frame_now():
+    """With velocity_history (1, 3) the observation is the usual one plus the pelvis' linear
+    and angular velocity one and three steps back, turned into Bob's heading frame of this
+    step; at an episode's start (the first, and each one after a fall) every slot holds the
+    start's velocities. The usual part stays a prefix, so a trained policy seeds one with it."""
+    from shared.env.observation import HISTORY_DIM
+    from shared.rl.model import ActorCritic
+    from shared.rl.warmstart import warm_start
+
+    plain_config = EnvConfig()
+    past_config = dataclasses.replace(plain_config, velocity_history=(1, 3))
+    n = 4
+    plain, past = BobVecEnv(plain_config, n, seed=6), BobVecEnv(past_config, n, seed=6)
+    assert past.obs_dim == plain.obs_dim + 2 * HISTORY_DIM
+    rng = np.random.default_rng(2)
+    seen: list[list[np.ndarray]] = [[] for _ in range(n)]  # world velocities since each start
+
+    def velocities(env: BobVecEnv) -> np.ndarray:
+        rotation, qvel = env.sim.pelvis_rotation, env.sim.qvel
+        return np.stack([qvel[:, :3], (rotation @ qvel[:, 3:6, None])[..., 0]], axis=1)
+
+    obs_plain, obs_past = plain.reset(), past.reset()
+    restarts = 0
+    for _ in range(90):  # random actions: some episodes fall and start again
+        np.testing.assert_array_equal(obs_past[:, : plain.obs_dim], obs_plain)
+        now = velocities(past)
+        yaw = quat.yaw(past.sim.qpos[:, 3:7])
+        c, s = np.cos(yaw), np.sin(yaw)
+        for i in range(n):
+            if past.state.steps[i] == 0:
+                seen[i] = []
+            seen[i].append(now[i])
+            for slot, k in enumerate(past.config.velocity_history):
+                world = seen[i][max(len(seen[i]) - 1 - k, 0)]
+                x, y, z = world.T  # rows: linear, angular
+                heading = np.stack([c[i] * x + s[i] * y, c[i] * y - s[i] * x, z], axis=1)
+                block = obs_past[i, plain.obs_dim + slot * HISTORY_DIM :][:HISTORY_DIM]
+                np.testing.assert_allclose(block, heading.ravel(), atol=1e-5)
+        actions = rng.uniform(-1.0, 1.0, (n, 26))
+        obs_plain = plain.step(actions)[0]
+        obs_past, _, done, trunc, _ = past.step(actions)
+        restarts += int((done | trunc).sum())
+    assert restarts >= 2  # the restarts' history was checked too
+
+    source = ActorCritic(plain.obs_dim, 26, (64, 64))
+    target = ActorCritic(past.obs_dim, 26, (64, 64))
+    warm_start(target, source)
+    batch = torch.as_tensor(obs_past)
+    with torch.no_grad():
+        np.testing.assert_allclose(
+            target.mean_action(batch), source.mean_action(batch[:, : plain.obs_dim]), atol=1e-6
+        )
+    for bad in ((0,), (1.5,), (61,)):
+        with pytest.raises(ValueError, match="velocity_history"):
+            EnvConfig(velocity_history=bad)
+    assert EnvConfig.from_dict(past_config.to_dict()) == past_config
 
 
 def test_future_frames_append_the_reference_ahead_and_leave_the_rest_as_it_was():

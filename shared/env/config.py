@@ -11,6 +11,8 @@ from shared.robot.constants import CONTROL_DT, HOLD_STIFFNESS, SIM_DT
 
 MAX_SERVO_GAIN_SCALE = 10.0
 """Largest servo_gain_scale accepted: kp 3000 at the 120 Hz physics is already stiff."""
+MAX_HISTORY_STEPS = 60
+"""Farthest step back `velocity_history` keeps (1 s at 60 Hz)."""
 
 
 @dataclass(frozen=True)
@@ -186,6 +188,12 @@ class EnvConfig:
     (MimicKit's target frames): per frame the reference pelvis against Bob's and the
     reference's driven joint angles (shared/env/observation.py). Empty: the phase alone stands
     for what the clip does next, as in the paper."""
+    velocity_history: tuple[int, ...] = ()
+    """Control steps back whose pelvis velocities (linear and angular, in Bob's heading frame
+    now) the observation also holds, e.g. (1, 2, 4): what changed from step to step, a push's
+    onset among it, which one step's state does not show (shared/env/observation.py). At an
+    episode's start every past step holds the start's velocities. Empty: the state of the step
+    alone, as in the paper."""
     critic_sees_push: bool = False
     """End the observation in inputs that only the value network reads: the push under way
     (force in Bob's heading frame and seconds left; shared/env/observation.py). The policy
@@ -203,10 +211,15 @@ class EnvConfig:
     """Assets directory (None: $BOBMIMIC_ASSETS or ../shared/assets)."""
 
     def __post_init__(self) -> None:
-        """Refuse future frames that are not whole steps ahead and absurd servo gains, naming
-        them."""
+        """Refuse future frames and past steps that are not whole steps away, and absurd servo
+        gains, naming them."""
         if any(int(k) != k or k < 1 for k in self.future_frames):
             raise ValueError(f"future_frames must be steps ahead >= 1, got {self.future_frames}")
+        if any(int(k) != k or not 1 <= k <= MAX_HISTORY_STEPS for k in self.velocity_history):
+            raise ValueError(
+                f"velocity_history must be steps back in [1, {MAX_HISTORY_STEPS}], "
+                f"got {self.velocity_history}"
+            )
         if not 0.0 < self.servo_gain_scale <= MAX_SERVO_GAIN_SCALE:
             raise ValueError(
                 f"servo_gain_scale must be in (0, {MAX_SERVO_GAIN_SCALE:g}], "
@@ -217,7 +230,11 @@ class EnvConfig:
     def obs_dim(self) -> int:
         """Return the observation's size, the critic's own inputs included."""
         return observation_dim(
-            self.commands.enabled, len(self.motions), len(self.future_frames), self.critic_sees_push
+            self.commands.enabled,
+            len(self.motions),
+            len(self.future_frames),
+            self.critic_sees_push,
+            len(self.velocity_history),
         )
 
     @property
@@ -260,7 +277,7 @@ class EnvConfig:
                 kwargs[key] = sub(
                     **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
                 )
-            elif key in ("motions", "limit_ik", "future_frames"):
+            elif key in ("motions", "limit_ik", "future_frames", "velocity_history"):
                 kwargs[key] = tuple(value)
             else:
                 kwargs[key] = value

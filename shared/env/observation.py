@@ -14,11 +14,15 @@ Layout, in order (all in SI units; the learner's running normaliser standardises
 | +3 | 3 | with commands: goal speed (m/s), cos and sin of goal heading minus Bob's heading |
 | +M | M | with the skill selector: one-hot of the episode's motion |
 | +32 F | 32 F | with F future frames (`future_frames`): 32 per frame, below |
+| +6 H | 6 H | with H past steps (`velocity_history`): pelvis velocities then, heading frame now |
 | +3 | 3 | with `critic_sees_push`, the critic's alone: push force (x, y, heading frame), s left |
 
 Per future frame k steps ahead: the reference pelvis at t + k dt minus Bob's (x, y in Bob's
 heading frame), the reference pelvis' height, the rotation vector of q_ref(t + k dt)^-1 q, and
 the reference's 26 driven joint angles (actuator order).
+
+The past velocities show what changed them from one step to the next (a push's onset, a foot's
+landing), which one step's state does not.
 
 The critic-only inputs come last, so the policy reads a prefix of the observation (the first
 `policy_dim`, `shared.rl.model.ActorCritic`): training knows of a push that Bob's senses would
@@ -40,12 +44,18 @@ PHASE_DIM = 2
 COMMAND_DIM = 3
 FUTURE_DIM = 6 + len(MAPPED_JOINTS)
 """Per future frame: pelvis offset and height (3), relative rotation (3), driven angles (26)."""
+HISTORY_DIM = 6
+"""Per past step: the pelvis' linear (3) and angular (3) velocity then, in the heading frame now."""
 CRITIC_PUSH_DIM = 3
 """The critic's own inputs under `critic_sees_push`: the push's force (2) and seconds left."""
 
 
 def observation_dim(
-    commands: bool, motions: int, future_frames: int = 0, critic_push: bool = False
+    commands: bool,
+    motions: int,
+    future_frames: int = 0,
+    critic_push: bool = False,
+    history_steps: int = 0,
 ) -> int:
     """Return the observation size for a configuration."""
     return (
@@ -54,6 +64,7 @@ def observation_dim(
         + (COMMAND_DIM if commands else 0)
         + (motions if motions > 1 else 0)
         + FUTURE_DIM * future_frames
+        + HISTORY_DIM * history_steps
         + (CRITIC_PUSH_DIM if critic_push else 0)
     )
 
@@ -69,14 +80,17 @@ def build_observation(
     relative_rotation: np.ndarray | None = None,
     future: tuple[np.ndarray, np.ndarray] | None = None,
     push: tuple[np.ndarray, np.ndarray] | None = None,
+    history: np.ndarray | None = None,
 ) -> np.ndarray:
     """Assemble observations [N, dim] from simulated and reference states.
 
     When already known: ``root_rotation``, the pelvis rotation matrices [N, 3, 3] (MuJoCo's
     xmat), and ``relative_rotation``, the pelvis quaternion relative to the reference's.
     ``future``: the reference's qpos at the future frames [F, N, nq] and the driven joints'
-    qpos columns, for the future-frame block. ``push``: the push under way, its horizontal
-    force in the world [N, 2] (N) and seconds left [N], for the critic's block.
+    qpos columns, for the future-frame block. ``history``: the pelvis' linear and angular
+    velocity in the world at each past step [H, N, 2, 3], for the history block. ``push``: the
+    push under way, its horizontal force in the world [N, 2] (N) and seconds left [N], for the
+    critic's block.
     """
     n = len(qpos)
     rotation = quat.to_matrix(qpos[:, 3:7]) if root_rotation is None else root_rotation
@@ -94,6 +108,7 @@ def build_observation(
     dim = STATE_DIM + PHASE_DIM
     extra = (0 if command is None else COMMAND_DIM) + (0 if skill is None else skill.shape[1])
     extra += 0 if future is None else FUTURE_DIM * len(future[0])
+    extra += 0 if history is None else HISTORY_DIM * len(history)
     extra += 0 if push is None else CRITIC_PUSH_DIM
     obs = np.empty((n, dim + extra), dtype=np.float32)
     obs[:, 0:2] = local[:, 0, :2]
@@ -122,6 +137,10 @@ def build_observation(
             obs[:, dim + 3 : dim + 6] = quat.to_rotvec(quat.conj_mul(ahead[:, 3:7], qpos[:, 3:7]))
             obs[:, dim + 6 : dim + FUTURE_DIM] = ahead[:, driven]
             dim += FUTURE_DIM
+    if history is not None:
+        for past in history:  # [N, 2, 3]: linear and angular velocity, world
+            obs[:, dim : dim + HISTORY_DIM] = (past @ to_heading).reshape(n, HISTORY_DIM)
+            dim += HISTORY_DIM
     if push is not None:
         (fx, fy), seconds = push[0].T, push[1]
         obs[:, dim] = c * fx + s * fy  # in Bob's heading frame, as the velocities are

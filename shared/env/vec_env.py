@@ -139,6 +139,9 @@ class BobVecEnv:
             self.pushes.observe(st.motion, self.phase(), self.headings())
         events.start_random_pushes(self.rng, st, cfg.perturbations, cfg.control_dt, self.pushes)
         self._pushed = events.apply_pushes(self.datas, st, self._pushed)
+        if len(self._history):  # this step's velocities become one step back
+            self._history[1:] = self._history[:-1]
+            self._history[0] = self._pelvis_velocities(slice(None))
         self._simulate(self._targets(actions, ref.qpos, ref.qvel))  # residual: around ref.qpos
         st.steps += 1  # the times ref was sampled at are now the environments' times
         sim = self.sim
@@ -275,6 +278,8 @@ class BobVecEnv:
                 mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
                 self._read(i, data)
             mujoco.mj_step1(self.models[i], data)  # the first step's first half (`_simulate`)
+        if len(self._history):  # no past yet: every step back holds the start's velocities
+            self._history[:, rows] = self._pelvis_velocities(rows)
 
     def _sink(self, i: int) -> float:
         """Return how far simulation ``i``'s lowest collision sphere reaches below the floor."""
@@ -356,6 +361,8 @@ class BobVecEnv:
         self._xquat = np.zeros((n, m.nbody, 4))
         self._pelvis_rotation = np.zeros((n, 9))
         self._geom_height = np.zeros((n, m.ngeom))
+        # pelvis velocities (linear, angular; world) 1, 2, ... steps back (velocity_history)
+        self._history = np.zeros((max(self.config.velocity_history, default=0), n, 2, 3))
         self.sim = SimState(
             qpos=self._state[:, : m.nq],
             qvel=self._state[:, m.nq :],
@@ -420,6 +427,12 @@ class BobVecEnv:
         qpos = self._reference(times, np.tile(index, len(ahead)))[0]
         return qpos.reshape(len(ahead), len(index), -1)
 
+    def _pelvis_velocities(self, rows: np.ndarray | slice) -> np.ndarray:
+        """Return the pelvis' linear and angular velocity in the world [rows, 2, 3]."""
+        qvel = self.sim.qvel[rows]
+        angular = (self.sim.pelvis_rotation[rows] @ qvel[:, 3:6, None])[..., 0]  # body frame in
+        return np.stack([qvel[:, :3], angular], axis=1)
+
     def _observe(self, sim: SimState, ref_qpos=None, rows=None, phase=None, relative=None):
         """Build observations for the batch or ``rows`` (reference sampled when not given)."""
         if ref_qpos is None:
@@ -430,9 +443,12 @@ class BobVecEnv:
             command = np.stack([self.state.speed[rows], self.state.heading[rows]], axis=1)
         if self.config.skill_selector:
             skill = np.eye(len(self.references))[self.state.motion[rows]]
-        future = push = None
+        future = push = history = None
         if self.config.future_frames:
             future = (self._future_frames(rows), self._driven_qpos)
+        if self.config.velocity_history:
+            back = np.asarray(self.config.velocity_history) - 1
+            history = self._history[back][:, rows]
         if self.config.critic_sees_push:
             left = self.state.push_left[rows]
             force = self.state.push_force[rows] * (left > 0)[:, None]
@@ -448,6 +464,7 @@ class BobVecEnv:
             relative_rotation=relative,
             future=future,
             push=push,
+            history=history,
         )
         senses = obs[:, : self.obs_dim - self.config.critic_inputs]  # the critic's own: exact
         events.add_observation_noise(self.rng, senses, self.config.perturbations.observation_noise)
