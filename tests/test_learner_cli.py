@@ -172,7 +172,7 @@ def _other(hint, value, choices) -> list[str]:
         (hint,) = [a for a in typing.get_args(hint) if a is not type(None)]
     if typing.get_origin(hint) is tuple:
         kind = typing.get_args(hint)[0]
-        return [str(x / 2) for x in value] if kind is float else ["run" if kind is str else "128"]
+        return [str(x / 2) for x in value] if kind is float else ["run" if kind is str else "8"]
     if value is None:
         return {int: ["7"], float: ["0.25"], str: ["policies/walk"]}[hint]
     if hint is int:
