@@ -179,10 +179,10 @@ class EnvConfig:
     the lower back up to 0.64 rad, a pose no reset starts from; 3000 keeps it within 0.1 rad
     (stable at every mass scale: MuJoCo integrates the damping implicitly)."""
     servo_gain_scale: float = 1.0
-    """Factor on every servo's kp and kd (300 and 50 N m s/rad; the torque limits unchanged).
-    Per kilogram Bob's servos are about a third as stiff as DeepMimic's humanoid's (its hips and
-    knees 500, on 45 kg): a step placed in a hurry, as a push asks, is slower to follow its
-    target. 1: Bob's own gains, as in the paper."""
+    """Factor on every servo's kp and kd (kp 300 N m/rad, kd 50 N m s/rad; the torque limits
+    unchanged). Per kilogram Bob's servos are about a third as stiff as DeepMimic's humanoid's
+    (its hips and knees kp 500, on 45 kg). Doubled, the pushed walk learnt no faster and no
+    sturdier (README, Walk). 1: Bob's own gains, as in the paper."""
     future_frames: tuple[int, ...] = ()
     """Control steps ahead whose reference pose the observation also holds, e.g. (1, 5, 15)
     (MimicKit's target frames): per frame the reference pelvis against Bob's and the

@@ -430,7 +430,7 @@ class BobVecEnv:
     def _pelvis_velocities(self, rows: np.ndarray | slice) -> np.ndarray:
         """Return the pelvis' linear and angular velocity in the world [rows, 2, 3]."""
         qvel = self.sim.qvel[rows]
-        angular = (self.sim.pelvis_rotation[rows] @ qvel[:, 3:6, None])[..., 0]  # body frame in
+        angular = (self.sim.pelvis_rotation[rows] @ qvel[:, 3:6, None])[..., 0]  # from body frame
         return np.stack([qvel[:, :3], angular], axis=1)
 
     def _observe(self, sim: SimState, ref_qpos=None, rows=None, phase=None, relative=None):

@@ -1,4 +1,5 @@
-"""Servo torque limits: the paper's 50 N m, or DeepMimic's per joint scaled to Bob's mass.
+"""Servo torque limits (the paper's 50 N m, or DeepMimic's per joint scaled to Bob's mass), the
+held joints' springs and a factor on the servos' gains.
 
 The paper gives every servo 50 N m. DeepMimic's humanoid (45 kg) gives its hips 200 N m, knees
 150, ankles 90, chest 200, neck 50, shoulders 100 and elbows 60 (`characters/humanoid3d.txt`,
