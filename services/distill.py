@@ -20,7 +20,6 @@ from services.common import write_json_atomic
 from services.flags import add_config_flags, given
 from shared.configs import replace_fields
 from shared.env.config import EnvConfig, PerturbationConfig
-from shared.env.observation import observation_dim
 from shared.env.vec_env import BobVecEnv
 from shared.policy import PolicyError, load_policy
 from shared.rl.checkpoint import save_checkpoint
@@ -35,6 +34,8 @@ _SAME = (
     "velocity_feedforward",
     "held_stiffness",
     "servo_gain_scale",
+    "future_frames",
+    "velocity_history",
     "control_dt",
     "sim_dt",
 )
@@ -66,12 +67,6 @@ def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
     for _model, env in teachers:
         if len(env.motions) != 1 or env.commands.enabled:
             raise DistillError(f"a teacher must know one motion, no commands; got {env.motions}")
-        if env.future_frames or env.velocity_history:  # their blocks follow the skill one-hot
-            raise DistillError(
-                "a teacher that observes future frames or past velocities cannot read the "
-                "student's observation, whose skill one-hot comes before them: distill from "
-                "teachers without them"
-            )
         differ = [f for f in _SAME if getattr(env, f) != getattr(first, f)]
         if differ:
             raise DistillError(f"the teachers' environments differ in {differ}")
@@ -113,8 +108,7 @@ def main(args: argparse.Namespace) -> int:
     torch.manual_seed(args.seed)
     hidden = tuple(int(h) for h in args.hidden.split(","))
     ppo = PPOConfig(hidden_sizes=hidden, surrogate="decoupled", device="cpu")
-    obs_dim = observation_dim(False, len(env_config.motions))
-    student = ActorCritic.from_config(obs_dim, teachers[0][0].act_dim, ppo)
+    student = ActorCritic.from_config(env_config.obs_dim, teachers[0][0].act_dim, ppo)
     config = replace_fields(DistillConfig(), given(args))
     env = BobVecEnv(env_config, config.envs, seed=args.seed, diagnostics=False)
 

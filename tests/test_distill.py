@@ -109,10 +109,36 @@ def test_teachers_must_share_their_environment_and_know_one_motion_each():
     geared = (None, EnvConfig(motions=("run",), action_mode="residual", servo_gain_scale=2.0))
     with pytest.raises(DistillError, match="servo_gain_scale"):
         student_env([walk, geared])
-    for layout in ({"future_frames": (1,)}, {"velocity_history": (1,)}):
-        sighted = (None, EnvConfig(motions=("run",), action_mode="residual", **layout))
-        with pytest.raises(DistillError, match="future frames or past velocities"):
+    for field, steps in (("future_frames", (1,)), ("velocity_history", (1,))):
+        sighted = (None, EnvConfig(motions=("run",), action_mode="residual", **{field: steps}))
+        with pytest.raises(DistillError, match=field):
             student_env([walk, sighted])
+
+
+def test_teachers_that_see_beyond_the_skill_one_hot_read_their_own_observation():
+    """Future frames and past velocities come after the student's skill one-hot: a teacher
+    that observed them reads the student's observation less the one-hot, block for block."""
+    layout = {"action_mode": "residual", "future_frames": (2,), "velocity_history": (1, 3)}
+    teachers = [
+        (_net(EnvConfig(motions=(m,), **layout).obs_dim, i), EnvConfig(motions=(m,), **layout))
+        for i, m in enumerate(("walk", "run"))
+    ]
+    env_config = student_env(teachers)
+    assert env_config.future_frames == (2,) and env_config.velocity_history == (1, 3)
+    env = BobVecEnv(env_config, 4, seed=2)
+    obs = torch.as_tensor(env.reset())
+    assert set(env.state.motion) == {0, 1}  # both teachers label
+    models = [model for model, _ in teachers]
+    check_teachers(_net(env_config.obs_dim, 5), models)  # fits: one-hot aside, the same size
+    mean, value = teacher_labels(models, obs, env.state.motion)
+    skill_end = 102 + 2
+    for i, m in enumerate(env.state.motion):
+        own = torch.cat([obs[i, :102], obs[i, skill_end:]])  # the one-motion layout
+        assert own.shape[0] == models[m].obs_dim
+        assert torch.allclose(mean[i], models[m].mean_action(own[None])[0])
+        assert torch.allclose(value[i], models[m].value(own[None])[0])
+    with pytest.raises(DistillError, match="less its skill one-hot"):
+        check_teachers(_net(env_config.obs_dim + 1, 5), models)
 
 
 def test_the_student_imitates_each_reference_as_its_teacher_learnt_it():

@@ -10,7 +10,7 @@ from shared.env.observation import CRITIC_PUSH_DIM, observation_dim
 from shared.robot.constants import CONTROL_DT, HOLD_STIFFNESS, SIM_DT
 
 MAX_SERVO_GAIN_SCALE = 10.0
-"""Largest servo_gain_scale accepted: kp 3000 at the 120 Hz physics is already stiff."""
+"""Largest servo_gain_scale accepted: ten times Bob's gains (a bound on absurd values)."""
 MAX_HISTORY_STEPS = 60
 """Farthest step back `velocity_history` keeps (1 s at 60 Hz)."""
 

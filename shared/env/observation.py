@@ -69,6 +69,13 @@ def observation_dim(
     )
 
 
+def pelvis_velocities(qvel: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Return the pelvis' linear and angular velocity in the world [N, 2, 3] from qvel [N, nv]
+    and the pelvis rotation matrices [N, 3, 3] (MuJoCo's free joint gives omega in the body
+    frame)."""
+    return np.stack([qvel[:, :3], (rotation @ qvel[:, 3:6, None])[..., 0]], axis=1)
+
+
 def build_observation(
     qpos: np.ndarray,
     qvel: np.ndarray,
@@ -102,8 +109,7 @@ def build_observation(
     to_heading[:, 2, 2] = 1.0
     world = np.empty((n, 3, 3))  # reference offset, linear and angular velocity (world)
     world[:, 0] = ref_qpos[:, :3] - qpos[:, :3]
-    world[:, 1] = qvel[:, :3]
-    world[:, 2] = (rotation @ qvel[:, 3:6, None])[..., 0]  # MuJoCo's free joint: body-frame omega
+    world[:, 1:] = pelvis_velocities(qvel, rotation)
     local = world @ to_heading
     dim = STATE_DIM + PHASE_DIM
     extra = (0 if command is None else COMMAND_DIM) + (0 if skill is None else skill.shape[1])

@@ -20,7 +20,7 @@ import numpy as np
 from shared.env import events, reference, termination
 from shared.env import rewards as R
 from shared.env.config import EnvConfig
-from shared.env.observation import build_observation
+from shared.env.observation import build_observation, pelvis_velocities
 from shared.env.starts import FootLeveller, StartSampler
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
@@ -141,7 +141,7 @@ class BobVecEnv:
         self._pushed = events.apply_pushes(self.datas, st, self._pushed)
         if len(self._history):  # this step's velocities become one step back
             self._history[1:] = self._history[:-1]
-            self._history[0] = self._pelvis_velocities(slice(None))
+            self._history[0] = pelvis_velocities(self.sim.qvel, self.sim.pelvis_rotation)
         self._simulate(self._targets(actions, ref.qpos, ref.qvel))  # residual: around ref.qpos
         st.steps += 1  # the times ref was sampled at are now the environments' times
         sim = self.sim
@@ -279,7 +279,8 @@ class BobVecEnv:
                 self._read(i, data)
             mujoco.mj_step1(self.models[i], data)  # the first step's first half (`_simulate`)
         if len(self._history):  # no past yet: every step back holds the start's velocities
-            self._history[:, rows] = self._pelvis_velocities(rows)
+            sim = self.sim
+            self._history[:, rows] = pelvis_velocities(sim.qvel[rows], sim.pelvis_rotation[rows])
 
     def _sink(self, i: int) -> float:
         """Return how far simulation ``i``'s lowest collision sphere reaches below the floor."""
@@ -426,12 +427,6 @@ class BobVecEnv:
         times = (self._times()[index] + ahead).ravel()  # frame-major: [F * rows]
         qpos = self._reference(times, np.tile(index, len(ahead)))[0]
         return qpos.reshape(len(ahead), len(index), -1)
-
-    def _pelvis_velocities(self, rows: np.ndarray | slice) -> np.ndarray:
-        """Return the pelvis' linear and angular velocity in the world [rows, 2, 3]."""
-        qvel = self.sim.qvel[rows]
-        angular = (self.sim.pelvis_rotation[rows] @ qvel[:, 3:6, None])[..., 0]  # from body frame
-        return np.stack([qvel[:, :3], angular], axis=1)
 
     def _observe(self, sim: SimState, ref_qpos=None, rows=None, phase=None, relative=None):
         """Build observations for the batch or ``rows`` (reference sampled when not given)."""

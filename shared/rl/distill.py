@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from shared.env.observation import PHASE_DIM, STATE_DIM
 from shared.env.vec_env import BobVecEnv
 from shared.rl.model import ActorCritic
 
@@ -77,6 +78,22 @@ class _Buffer:
         self.size = min(self.size + len(obs), len(self.obs))
 
 
+SKILL_AT = STATE_DIM + PHASE_DIM
+"""Where the student's skill one-hot starts: teachers know one motion and no commands, so
+their observation is the student's less those columns (future frames and past velocities,
+which follow the one-hot, included)."""
+
+
+def skill_width(skills: int) -> int:
+    """Return how many columns the one-hot of ``skills`` motions takes (none for one)."""
+    return skills if skills > 1 else 0
+
+
+def teacher_view(obs: Tensor, skills: int) -> Tensor:
+    """Return the student's observations [N, dim] as its teachers see them: less the one-hot."""
+    return torch.cat([obs[:, :SKILL_AT], obs[:, SKILL_AT + skill_width(skills) :]], dim=1)
+
+
 @torch.no_grad()
 def teacher_labels(
     teachers: Sequence[ActorCritic], obs: Tensor, motion: np.ndarray
@@ -84,26 +101,28 @@ def teacher_labels(
     """Return each row's teacher mean action and value, the teacher picked by its motion."""
     mean = torch.zeros(len(obs), teachers[0].act_dim)
     value = torch.zeros(len(obs))
+    seen = teacher_view(obs, len(teachers))
     for m, teacher in enumerate(teachers):
         rows = torch.from_numpy(np.flatnonzero(motion == m))
         if len(rows):
-            seen = obs[rows, : teacher.obs_dim]  # the student's observation ends in the one-hot
-            mean[rows], value[rows] = teacher.mean_action(seen), teacher.value(seen)
+            mean[rows], value[rows] = teacher.mean_action(seen[rows]), teacher.value(seen[rows])
     return mean, value
 
 
 def check_teachers(student: ActorCritic, teachers: Sequence[ActorCritic]) -> None:
     """Refuse teachers whose actions or observations do not fit the student."""
+    seen = student.obs_dim - skill_width(len(teachers))
     for teacher in teachers:
-        if teacher.act_dim != student.act_dim or teacher.obs_dim > student.obs_dim:
-            raise DistillError(
-                f"a teacher with {teacher.obs_dim} inputs and {teacher.act_dim} actions cannot "
-                f"teach a student with {student.obs_dim} and {student.act_dim}"
-            )
         if teacher.critic_inputs:
             raise DistillError(
                 f"a teacher whose critic reads {teacher.critic_inputs} inputs of its own (a push "
                 "under way) cannot label the student's values: distill from teachers without them"
+            )
+        if teacher.act_dim != student.act_dim or teacher.obs_dim != seen:
+            raise DistillError(
+                f"a teacher with {teacher.obs_dim} inputs and {teacher.act_dim} actions cannot "
+                f"teach a student with {student.obs_dim} and {student.act_dim} (its teachers "
+                f"read {seen}: the student's observation less its skill one-hot)"
             )
 
 
