@@ -150,6 +150,50 @@ def test_time_limit_truncates():
     assert truncated.all() and not terminated.any()
 
 
+def _steps_to_time_limit(env: BobVecEnv) -> int:
+    """Step ``env`` on its reference from a reset until its episodes are truncated."""
+    env.reset()
+    for step in range(1, 1000):
+        _, _, terminated, truncated, _ = env.step(env.reference_actions())
+        assert not terminated.any()
+        if truncated.any():
+            assert truncated.all()
+            return step
+    raise AssertionError("no time limit within 1000 steps")
+
+
+def test_the_episode_length_curriculum_grows_the_time_limit_with_the_runs_env_steps():
+    """DeepMimic's annealed time limit: 0.05 s before training, growing linearly to the full
+    0.2 s over 1,000 env steps and staying there; a batch never told the run's steps (the
+    evaluator's) keeps the full limit, and with the curriculum off the steps change nothing."""
+    termination = TerminationConfig(
+        episode_seconds=0.2, limit_start_seconds=0.05, limit_anneal_steps=1000, max_body_error_m=5.0
+    )
+    env = BobVecEnv(EnvConfig(termination=termination), 2, seed=0)
+    assert _steps_to_time_limit(env) == 12  # never told: the full 0.2 s
+    for env_steps, steps in ((0, 3), (600, 8), (1000, 12), (10**12, 12)):
+        env.set_training_steps(env_steps)
+        assert _steps_to_time_limit(env) == steps, env_steps
+    off = BobVecEnv(EnvConfig(termination=dataclasses.replace(termination, limit_anneal_steps=0)))
+    off.set_training_steps(0)
+    assert _steps_to_time_limit(off) == 12
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        {"limit_anneal_steps": -1.0},
+        {"limit_anneal_steps": float("nan")},
+        {"limit_anneal_steps": 1e6, "limit_start_seconds": 0.0},
+        {"limit_anneal_steps": 1e6, "limit_start_seconds": 20.0},
+        {"limit_anneal_steps": 1e6, "limit_start_seconds": float("nan")},
+    ],
+)
+def test_an_episode_length_curriculum_that_runs_backwards_or_from_nothing_is_refused(fields):
+    with pytest.raises(ValueError, match="limit_"):
+        TerminationConfig(**fields)
+
+
 def test_commands_turn_the_initial_heading_and_speed():
     config = EnvConfig(commands=CommandConfig(enabled=True))
     env = BobVecEnv(config, 8, seed=2)

@@ -192,6 +192,18 @@ def test_the_run_configs_noise_correlation_is_optional_and_below_one() -> None:
     )
 
 
+def test_the_weights_env_steps_are_optional_whole_and_not_negative() -> None:
+    """Weights may carry the learner's env steps (the episode-length curriculum's clock); a
+    learner before them sent none. A count below zero, a fraction or a string is refused."""
+    weights = PAYLOADS["weights"]
+    assert "env_steps" not in weights and m.validate("weights", m.encode("weights", weights))
+    msg = m.validate("weights", m.encode("weights", dict(weights, env_steps=4_000_000)))
+    assert msg is not None and msg.payload["env_steps"] == 4_000_000
+    assert_rejected("weights", envelope("weights", dict(weights, env_steps=-1)), "range")
+    for bad in (1.5, "9", True):
+        assert_rejected("weights", envelope("weights", dict(weights, env_steps=bad)), "field")
+
+
 def test_a_bad_scale_is_rejected() -> None:
     episode = PAYLOADS["episode"]
     assert_rejected("episode", envelope("episode", dict(episode, mass_scale=0.0)), "range")

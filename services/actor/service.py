@@ -137,6 +137,7 @@ class ActorService:
         self.env = BobVecEnv(env_config, self.config.envs, seed=seed, diagnostics=False)
         self.model, self.policy_version = model_from_bytes(weights_msg.payload["blob"])
         self.policy_epoch = weights_rank(weights_msg.payload)[0]
+        self._follow_training(weights_msg)
         self.model.eval()
         self.policy = NumpyPolicy(self.model, seed=seed, correlation=self._correlation(config_msg))
         wait = self.config.curriculum_wait_s
@@ -256,6 +257,7 @@ class ActorService:
                 self.policy_version = load_weights(self.model, newest.payload["blob"])
                 self.policy_epoch = weights_rank(newest.payload)[0]
                 self.policy.load(self.model)
+                self._follow_training(newest)
                 latency = time.time() - newest.payload["published_at"]
                 self.metrics.broadcast_latency.observe(max(0.0, latency))
             except WeightsError as error:
@@ -264,6 +266,12 @@ class ActorService:
         if update is not None:
             self._apply_curriculum(update)
         self.metrics.policy_version.set(self.policy_version)
+
+    def _follow_training(self, weights: Message) -> None:
+        """Set the episodes' time limit to the learner's env steps (the episode-length
+        curriculum), where its weights carry them."""
+        if "env_steps" in weights.payload:
+            self.env.set_training_steps(weights.payload["env_steps"])
 
     def _apply_curriculum(self, message: Message) -> None:
         """Set the mass scale of every environment at once."""

@@ -501,6 +501,7 @@ class LearnerService:
             "epoch": self.epoch,
             "blob": weights_to_bytes(self.model, self.version),
             "published_at": time.time(),
+            "env_steps": int(self.env_steps()),
         }
         data = encode("weights", payload)
         key = keys.weights(self.config.run)

@@ -66,6 +66,13 @@ class TerminationConfig:
 
     episode_seconds: float = 10.0
     """Time limit of an episode (truncation)."""
+    limit_start_seconds: float = 0.5
+    """With limit_anneal_steps: the time limit of training episodes before any training."""
+    limit_anneal_steps: float = 0.0
+    """DeepMimic's episode-length curriculum: training episodes end at a time limit that grows
+    linearly from limit_start_seconds to episode_seconds over this many env steps of the run
+    (the learner's count, sent with its weights). 0: off, every episode lasts up to
+    episode_seconds. Only actors told the count apply it; evaluation always runs full episodes."""
     fall_contact: bool = True
     """End the episode when any body but the feet and toes touches the ground."""
     ankle_contact_falls: bool = False
@@ -78,6 +85,24 @@ class TerminationConfig:
     """End the episode when the pelvis' up axis strays this far from the reference's (rad)."""
     max_body_error_m: float = 0.5
     """End the episode when the mean distance of Bob's bodies to the reference exceeds this."""
+
+    def __post_init__(self) -> None:
+        """Refuse an episode-length curriculum that runs backwards or starts at nothing."""
+        if not self.limit_anneal_steps >= 0:  # NaN included
+            raise ValueError(f"limit_anneal_steps must be >= 0, got {self.limit_anneal_steps}")
+        if self.limit_anneal_steps > 0 and not 0 < self.limit_start_seconds <= self.episode_seconds:
+            raise ValueError(
+                f"limit_start_seconds must be in (0, episode_seconds = {self.episode_seconds}] s, "
+                f"got {self.limit_start_seconds}"
+            )
+
+    def time_limit(self, env_steps: float | None) -> float:
+        """Return the episodes' time limit (s) after ``env_steps`` steps of training (None:
+        not known, the full limit)."""
+        if self.limit_anneal_steps <= 0 or env_steps is None:
+            return self.episode_seconds
+        done = min(max(env_steps / self.limit_anneal_steps, 0.0), 1.0)
+        return self.limit_start_seconds + done * (self.episode_seconds - self.limit_start_seconds)
 
 
 @dataclass(frozen=True)

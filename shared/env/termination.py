@@ -85,7 +85,16 @@ class Terminations:
         self.config = config
         self.fall_height = fall_heights(model, config.ankle_contact_falls)
         self.min_tilt_cos = float(np.cos(config.max_tilt_rad))
-        self.max_steps = int(round(config.episode_seconds / control_dt))
+        self.control_dt = control_dt
+        self.max_steps = self._steps(config.episode_seconds)
+
+    def _steps(self, seconds: float) -> int:
+        return max(1, int(round(seconds / self.control_dt)))
+
+    def set_env_steps(self, env_steps: float) -> None:
+        """Set the time limit to the episode-length curriculum's after ``env_steps`` steps of
+        training (`TerminationConfig.time_limit`); off, it stays the config's."""
+        self.max_steps = self._steps(self.config.time_limit(env_steps))
 
     def causes(
         self, sim: SimState, relative: np.ndarray, body_error: np.ndarray

@@ -124,6 +124,12 @@ class BobVecEnv:
                 spread_masses(self.models[i], self.model, self.mass_factors[i])
             mujoco.mj_step1(self.models[i], data)
 
+    def set_training_steps(self, env_steps: float) -> None:
+        """Tell the batch how many env steps the run has trained on: with the episode-length
+        curriculum (`termination.limit_anneal_steps`) its episodes end at that point's time
+        limit from the next step on. A batch never told keeps the full limit (evaluation)."""
+        self.terminations.set_env_steps(env_steps)
+
     def reset(self) -> np.ndarray:
         """Reset every environment (random state initialisation) and return observations."""
         rows = np.arange(self.num_envs)

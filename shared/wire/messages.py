@@ -37,6 +37,8 @@ episode (actor -> curriculum, evaluator, ``episodes/<actor>``)
 weights (learner -> actors, evaluator, ``weights``)
     version int; blob bytes (opaque safetensors from shared.rl); published_at float (unix time);
     epoch int, optional (default 0): the learner's incarnation, higher after every learner start.
+    env_steps int, optional: the env steps the learner had received when it published them (the
+    episode-length curriculum's clock; absent from a learner before it: actors keep full episodes).
     Weights are ordered by (epoch, version) (`weights_rank`): a restarted learner's weights
     supersede everything an older incarnation published, whatever checkpoint it resumed from.
 
@@ -269,6 +271,8 @@ def check_weights(p: Mapping[str, Any]) -> None:
     _float(p, "published_at")
     if "epoch" in p:
         _int(p, "epoch")
+    if "env_steps" in p:
+        _int(p, "env_steps")
 
 
 def weights_rank(p: Mapping[str, Any]) -> tuple[int, int]:
