@@ -227,6 +227,14 @@ SERVICES = {
         "Run deterministic evaluation episodes of a policy folder or run directory (full "
         "mass, random start phase, optional pushes) and print the evaluator's figures.",
     ),
+    "rescue": (
+        "rescue",
+        "could the pushed episodes a policy fails have been saved by any actions?",
+        "Replay each pushed evaluation episode a policy fails and search, by the cross-entropy "
+        "method, for offsets to its actions over a window from the push's start that carry the "
+        "episode to its end under the evaluator's rule: a rescue shows the push can be caught by "
+        "Bob's body from there, so what is missing is the policy's.",
+    ),
     "starts": (
         "starts",
         "which part of a reset state a policy cannot start from",

@@ -196,6 +196,34 @@ class Push:
         return start, end, self.force * np.stack([np.cos(angle), np.sin(angle)], axis=1)
 
 
+def evaluation_episodes(
+    env_config: EnvConfig,
+    motion: str,
+    mass_scale: float,
+    episodes: int,
+    seed: int,
+    push: Push | None = None,
+    falls_only: bool = False,
+):
+    """Return the evaluation's environment, reset (its observations), each episode's full
+    length in steps and, with ``push``, each one's push (`Push.schedule`): what
+    `evaluate_policy` runs, for tools that replay its episodes (`bobmimic rescue`)."""
+    index = env_config.motions.index(motion)
+    env_config = evaluation_config(env_config, falls_only)  # only ``push`` perturbs
+    env = BobVecEnv(env_config, episodes, seed)
+    env.set_mass_scale(mass_scale)
+    env.pinned_motion = index
+    obs = env.reset()
+    if not (env.state.motion == index).all():
+        raise RuntimeError(f"could not pin the environments to motion {motion!r}")
+    full_steps = max_episode_steps(env)
+    pushes = None
+    if push is not None:
+        rng = np.random.default_rng([seed, 1])  # its own stream: the episodes stay the same
+        pushes = push.schedule(full_steps, env_config.control_dt, rng)
+    return env, obs, full_steps, pushes
+
+
 def evaluate_policy(
     model: ActorCritic,
     env_config: EnvConfig,
@@ -223,23 +251,14 @@ def evaluate_policy(
     (DeepMimic's push test; the figures say ``falls_only``).
     """
     torch.set_num_threads(1)
-    index = env_config.motions.index(motion)
-    env_config = evaluation_config(env_config, falls_only)  # only ``push`` perturbs
     fail_body_error_m = math.inf if falls_only else FAIL_BODY_ERROR_M
-    env = BobVecEnv(env_config, episodes, seed)
-    env.set_mass_scale(mass_scale)
-    env.pinned_motion = index
-    obs = env.reset()
-    if not (env.state.motion == index).all():
-        raise RuntimeError(f"could not pin the environments to motion {motion!r}")
-    full_steps = max_episode_steps(env)
+    env, obs, full_steps, pushes = evaluation_episodes(
+        env_config, motion, mass_scale, episodes, seed, push, falls_only
+    )
+    env_config = env.config
     start_phase = env.phase()
     commands = env_config.commands.enabled
     travel = _Travel(env, env.state.speed.copy(), env.state.heading.copy()) if commands else None
-    pushes = None
-    if push is not None:
-        rng = np.random.default_rng([seed, 1])  # its own stream: the episodes stay the same
-        pushes = push.schedule(full_steps, env_config.control_dt, rng)
     tally = _Tally(episodes)
     while tally.running.any():
         if pushes is not None:

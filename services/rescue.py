@@ -1,0 +1,358 @@
+"""`bobmimic rescue`: could the pushed episodes a policy fails have been saved by any actions?
+
+The pushed walk has stayed at about three in four pushed episodes through more than twenty
+changes of how it learns. This command asks the question under all of them: is the failure the
+policy's, or Bob's? For each episode that `bobmimic evaluate --push` fails, it replays the same
+episode (start, push and all) in a batch of copies and searches, by the cross-entropy method,
+for offsets to the policy's actions over a window from the push's start (piecewise linear, one
+knot every ``knot_s``): each iteration runs every copy to the end of the episode, keeps the
+``elites`` that lasted longest (then: the nearest to the reference) and draws the next offsets
+around them. Before the push nothing is changed, so nothing anticipates it; after the window the
+policy acts alone, so a rescue must leave Bob where the policy can carry on. An episode is
+rescued when one copy meets the evaluator's rule (no fall, the mean body distance to the
+reference never above 0.5 m) to its end.
+
+A rescue shows the push can be caught by this body from that state: what is missing is the
+policy's. An episode the search cannot rescue is evidence, not proof, that it cannot be caught
+(the search is local and open-loop). Copy 0 of the first iteration is the policy alone: the
+report says whether it failed as the evaluator's episode did, so the replay is checked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from services.evaluator.evaluate import (
+    FAIL_BODY_ERROR_M,
+    Push,
+    evaluate_policy,
+    evaluation_config,
+    evaluation_episodes,
+)
+from shared.env.config import EnvConfig
+from shared.env.vec_env import BobVecEnv
+from shared.policy import PolicyError, load_policy
+from shared.rl import ActorCritic
+
+
+@dataclass(frozen=True)
+class Search:
+    """The cross-entropy search over action offsets of one episode."""
+
+    samples: int = 32
+    """Copies of the episode run per iteration (one of them the best offsets so far)."""
+    iterations: int = 10
+    """Iterations at most; the search stops at the first copy that succeeds."""
+    elites: int = 6
+    """Copies whose offsets the next iteration draws around."""
+    window_s: float = 1.0
+    """The offsets act from the push's start for this long (s)."""
+    knot_s: float = 0.1
+    """One knot of the piecewise linear offsets every this many seconds."""
+    sigma: float = 0.2
+    """Initial spread of each knot's offsets (actions span [-1, 1])."""
+    min_sigma: float = 0.02
+    """The spread never narrows below this."""
+
+    def __post_init__(self) -> None:
+        """Refuse a search that cannot run, naming the field."""
+        if self.samples < 2 or not 1 <= self.elites < self.samples:
+            raise ValueError(
+                f"need samples >= 2 and 1 <= elites < samples, got {self.samples} / {self.elites}"
+            )
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if not (self.window_s > 0 and self.knot_s > 0 and self.sigma > 0 and self.min_sigma > 0):
+            raise ValueError("window_s, knot_s, sigma and min_sigma must be positive")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of `bobmimic rescue`."""
+    parser.add_argument("policy", help="policy folder (policies/*), run directory or ckpt-*.json")
+    parser.add_argument("--motion", help="motion to look at (default: the policy's first)")
+    parser.add_argument("--push", type=float, default=300.0, help="push force, N (default 300)")
+    parser.add_argument(
+        "--seed", type=int, action="append", help="evaluation seed (repeatable; default 123)"
+    )
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per seed (default 20)")
+    parser.add_argument(
+        "--only", help="comma-separated episode numbers to search (default: every failed one)"
+    )
+    defaults = Search()
+    parser.add_argument(
+        "--samples", type=int, default=defaults.samples, help="copies per iteration"
+    )
+    parser.add_argument("--iterations", type=int, default=defaults.iterations, help="at most")
+    parser.add_argument("--elites", type=int, default=defaults.elites, help="copies kept")
+    parser.add_argument(
+        "--window", type=float, default=defaults.window_s, help="seconds searched from the push"
+    )
+    parser.add_argument("--knot", type=float, default=defaults.knot_s, help="seconds per knot")
+    parser.add_argument("--sigma", type=float, default=defaults.sigma, help="initial spread")
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One evaluation episode to replay: where it starts and how it is pushed."""
+
+    start_time: float
+    steps: int
+    push_step: int
+    push_steps: int
+    force: np.ndarray
+    heading: float
+    speed: float
+    speed_ratio: float
+
+
+def knot_basis(steps: int, knot_steps: int) -> np.ndarray:
+    """Return [steps, K]: the weights of K knots, one every ``knot_steps`` steps from step 0,
+    for linear interpolation between them (the last knot at or past the last step)."""
+    knots = math.ceil((steps - 1) / knot_steps) + 1 if steps > 1 else 1
+    at = np.arange(steps)[:, None] / knot_steps - np.arange(knots)[None, :]
+    return np.maximum(0.0, 1.0 - np.abs(at))
+
+
+def offsets(basis: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    """Return the offsets [S, W, A] of knots [S, K, A] (or [K, A]: [W, A]) at every step of the
+    window (``basis``: `knot_basis`)."""
+    return np.einsum("wk,...ka->...wa", basis, knots)
+
+
+def rollout(
+    model: ActorCritic,
+    config: EnvConfig,
+    index: int,
+    episode: Episode,
+    added: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run copies of ``episode``, copy j adding ``added[j]`` [W, A] to the policy's actions
+    from the push's start; return each copy's steps before it failed (``episode.steps`` where
+    it never did) and its mean body distance to the reference over them (m)."""
+    copies = len(added)
+    env = BobVecEnv(config, copies, seed=0)
+    env.pinned_motion = index
+    env.reset()
+    st = env.state
+    st.heading[:], st.speed[:], st.speed_ratio[:] = (
+        episode.heading,
+        episode.speed,
+        episode.speed_ratio,
+    )
+    rows = np.arange(copies)
+    obs = env.place(rows, np.full(copies, episode.start_time))
+    lasted = np.full(copies, episode.steps)
+    error = np.zeros(copies)
+    running = np.ones(copies, dtype=bool)
+    window = added.shape[1]
+    for t in range(episode.steps):
+        if t == episode.push_step:
+            env.push(rows, np.tile(episode.force, (copies, 1)), episode.push_steps)
+        action = model.act(torch.as_tensor(obs, dtype=torch.float32), deterministic=True)[0]
+        action = action.numpy()
+        if 0 <= t - episode.push_step < window:
+            action = action + added[:, t - episode.push_step]
+        obs, _, terminated, truncated, info = env.step(action)
+        error += np.where(running, info["body_error_m"], 0.0)
+        failed = running & (info["fell"] | (info["body_error_m"] > FAIL_BODY_ERROR_M))
+        lasted[failed] = t
+        running &= ~(failed | terminated | truncated)
+        if not running.any():
+            break
+    return lasted, error / np.maximum(lasted, 1)
+
+
+def search(
+    model: ActorCritic,
+    config: EnvConfig,
+    index: int,
+    episode: Episode,
+    plan: Search,
+    rng: np.random.Generator,
+) -> dict:
+    """Search offsets that carry ``episode`` to its end; return what the search found."""
+    dt = config.control_dt
+    window = max(1, min(int(round(plan.window_s / dt)), episode.steps - episode.push_step))
+    knot_steps = max(1, int(round(plan.knot_s / dt)))
+    basis = knot_basis(window, knot_steps)
+    act_dim = model.act_dim
+    mean = np.zeros((basis.shape[1], act_dim))
+    sigma = np.full_like(mean, plan.sigma)
+    best, best_score, replayed = mean.copy(), -np.inf, None
+    lasted_by_iteration = []
+    for iteration in range(plan.iterations):
+        knots = mean + sigma * rng.standard_normal((plan.samples, *mean.shape))
+        knots[0] = best if iteration else 0.0  # copy 0: the policy alone, then the best so far
+        lasted, error = rollout(model, config, index, episode, offsets(basis, knots))
+        if iteration == 0:
+            replayed = int(lasted[0])
+        score = lasted - error  # longest first, then nearest (error < 0.5 m: never a step)
+        order = np.argsort(-score)
+        if score[order[0]] > best_score:
+            best, best_score = knots[order[0]].copy(), float(score[order[0]])
+        lasted_by_iteration.append(int(lasted.max()))
+        if lasted.max() >= episode.steps:
+            break
+        elite = knots[order[: plan.elites]]
+        mean, sigma = elite.mean(axis=0), np.maximum(elite.std(axis=0), plan.min_sigma)
+    return {
+        # the step the policy alone failed on, counted as the evaluator counts (None: it did not)
+        "replayed_failed_after_s": (
+            (replayed + 1 - episode.push_step) * dt if replayed < episode.steps else None
+        ),
+        "rescued": lasted_by_iteration[-1] >= episode.steps,
+        "iterations": len(lasted_by_iteration),
+        "best_lasted_after_push_s": [(n - episode.push_step) * dt for n in lasted_by_iteration],
+        "largest_offset": float(np.abs(best).max()),
+        "knots": best.tolist(),  # the best offsets: `offsets(knots, window)` replays them
+        "window_steps": window,
+        "knot_steps": knot_steps,
+    }
+
+
+def failed_episodes(
+    model: ActorCritic, config: EnvConfig, motion: str, push: Push, seed: int, episodes: int
+) -> tuple[dict, list[Episode]]:
+    """Evaluate as `bobmimic evaluate --push` does; return its figures and every episode."""
+    figures = evaluate_policy(model, config, motion, 1.0, episodes, seed, push=push, causes=True)
+    env, _, full_steps, (start, end, force) = evaluation_episodes(
+        config, motion, 1.0, episodes, seed, push
+    )
+    st = env.state
+    plans = [
+        Episode(
+            float(st.start_time[i]),
+            int(full_steps[i]),
+            int(start[i]),
+            int(end[i] - start[i]),
+            force[i].copy(),
+            float(st.heading[i]),
+            float(st.speed[i]),
+            float(st.speed_ratio[i]),
+        )
+        for i in range(episodes)
+    ]
+    return figures, plans
+
+
+def rescue(
+    policy: str,
+    motion: str | None,
+    force: float,
+    seeds: list[int],
+    episodes: int,
+    only: list[int] | None,
+    plan: Search,
+    progress=None,
+) -> dict:
+    """Search every failed pushed episode of ``policy`` at ``seeds``; return the report."""
+    torch.set_num_threads(1)
+    model, version, config = load_policy(policy)
+    motion = motion or config.motions[0]
+    if motion not in config.motions:
+        raise PolicyError(f"the policy was trained on {list(config.motions)}, not {motion!r}")
+    index = config.motions.index(motion)
+    replay = evaluation_config(config)
+    push = Push(force)
+    rows = []
+    for seed in seeds:
+        figures, plans = failed_episodes(model, config, motion, push, seed, episodes)
+        at = figures["failed_at"]
+        chosen = [
+            (e, after)
+            for e, after in zip(at["episode"], at["after_push_s"], strict=True)
+            if after >= 0 and (only is None or e in only)  # failed after its push
+        ]
+        for e, after in chosen:
+            if progress is not None:
+                progress(f"seed {seed} episode {e}")
+            rng = np.random.default_rng([seed, e])
+            found = search(model, replay, index, plans[e], plan, rng)
+            rows.append(
+                {
+                    "seed": seed,
+                    "episode": e,
+                    "toward_deg": figures["pushes"]["toward_deg"][e],
+                    "phase": figures["pushes"]["phase"][e],
+                    "failed_after_s": after,
+                    **found,
+                }
+            )
+    return {
+        "policy": policy,
+        "version": version,
+        "motion": motion,
+        "push_n": force,
+        "seeds": seeds,
+        "episodes": episodes,
+        "search": asdict(plan),
+        "searched": len(rows),
+        "rescued": sum(r["rescued"] for r in rows),
+        "rows": rows,
+    }
+
+
+def table(report: dict) -> str:
+    """Format a report: one row per searched episode."""
+    plan = report["search"]
+    lines = [
+        f"{report['policy']} v{report['version']}, {report['motion']} under {report['push_n']:g} N "
+        f"(seeds {', '.join(map(str, report['seeds']))}): rescued {report['rescued']} of "
+        f"{report['searched']} failed pushed episodes, searching {plan['window_s']:g} s of "
+        f"action offsets from each push ({plan['samples']} copies x up to "
+        f"{plan['iterations']} iterations)",
+        "seed  episode  toward  phase  failed after  replayed  rescued  lasted after push, per "
+        "iteration (s)",
+    ]
+    for r in report["rows"]:
+        lasted = " ".join(f"{s:.2f}" for s in r["best_lasted_after_push_s"])
+        replayed = r["replayed_failed_after_s"]
+        replayed = "never" if replayed is None else f"{replayed:.2f} s"
+        lines.append(
+            f"{r['seed']:>4}  {r['episode']:>7}  {r['toward_deg']:>5.0f}d  {r['phase']:>5.2f}  "
+            f"{r['failed_after_s']:>10.2f} s  {replayed:>8}  "
+            f"{'yes' if r['rescued'] else 'no':>7}  {lasted}"
+        )
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Print the report as a table or JSON; 2 on a policy or option that cannot be used."""
+    try:
+        plan = Search(
+            samples=args.samples,
+            iterations=args.iterations,
+            elites=args.elites,
+            window_s=args.window,
+            knot_s=args.knot,
+            sigma=args.sigma,
+        )
+        only = [int(e) for e in args.only.split(",")] if args.only else None
+        report = rescue(
+            args.policy,
+            args.motion,
+            args.push,
+            args.seed or [123],
+            args.episodes,
+            only,
+            plan,
+            progress=None
+            if args.json
+            else lambda what: print(f"searching {what}", file=sys.stderr),
+        )
+    except ValueError as error:
+        print(f"bobmimic rescue: {error}", file=sys.stderr)
+        return 2
+    except PolicyError as error:
+        print(f"bobmimic rescue: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps(report, indent=2) if args.json else table(report))
+    return 0

@@ -1,0 +1,82 @@
+"""`bobmimic rescue`: the replay of a failed pushed episode, the search, and the report."""
+
+import json
+
+import numpy as np
+import pytest
+
+from services.cli import main
+from services.evaluator.evaluate import Push, evaluation_config
+from services.rescue import Search, failed_episodes, knot_basis, offsets, rollout, search
+from shared.policy import load_policy
+
+POLICY = "policies/walk-push"
+SEED = 123  # v409 fails episodes 5, 7 and 10 of 20 under 300 N here
+
+
+@pytest.fixture(scope="module")
+def failures():
+    model, _, config = load_policy(POLICY)
+    figures, plans = failed_episodes(model, config, "walk", Push(300.0), SEED, 20)
+    return model, evaluation_config(config), figures, plans
+
+
+def test_the_knots_interpolate_linearly_and_add_up_to_one():
+    basis = knot_basis(60, 6)
+    assert basis.shape == (60, 11)
+    assert np.allclose(basis.sum(axis=1), 1.0)
+    knots = np.arange(11.0)[:, None] * np.ones((1, 2))  # knot k holds k
+    assert np.allclose(offsets(basis, knots)[:, 0], np.arange(60) / 6)
+    assert knot_basis(1, 6).shape == (1, 1)
+
+
+def test_the_policy_alone_fails_each_replayed_episode_as_the_evaluator_did(failures):
+    """Copy 0 of a replay, with nothing added, fails on the evaluator's own step, and so does
+    every copy: the replay is the evaluated episode, whatever the batch's size."""
+    model, config, figures, plans = failures
+    at = figures["failed_at"]
+    assert len(at["episode"]) >= 2
+    for e, after in list(zip(at["episode"], at["after_push_s"], strict=True))[:2]:
+        plan = plans[e]
+        lasted, _ = rollout(model, config, 0, plan, np.zeros((3, 60, model.act_dim)))
+        failed_after = (lasted + 1 - plan.push_step) * config.control_dt
+        assert np.allclose(failed_after, after), (e, failed_after, after)
+
+
+def test_a_rescue_found_carries_the_episode_to_its_end_when_replayed(failures):
+    model, config, figures, plans = failures
+    episode = plans[10]  # pushed from the front-left at phase 0.47; rescued within 16 copies
+    assert 10 in figures["failed_at"]["episode"]
+    found = search(
+        model, config, 0, episode, Search(samples=16, iterations=4), np.random.default_rng(0)
+    )
+    assert found["rescued"] and found["best_lasted_after_push_s"][-1] > 5.0
+    basis = knot_basis(found["window_steps"], found["knot_steps"])
+    added = offsets(basis, np.array(found["knots"]))
+    lasted, error = rollout(model, config, 0, episode, np.stack([np.zeros_like(added), added]))
+    assert lasted[0] < episode.steps and lasted[1] == episode.steps
+    assert error[1] < 0.5
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [{"samples": 1}, {"elites": 0}, {"elites": 32}, {"iterations": 0}, {"window_s": 0.0}],
+)
+def test_a_search_that_cannot_run_is_refused(fields):
+    with pytest.raises(ValueError):
+        Search(**fields)
+
+
+def test_the_command_reports_every_failed_episode_it_searched(capsys):
+    argv = ["rescue", POLICY, "--seed", str(SEED), "--only", "5,10", "--samples", "8"]
+    assert main([*argv, "--iterations", "1", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [r["episode"] for r in report["rows"]] == [5, 10]
+    assert report["searched"] == 2 and report["rescued"] == sum(
+        r["rescued"] for r in report["rows"]
+    )
+    for row in report["rows"]:
+        assert row["replayed_failed_after_s"] == pytest.approx(row["failed_after_s"])
+    assert main(["rescue", POLICY, "--samples", "1"]) == 2
+    assert "samples" in capsys.readouterr().err
+    assert main(["rescue", "no/such/policy"]) == 2
