@@ -40,6 +40,10 @@ from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
 from shared.policy import PolicyError, load_policy
 from shared.rl import ActorCritic
+from shared.robot.model import joint_table
+
+MOVED_MOST = 3
+"""How many of the joints the best offsets move most each row names."""
 
 
 @dataclass(frozen=True)
@@ -186,14 +190,15 @@ def search(
     act_dim = model.act_dim
     mean = np.zeros((basis.shape[1], act_dim))
     sigma = np.full_like(mean, plan.sigma)
-    best, best_score, replayed = mean.copy(), -np.inf, None
+    best, best_score, replayed, by_chance = mean.copy(), -np.inf, None, 0.0
     lasted_by_iteration = []
     for iteration in range(plan.iterations):
         knots = mean + sigma * rng.standard_normal((plan.samples, *mean.shape))
         knots[0] = best if iteration else 0.0  # copy 0: the policy alone, then the best so far
         lasted, error = rollout(model, config, index, episode, offsets(basis, knots))
-        if iteration == 0:
+        if iteration == 0:  # copy 0 the policy alone, the rest random offsets around it
             replayed = int(lasted[0])
+            by_chance = float(np.mean(lasted[1:] >= episode.steps))
         score = lasted - error  # longest first, then nearest (error < 0.5 m: never a step)
         order = np.argsort(-score)
         if score[order[0]] > best_score:
@@ -203,15 +208,26 @@ def search(
             break
         elite = knots[order[: plan.elites]]
         mean, sigma = elite.mean(axis=0), np.maximum(elite.std(axis=0), plan.min_sigma)
+    table = joint_table()
+    half_range = 0.5 * (table.upper - table.lower)[table.driven]
+    rms = np.sqrt((offsets(basis, best) ** 2).mean(axis=0)) * half_range  # rad per joint
     return {
         # the step the policy alone failed on, counted as the evaluator counts (None: it did not)
         "replayed_failed_after_s": (
             (replayed + 1 - episode.push_step) * dt if replayed < episode.steps else None
         ),
         "rescued": lasted_by_iteration[-1] >= episode.steps,
+        # the share of the first iteration's random offsets (spread ``sigma``) that carried
+        # the episode to its end: high, and the failure is a near thing, not a lost cause
+        "saved_by_chance": by_chance,
         "iterations": len(lasted_by_iteration),
         "best_lasted_after_push_s": [(n - episode.push_step) * dt for n in lasted_by_iteration],
         "largest_offset": float(np.abs(best).max()),
+        # the joints the best offsets move most: root mean square over the window (rad, as
+        # the actions span each joint's range; under residual actions, off the reference's)
+        "moved_most_rad": {
+            table.driven_names[j]: float(rms[j]) for j in np.argsort(-rms)[:MOVED_MOST]
+        },
         "knots": best.tolist(),  # the best offsets: `offsets(knots, window)` replays them
         "window_steps": window,
         "knot_steps": knot_steps,
@@ -309,8 +325,9 @@ def table(report: dict) -> str:
         f"{report['searched']} failed pushed episodes, searching {plan['window_s']:g} s of "
         f"action offsets from each push ({plan['samples']} copies x up to "
         f"{plan['iterations']} iterations)",
-        "seed  episode  toward  phase  failed after  replayed  rescued  lasted after push, per "
-        "iteration (s)",
+        "seed  episode  toward  phase  failed after  replayed  by chance  rescued  lasted after "
+        "push, per "
+        "iteration (s); joints moved most (rms rad)",
     ]
     for r in report["rows"]:
         lasted = " ".join(f"{s:.2f}" for s in r["best_lasted_after_push_s"])
@@ -318,8 +335,9 @@ def table(report: dict) -> str:
         replayed = "never" if replayed is None else f"{replayed:.2f} s"
         lines.append(
             f"{r['seed']:>4}  {r['episode']:>7}  {r['toward_deg']:>5.0f}d  {r['phase']:>5.2f}  "
-            f"{r['failed_after_s']:>10.2f} s  {replayed:>8}  "
-            f"{'yes' if r['rescued'] else 'no':>7}  {lasted}"
+            f"{r['failed_after_s']:>10.2f} s  {replayed:>8}  {r['saved_by_chance']:>9.2f}  "
+            f"{'yes' if r['rescued'] else 'no':>7}  {lasted}; "
+            + ", ".join(f"{name} {rad:.2f}" for name, rad in r["moved_most_rad"].items())
         )
     return "\n".join(lines)
 
@@ -344,9 +362,7 @@ def main(args: argparse.Namespace) -> int:
             args.episodes,
             only,
             plan,
-            progress=None
-            if args.json
-            else lambda what: print(f"searching {what}", file=sys.stderr),
+            progress=lambda what: print(f"bobmimic rescue: searching {what}", file=sys.stderr),
         )
     except ValueError as error:
         print(f"bobmimic rescue: {error}", file=sys.stderr)
