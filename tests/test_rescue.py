@@ -9,6 +9,7 @@ from services.cli import main
 from services.evaluator.evaluate import Push, evaluation_config
 from services.rescue import Search, failed_episodes, knot_basis, offsets, rollout, search
 from shared.policy import load_policy
+from shared.robot.model import joint_table
 
 POLICY = "policies/walk-push"
 SEED = 123  # v409 fails episodes 5, 7 and 10 of 20 under 300 N here
@@ -75,8 +76,11 @@ def test_the_command_reports_every_failed_episode_it_searched(capsys):
     assert report["searched"] == 2 and report["rescued"] == sum(
         r["rescued"] for r in report["rows"]
     )
+    driven = set(joint_table().driven_names)
     for row in report["rows"]:
         assert row["replayed_failed_after_s"] == pytest.approx(row["failed_after_s"])
+        assert 0.0 <= row["saved_by_chance"] <= 1.0
+        assert len(row["moved_most_rad"]) == 3 and set(row["moved_most_rad"]) <= driven
     assert main(["rescue", POLICY, "--samples", "1"]) == 2
     assert "samples" in capsys.readouterr().err
     assert main(["rescue", "no/such/policy"]) == 2
