@@ -24,11 +24,14 @@ import argparse
 import json
 import math
 import sys
+import zipfile
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from services.common import write_json_atomic
 from services.evaluator.evaluate import (
     FAIL_BODY_ERROR_M,
     Push,
@@ -38,9 +41,12 @@ from services.evaluator.evaluate import (
 )
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
-from shared.policy import PolicyError, load_policy
+from shared.policy import PolicyError, learner_config_file, load_policy
 from shared.rl import ActorCritic
+from shared.rl.checkpoint import save_checkpoint
+from shared.rl.imitate import ImitateConfig, imitate
 from shared.robot.model import joint_table
+from shared.rundir import RunDir
 
 MOVED_MOST = 3
 """How many of the joints the best offsets move most each row names."""
@@ -100,6 +106,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--knot", type=float, default=defaults.knot_s, help="seconds per knot")
     parser.add_argument("--sigma", type=float, default=defaults.sigma, help="initial spread")
+    parser.add_argument(
+        "--save", type=Path, metavar="FILE.npz", help="keep the rescued episodes' steps"
+    )
+    parser.add_argument(
+        "--learn",
+        type=Path,
+        metavar="DIR",
+        help="fit the policy's actions to the rescued episodes (the windows' corrected actions; "
+        "the other steps, the policy's own, hold it in place) and write it as a policy folder",
+    )
+    fitting = ImitateConfig()
+    parser.add_argument("--epochs", type=int, default=fitting.epochs, help="with --learn")
+    parser.add_argument(
+        "--anchor-weight",
+        type=float,
+        default=fitting.anchor_weight,
+        help="with --learn: weight of a step outside the windows against one inside",
+    )
+    parser.add_argument(
+        "--rescues",
+        type=Path,
+        action="append",
+        metavar="FILE.npz",
+        help="with --learn: learn from these saved rescues (repeatable) instead of searching",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
@@ -137,10 +168,12 @@ def rollout(
     index: int,
     episode: Episode,
     added: np.ndarray,
+    log: list | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run copies of ``episode``, copy j adding ``added[j]`` [W, A] to the policy's actions
     from the push's start; return each copy's steps before it failed (``episode.steps`` where
-    it never did) and its mean body distance to the reference over them (m)."""
+    it never did) and its mean body distance to the reference over them (m). ``log``, when
+    given, receives (observations, actions sent) [copies, D] and [copies, A] of every step."""
     copies = len(added)
     env = BobVecEnv(config, copies, seed=0)
     env.pinned_motion = index
@@ -164,6 +197,8 @@ def rollout(
         action = action.numpy()
         if 0 <= t - episode.push_step < window:
             action = action + added[:, t - episode.push_step]
+        if log is not None:
+            log.append((obs.copy(), np.asarray(action, np.float32).copy()))
         obs, _, terminated, truncated, info = env.step(action)
         error += np.where(running, info["body_error_m"], 0.0)
         failed = running & (info["fell"] | (info["body_error_m"] > FAIL_BODY_ERROR_M))
@@ -191,11 +226,20 @@ def search(
     mean = np.zeros((basis.shape[1], act_dim))
     sigma = np.full_like(mean, plan.sigma)
     best, best_score, replayed, by_chance = mean.copy(), -np.inf, None, 0.0
+    steps = None  # the rescued copy's observations and actions
     lasted_by_iteration = []
     for iteration in range(plan.iterations):
         knots = mean + sigma * rng.standard_normal((plan.samples, *mean.shape))
         knots[0] = best if iteration else 0.0  # copy 0: the policy alone, then the best so far
-        lasted, error = rollout(model, config, index, episode, offsets(basis, knots))
+        log: list = []
+        lasted, error = rollout(model, config, index, episode, offsets(basis, knots), log)
+        if lasted.max() >= episode.steps:  # the rescued copy's steps, as it took them
+            saved = int(np.argmax(lasted))
+            steps = {
+                "obs": np.stack([o[saved] for o, _ in log]),
+                "actions": np.stack([a[saved] for _, a in log]),
+                "window": np.isin(np.arange(len(log)) - episode.push_step, np.arange(window)),
+            }
         if iteration == 0:  # copy 0 the policy alone, the rest random offsets around it
             replayed = int(lasted[0])
             by_chance = float(np.mean(lasted[1:] >= episode.steps))
@@ -231,6 +275,7 @@ def search(
         "knots": best.tolist(),  # the best offsets: `offsets(knots, window)` replays them
         "window_steps": window,
         "knot_steps": knot_steps,
+        "steps": steps,
     }
 
 
@@ -268,8 +313,9 @@ def rescue(
     only: list[int] | None,
     plan: Search,
     progress=None,
-) -> dict:
-    """Search every failed pushed episode of ``policy`` at ``seeds``; return the report."""
+) -> tuple[dict, list[dict]]:
+    """Search every failed pushed episode of ``policy`` at ``seeds``; return the report and
+    the steps of each rescued episode (obs, actions, window: `search`)."""
     torch.set_num_threads(1)
     model, version, config = load_policy(policy)
     motion = motion or config.motions[0]
@@ -278,7 +324,7 @@ def rescue(
     index = config.motions.index(motion)
     replay = evaluation_config(config)
     push = Push(force)
-    rows = []
+    rows, rescued = [], []
     for seed in seeds:
         figures, plans = failed_episodes(model, config, motion, push, seed, episodes)
         at = figures["failed_at"]
@@ -290,8 +336,10 @@ def rescue(
         for e, after in chosen:
             if progress is not None:
                 progress(f"seed {seed} episode {e}")
-            rng = np.random.default_rng([seed, e])
-            found = search(model, replay, index, plans[e], plan, rng)
+            found = search(model, replay, index, plans[e], plan, np.random.default_rng([seed, e]))
+            steps = found.pop("steps")
+            if steps is not None:
+                rescued.append(steps)
             rows.append(
                 {
                     "seed": seed,
@@ -302,7 +350,7 @@ def rescue(
                     **found,
                 }
             )
-    return {
+    report = {
         "policy": policy,
         "version": version,
         "motion": motion,
@@ -314,6 +362,45 @@ def rescue(
         "rescued": sum(r["rescued"] for r in rows),
         "rows": rows,
     }
+    return report, rescued
+
+
+def stack_rescues(rescued: list[dict]) -> dict[str, np.ndarray]:
+    """Return the rescued episodes' steps end to end, with each episode's number."""
+    return {
+        "obs": np.concatenate([r["obs"] for r in rescued]),
+        "actions": np.concatenate([r["actions"] for r in rescued]),
+        "window": np.concatenate([r["window"] for r in rescued]),
+        "episode": np.concatenate([np.full(len(r["obs"]), i) for i, r in enumerate(rescued)]),
+    }
+
+
+def load_rescues(paths: list[Path]) -> dict[str, np.ndarray]:
+    """Return saved rescues (`--save`) end to end."""
+    parts = []
+    try:
+        for path in paths:
+            with np.load(path) as data:
+                parts.append({name: data[name] for name in ("obs", "actions", "window")})
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise ValueError(f"cannot read the rescues {path}: {error}") from None
+    return stack_rescues(parts)
+
+
+def learn(policy: str, data: dict[str, np.ndarray], out: Path, config: ImitateConfig) -> dict:
+    """Fit ``policy`` to the rescues ``data`` (`imitate`) and write it to ``out`` as a policy
+    folder (its learner_config.json the policy's own, plus how it was fitted)."""
+    model, version, _env = load_policy(policy)
+    history = imitate(model, data["obs"], data["actions"], data["window"], config)
+    optimizer = torch.optim.Adam(model.parameters())
+    out.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(
+        out, model, optimizer, version=version, counters={"rescue_steps": len(data["obs"])}
+    )
+    source = json.loads(learner_config_file(policy).read_text())
+    source["rescue"] = {"from": policy, "version": version, "imitate": asdict(config)}
+    write_json_atomic(RunDir(out).config("learner"), source)
+    return {"out": str(out), "before": history[0], "after": history[-1], "steps": len(data["obs"])}
 
 
 def table(report: dict) -> str:
@@ -343,7 +430,8 @@ def table(report: dict) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Print the report as a table or JSON; 2 on a policy or option that cannot be used."""
+    """Print the report as a table or JSON (with --save and --learn: keep and learn from the
+    rescues); 2 on a policy or option that cannot be used."""
     try:
         plan = Search(
             samples=args.samples,
@@ -353,8 +441,15 @@ def main(args: argparse.Namespace) -> int:
             knot_s=args.knot,
             sigma=args.sigma,
         )
+        fitting = ImitateConfig(epochs=args.epochs, anchor_weight=args.anchor_weight)
         only = [int(e) for e in args.only.split(",")] if args.only else None
-        report = rescue(
+        if args.rescues:
+            if not args.learn:
+                raise ValueError("--rescues needs --learn DIR")
+            report = learn(args.policy, load_rescues(args.rescues), args.learn, fitting)
+            print(json.dumps(report, indent=2))
+            return 0
+        report, rescued = rescue(
             args.policy,
             args.motion,
             args.push,
@@ -364,6 +459,16 @@ def main(args: argparse.Namespace) -> int:
             plan,
             progress=lambda what: print(f"bobmimic rescue: searching {what}", file=sys.stderr),
         )
+        if (args.save or args.learn) and rescued:
+            data = stack_rescues(rescued)
+            if args.save:
+                np.savez_compressed(args.save, **data)
+            if args.learn:
+                report["learnt"] = learn(args.policy, data, args.learn, fitting)
+        elif args.save or args.learn:
+            print(
+                "bobmimic rescue: no episode was rescued: nothing to save or learn", file=sys.stderr
+            )
     except ValueError as error:
         print(f"bobmimic rescue: {error}", file=sys.stderr)
         return 2

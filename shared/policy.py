@@ -23,6 +23,23 @@ class PolicyError(RuntimeError):
     """No usable policy at the given path; the message says what was looked for."""
 
 
+def learner_config_file(path: str | Path) -> Path:
+    """Return the learner_config.json of the policy at ``path`` (as `load_policy` takes it):
+    the run directory's, or the one beside its checkpoints."""
+    path = Path(path)
+    named = path.suffix == ".json" and path.is_file()
+    folder = path.parent if named else RunDir(path).checkpoint_folder()
+    configs = (RunDir(folder.parent).config("learner"), RunDir(folder).config("learner"))
+    config_file = next((p for p in configs if p.is_file()), None)
+    if config_file is None:
+        looked = " and ".join(map(str, configs))
+        raise PolicyError(
+            f"no learner_config.json beside {folder} (looked for {looked}): the environment the "
+            "policy was trained in is unknown; copy the run's learner_config.json beside it"
+        )
+    return config_file
+
+
 def load_policy(path: str | Path) -> tuple[ActorCritic, int, EnvConfig]:
     """Return (model, version, env config) from a run directory, a checkpoints folder (their
     newest valid checkpoint) or a ``ckpt-*.json`` (that one)."""
@@ -32,15 +49,7 @@ def load_policy(path: str | Path) -> tuple[ActorCritic, int, EnvConfig]:
     candidates = [path] if named else list_checkpoints(folder)
     if not candidates:
         raise PolicyError(f"no checkpoint (ckpt-*.json) in {folder}")
-    configs = (RunDir(folder.parent).config("learner"), RunDir(folder).config("learner"))
-    config_file = next((p for p in configs if p.is_file()), None)
-    if config_file is None:
-        looked = " and ".join(map(str, configs))
-        raise PolicyError(
-            f"no learner_config.json beside {folder} (looked for {looked}): the environment the "
-            "policy was trained in is unknown; copy the run's learner_config.json beside it"
-        )
-    env = EnvConfig.from_dict(json.loads(config_file.read_text())["env"])
+    env = EnvConfig.from_dict(json.loads(learner_config_file(path).read_text())["env"])
     model = _model_of(candidates)
     try:  # load_latest itself falls back past corrupt checkpoints
         checkpoint = load_checkpoint(path, model) if named else load_latest(folder, model)

@@ -84,3 +84,29 @@ def test_the_command_reports_every_failed_episode_it_searched(capsys):
     assert main(["rescue", POLICY, "--samples", "1"]) == 2
     assert "samples" in capsys.readouterr().err
     assert main(["rescue", "no/such/policy"]) == 2
+
+
+def test_rescues_are_saved_and_learnt_into_a_policy_folder_that_evaluate_reads(tmp_path, capsys):
+    saved, learnt = tmp_path / "rescues.npz", tmp_path / "learnt"
+    argv = ["rescue", POLICY, "--seed", str(SEED), "--only", "10", "--samples", "16"]
+    argv += ["--iterations", "4", "--save", str(saved), "--learn", str(learnt), "--epochs", "2"]
+    assert main([*argv, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["rescued"] == 1
+    with np.load(saved) as data:
+        assert data["obs"].shape[0] == data["actions"].shape[0] == 600  # the whole episode
+        assert data["window"].sum() == 60  # 1 s from the push
+    assert report["learnt"]["after"]["window_error"] < report["learnt"]["before"]["window_error"]
+    model, version, _ = load_policy(learnt)
+    assert version == 409
+    config = json.loads((learnt / "learner_config.json").read_text())
+    assert config["rescue"]["from"] == POLICY and "env" in config
+    again = tmp_path / "again"
+    argv = ["rescue", POLICY, "--rescues", str(saved), "--learn", str(again), "--epochs", "1"]
+    assert main(argv) == 0 and (again / "learner_config.json").is_file()
+    capsys.readouterr()
+    assert main(["rescue", POLICY, "--rescues", str(saved)]) == 2  # nowhere to learn into
+    (tmp_path / "torn.npz").write_bytes(b"PK\x03\x04 torn")
+    argv = ["rescue", POLICY, "--rescues", str(tmp_path / "torn.npz"), "--learn", str(again)]
+    assert main(argv) == 2
+    assert "cannot read the rescues" in capsys.readouterr().err
