@@ -233,13 +233,6 @@ def search(
         knots[0] = best if iteration else 0.0  # copy 0: the policy alone, then the best so far
         log: list = []
         lasted, error = rollout(model, config, index, episode, offsets(basis, knots), log)
-        if lasted.max() >= episode.steps:  # the rescued copy's steps, as it took them
-            saved = int(np.argmax(lasted))
-            steps = {
-                "obs": np.stack([o[saved] for o, _ in log]),
-                "actions": np.stack([a[saved] for _, a in log]),
-                "window": np.isin(np.arange(len(log)) - episode.push_step, np.arange(window)),
-            }
         if iteration == 0:  # copy 0 the policy alone, the rest random offsets around it
             replayed = int(lasted[0])
             by_chance = float(np.mean(lasted[1:] >= episode.steps))
@@ -248,7 +241,14 @@ def search(
         if score[order[0]] > best_score:
             best, best_score = knots[order[0]].copy(), float(score[order[0]])
         lasted_by_iteration.append(int(lasted.max()))
-        if lasted.max() >= episode.steps:
+        if lasted.max() >= episode.steps:  # rescued: the first such copy's steps as it took them
+            saved, t = int(np.argmax(lasted)), np.arange(len(log))
+            best = knots[saved].copy()
+            steps = {
+                "obs": np.stack([o[saved] for o, _ in log]),
+                "actions": np.stack([a[saved] for _, a in log]),
+                "window": (t >= episode.push_step) & (t < episode.push_step + window),
+            }
             break
         elite = knots[order[: plan.elites]]
         mean, sigma = elite.mean(axis=0), np.maximum(elite.std(axis=0), plan.min_sigma)
