@@ -469,10 +469,7 @@ def main(args: argparse.Namespace) -> int:
             print(
                 "bobmimic rescue: no episode was rescued: nothing to save or learn", file=sys.stderr
             )
-    except ValueError as error:
-        print(f"bobmimic rescue: {error}", file=sys.stderr)
-        return 2
-    except PolicyError as error:
+    except (ValueError, PolicyError) as error:
         print(f"bobmimic rescue: {error}", file=sys.stderr)
         return 2
     print(json.dumps(report, indent=2) if args.json else table(report))
