@@ -89,6 +89,7 @@ class Terminations:
         self.max_steps = self._steps(config.episode_seconds)
 
     def _steps(self, seconds: float) -> int:
+        """Return ``seconds`` in whole control steps, at least one."""
         return max(1, int(round(seconds / self.control_dt)))
 
     def set_env_steps(self, env_steps: float) -> None:

@@ -23,8 +23,9 @@ from shared.rl.model import ActorCritic
 class ImitateConfig:
     """How the policy is fitted to the rescues."""
 
-    epochs: int = 40
-    """Passes over the labelled steps."""
+    epochs: int = 10
+    """Passes over the labelled steps (10: the lightest fit measured that moved the pushed
+    walk most; closer fits learn the rescues' noise, README: Walk)."""
     minibatch_size: int = 512
     """Steps per gradient step."""
     learning_rate: float = 1e-4
