@@ -18,7 +18,7 @@ from shared.wire import keys
 from shared.wire.bus import Bus, drain
 from shared.wire.messages import validate
 
-TRANSITION_DROPS = ("policy_lag", "old_epoch", "out_of_bounds", "wrong_sender")
+TRANSITION_DROPS = ("policy_lag", "old_epoch", "out_of_bounds", "wrong_sender", "storage_full")
 """Causes in the learner's ``dropped`` counted in transitions (the others count chunks)."""
 
 

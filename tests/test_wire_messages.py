@@ -192,6 +192,17 @@ def test_the_run_configs_noise_correlation_is_optional_and_below_one() -> None:
     )
 
 
+def test_the_run_configs_steps_per_version_is_optional_whole_and_positive() -> None:
+    """The back-pressure budget (absent from a learner without it) is a count of steps: none
+    (actors that would never send a step), a fraction or a string is refused."""
+    config = PAYLOADS["run_config"]
+    msg = m.validate("run_config", m.encode("run_config", dict(config, steps_per_version=32768)))
+    assert msg is not None and msg.payload["steps_per_version"] == 32768
+    for bad_value, cause in ((0, "range"), (-5, "range"), (1.5, "field"), ("8", "field")):
+        bad = envelope("run_config", dict(config, steps_per_version=bad_value))
+        assert_rejected("run_config", bad, cause)
+
+
 def test_the_weights_env_steps_are_optional_whole_and_not_negative() -> None:
     """Weights may carry the learner's env steps (the episode-length curriculum's clock); a
     learner before them sent none. A count below zero, a fraction or a string is refused."""

@@ -73,6 +73,11 @@ class ActorMetrics:
             registry=r,
         )
         self.mass_scale = Gauge("bobmimic_actor_mass_scale", "Mass scale simulated.", registry=r)
+        self.waiting = Counter(
+            "bobmimic_actor_wait_seconds",
+            "Seconds spent waiting for newer weights past this actor's share of a version.",
+            registry=r,
+        )
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,12 @@ class ActorConfig:
     (0.17 s), as long as a step aside. None: the run's (the learner's ppo.noise_correlation,
     served in the run config). The learner needs nothing: each action's log-probability is the
     policy's own."""
+    version_wait_s: float = 10.0
+    """Back-pressure (a learner's `backpressure`): past this actor's share of the env steps the
+    learner takes per weights version, wait this long at most for newer weights, then go on
+    one chunk at a time (a learner that stopped must not stall its actors for good)."""
+    alive_seconds: float = 5.0
+    """Recount the live actors (who share a version's steps) this often."""
 
 
 class ActorService:
@@ -114,6 +125,11 @@ class ActorService:
         self.env_steps = 0
         self.episodes = 0
         self.steps_per_s = 0.0
+        self.waited_s = 0.0
+        self.steps_per_version: int | None = None  # all actors' together; None: never wait
+        self._steps_on_version = 0  # published under the weights in use
+        self._live_actors = 1
+        self._alive_at = -float("inf")
         self.env: BobVecEnv | None = None
         self.model: ActorCritic | None = None
         self.policy: NumpyPolicy | None = None  # the model's actor, for sampling
@@ -138,6 +154,7 @@ class ActorService:
         self.model, self.policy_version = model_from_bytes(weights_msg.payload["blob"])
         self.policy_epoch = weights_rank(weights_msg.payload)[0]
         self._follow_training(weights_msg)
+        self.steps_per_version = config_msg.payload.get("steps_per_version")
         self.model.eval()
         self.policy = NumpyPolicy(self.model, seed=seed, correlation=self._correlation(config_msg))
         wait = self.config.curriculum_wait_s
@@ -202,6 +219,7 @@ class ActorService:
             self.steps_per_s = cfg.chunk * cfg.envs / (time.perf_counter() - started)
             self._publish_chunk(chunk)
             self._apply_updates()
+            self._hold_back(stop)
             self._publish_status()
 
     def _step(self, builder: ChunkBuilder, obs: np.ndarray) -> np.ndarray:
@@ -218,6 +236,7 @@ class ActorService:
     def _publish_chunk(self, chunk: TrajectoryChunk) -> None:
         """Send a chunk with its behaviour version (BLOCK: trajectories are never dropped)."""
         self.env_steps += chunk.num_transitions
+        self._steps_on_version += chunk.num_transitions
         payload = {
             **chunk.as_dict(),
             "actor_id": self.instance,
@@ -249,14 +268,17 @@ class ActorService:
 
     # ---- updates between chunks -------------------------------------------------------------
 
-    def _apply_updates(self) -> None:
-        """Apply the newest valid weights and every newer curriculum update received."""
-        newest = _newest(self._weights, "weights", (self.policy_epoch, self.policy_version))
+    def _apply_updates(self, timeout: float = 0.0) -> None:
+        """Apply the newest valid weights (waited for up to ``timeout`` s) and every newer
+        curriculum update received."""
+        current = (self.policy_epoch, self.policy_version)
+        newest = _newest(self._weights, "weights", current, timeout)
         if newest is not None:
             try:
                 self.policy_version = load_weights(self.model, newest.payload["blob"])
                 self.policy_epoch = weights_rank(newest.payload)[0]
                 self.policy.load(self.model)
+                self._steps_on_version = 0
                 self._follow_training(newest)
                 latency = time.time() - newest.payload["published_at"]
                 self.metrics.broadcast_latency.observe(max(0.0, latency))
@@ -266,6 +288,42 @@ class ActorService:
         if update is not None:
             self._apply_curriculum(update)
         self.metrics.policy_version.set(self.policy_version)
+
+    def _hold_back(self, stop: threading.Event) -> None:
+        """Back-pressure: past this actor's share of the steps the learner takes under the
+        weights in use, wait for newer ones (`version_wait_s` at most) instead of simulating
+        steps that would reach a full storage and be dropped."""
+        share = self._share()
+        if share is None or self._steps_on_version < share:
+            return
+        deadline = time.monotonic() + self.config.version_wait_s
+        while self._steps_on_version >= share and not stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                _log.warning(
+                    "no weights newer than v%d within %g s: going on, one chunk at a time",
+                    self.policy_version,
+                    self.config.version_wait_s,
+                )
+                break
+            started = time.monotonic()
+            self._apply_updates(timeout=min(left, 0.5))
+            waited = time.monotonic() - started  # counted as it goes: the status tells it
+            self.waited_s += waited
+            self.metrics.waiting.inc(waited)
+            self._publish_status()
+
+    def _share(self) -> int | None:
+        """Return this actor's share of the steps the learner takes per weights version (the
+        run config's steps_per_version over the live actors); None: no limit."""
+        if self.steps_per_version is None:
+            return None
+        now = time.monotonic()
+        if now - self._alive_at >= self.config.alive_seconds:
+            self._alive_at = now
+            alive = self.bus.alive(keys.alive_all(self.config.run, SERVICE))
+            self._live_actors = max(1, len(alive))
+        return max(1, self.steps_per_version // self._live_actors)
 
     def _follow_training(self, weights: Message) -> None:
         """Set the episodes' time limit to the learner's env steps (the episode-length
@@ -291,6 +349,7 @@ class ActorService:
             "env_steps": self.env_steps,
             "episodes": self.episodes,
             "steps_per_s": self.steps_per_s,
+            "waited_s": self.waited_s,
             "envs": self.config.envs,
         }
         data = encode("metrics", {"generated_at": time.time(), "body": body})
@@ -302,14 +361,17 @@ def _rank(kind: str, payload: dict) -> tuple[int, int]:
     return weights_rank(payload) if kind == "weights" else (0, int(payload.get("version", 0)))
 
 
-def _newest(sink: queue.Queue, kind: str, current: tuple[int, int]) -> Message | None:
-    """Drain a subscription queue; return its newest valid message ranked above ``current``.
+def _newest(
+    sink: queue.Queue, kind: str, current: tuple[int, int], timeout: float = 0.0
+) -> Message | None:
+    """Drain a subscription queue (its first delivery waited for up to ``timeout`` s); return
+    its newest valid message ranked above ``current``.
 
     Weights rank by (learner epoch, version): a restarted learner's weights win over those of
     an older incarnation even when their version is lower (it resumed from an older checkpoint).
     """
     newest = None
-    for delivery in drain(sink):
+    for delivery in drain(sink, timeout):
         message = validate(kind, delivery.data)
         if message is None or _rank(kind, message.payload) <= current:
             continue  # invalid (counted by validate) or already applied (a repeat: fine)

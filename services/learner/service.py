@@ -163,6 +163,12 @@ class LearnerConfig:
     """Byte bound of the incoming chunk queue (besides queue_chunks)."""
     max_actors: int = 256
     """Most actor ids whose consumed samples are tallied (the stalest are forgotten)."""
+    backpressure: bool = False
+    """Serve the storage's size (4 batches) in the run config as the env steps that all actors
+    together may send under one weights version (`steps_per_version`): each actor waits for
+    newer weights past its share (`services.actor.ActorConfig.version_wait_s`) instead of
+    simulating steps that arrive while the storage is full and are dropped (`storage_full`),
+    which leaves the core to the learner where they share one. Off: actors never wait."""
 
 
 SAME_PROBLEM = (
@@ -281,6 +287,8 @@ class LearnerService:
             "run": run,
             "noise_correlation": self.config.ppo.noise_correlation,
         }
+        if self.config.backpressure:
+            run_config["steps_per_version"] = self.storage.capacity
         self.bus.declare_queryable(keys.config(run))
         self.bus.set_latest(keys.config(run), encode("run_config", run_config))
         self.bus.declare_queryable(keys.weights(run))
@@ -365,9 +373,8 @@ class LearnerService:
             reject("traj_chunk", "stale", f"policy lag {lag} beyond {self.config.max_policy_lag}")
             return self._drop("policy_lag", transitions)
         chunk = TrajectoryChunk.from_arrays(p)
-        if transitions > self.storage.free:  # cannot happen below 4 batches; never raise
-            self.metrics.dropped.labels("storage_full").inc(transitions)
-            return False
+        if transitions > self.storage.free:  # more arrived during an update than 4 batches
+            return self._drop("storage_full", transitions)
         self.storage.add_chunk(chunk)
         self.consumed_by_actor.add(p["actor_id"], transitions)
         return True

@@ -21,6 +21,9 @@ run_config (learner queryable ``config``)
     run          str    run name
     noise_correlation  float  optional (default 0): in [0, 1), the actors' exploration noise
                         correlation from one step to the next (PPOConfig.noise_correlation)
+    steps_per_version  int  optional, >= 1: the env steps all actors together may send under
+                        one weights version (the learner's storage; LearnerConfig.backpressure);
+                        absent: actors never wait for newer weights
 
 traj_chunk (actor -> learner, ``traj/<actor>``)
     actor_id            str
@@ -235,6 +238,8 @@ def check_run_config(
         rho = _float(p, "noise_correlation")
         if not 0.0 <= rho < 1.0:
             raise WireError("range", f"'noise_correlation'={rho} outside [0, 1)")
+    if "steps_per_version" in p:  # absent: actors never wait for newer weights
+        _int(p, "steps_per_version", lo=1)
     _expect_dim("obs_dim", _int(p, "obs_dim", lo=1), obs_dim)
     _expect_dim("act_dim", _int(p, "act_dim", lo=1), act_dim)
 
