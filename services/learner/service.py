@@ -163,12 +163,13 @@ class LearnerConfig:
     """Byte bound of the incoming chunk queue (besides queue_chunks)."""
     max_actors: int = 256
     """Most actor ids whose consumed samples are tallied (the stalest are forgotten)."""
-    backpressure: bool = False
+    backpressure: bool = True
     """Serve the storage's size (4 batches) in the run config as the env steps that all actors
     together may send under one weights version (`steps_per_version`): each actor waits for
     newer weights past its share (`services.actor.ActorConfig.version_wait_s`) instead of
     simulating steps that arrive while the storage is full and are dropped (`storage_full`),
-    which leaves the core to the learner where they share one. Off: actors never wait."""
+    which leaves the core to the learner where they share one (the pushed walk's updates:
+    1.17 x the samples trained per second, README Benchmarks). Off: actors never wait."""
 
 
 SAME_PROBLEM = (
