@@ -1,9 +1,10 @@
-"""Small helpers the integration tests share: free ports and polling."""
+"""Small helpers the integration tests share: free ports, polling and a bus system's end."""
 
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import TypeVar
 
 from services.common import free_port, port_in_use
@@ -14,6 +15,20 @@ T = TypeVar("T")
 def free_endpoint() -> str:
     """Return a Zenoh endpoint on a loopback port that was free a moment ago."""
     return f"tcp/127.0.0.1:{free_port()}"
+
+
+def shut_down(
+    stop: threading.Event, threads: Iterable[threading.Thread], buses: Iterable, router
+) -> None:
+    """End an in-process system: stop its service threads (30 s each at most), then close its
+    Zenoh sessions and its router."""
+    stop.set()
+    for thread in threads:
+        if thread.is_alive():
+            thread.join(30)
+    for bus in buses:
+        bus.close()
+    router.close()
 
 
 def up_ports(services: int) -> tuple[int, int]:

@@ -12,7 +12,7 @@ from services.actor.service import ActorConfig, ActorService
 from services.learner.service import LearnerConfig, LearnerService
 from services.statusline import dropped_transitions
 from shared.wire.bus import ZenohBus, start_router
-from tests.support import free_port
+from tests.support import free_port, shut_down
 
 RUN = "pressure"
 BATCH = 256
@@ -54,12 +54,7 @@ def start(tmp_path):
         return learner, started
 
     yield start_system
-    stop.set()
-    for thread in threads:
-        thread.join(30)
-    for bus in buses:
-        bus.close()
-    router.close()
+    shut_down(stop, threads, buses, router)
 
 
 def _settle(actors, seconds: float = 1.5) -> list[int]:

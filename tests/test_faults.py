@@ -20,7 +20,7 @@ from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import encode
 from shared.wire.metrics import value
-from tests.support import free_port, wait_for
+from tests.support import free_port, shut_down, wait_for
 
 RUN = "faults"
 
@@ -47,12 +47,7 @@ def system(tmp_path):
     threads = [threading.Thread(target=actor.run, args=(stop,), daemon=True)]
     threads[0].start()
     yield learner, actor, buses[2]
-    stop.set()
-    for t in threads:
-        t.join(30)
-    for bus in buses:
-        bus.close()
-    router.close()
+    shut_down(stop, threads, buses, router)
 
 
 def valid_chunk_payload(obs_dim: int, **changes) -> dict:

@@ -12,7 +12,7 @@ from shared.env.config import EnvConfig, TerminationConfig
 from shared.wire import keys
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.messages import encode
-from tests.support import free_port
+from tests.support import free_port, shut_down
 
 RUN = "limits"
 TERMINATION = TerminationConfig(
@@ -42,12 +42,7 @@ def system(tmp_path):
     stop = threading.Event()
     thread = threading.Thread(target=actor.run, args=(stop,), daemon=True)
     yield learner, actor, buses[2], stop, thread
-    stop.set()
-    if thread.is_alive():
-        thread.join(30)
-    for bus in buses:
-        bus.close()
-    router.close()
+    shut_down(stop, [thread], buses, router)
 
 
 def test_actors_follow_the_learners_env_steps_to_longer_episodes(system):

@@ -22,7 +22,7 @@ from shared.wire import keys
 from shared.wire import messages as m
 from shared.wire.bus import ZenohBus, start_router
 from shared.wire.metrics import value
-from tests.support import free_endpoint, wait_for
+from tests.support import free_endpoint, shut_down, wait_for
 
 KEY = "test-signing-key-not-a-secret"
 RUN = "signing"
@@ -118,11 +118,7 @@ def signed_system(tmp_path, monkeypatch):
     thread = threading.Thread(target=actor.run, args=(stop,), daemon=True)
     thread.start()
     yield learner, actor, buses[2]
-    stop.set()
-    thread.join(30)
-    for bus in buses:
-        bus.close()
-    router.close()
+    shut_down(stop, [thread], buses, router)
 
 
 def test_a_real_actor_ignores_forged_weights_and_curriculum_and_applies_signed_ones(
