@@ -4,8 +4,10 @@ On start it fetches the run config, the latest weights and the curriculum state 
 (queryables), then loops: act on a batch of environments for ``chunk`` steps with the CPU policy
 (the torch model's actor, sampled in numpy: `shared.rl.inference`), publish the chunk with its
 behaviour policy version and log-probabilities, publish a summary per finished episode, and
-between chunks apply the newest weights and curriculum update. It keeps nothing on disk: kill
-it and start another.
+between chunks apply the newest weights and curriculum update. Under the learner's
+back-pressure, once it has sent its share of the steps the learner takes per weights version it
+waits for newer weights instead of simulating steps that would be dropped. It keeps nothing on
+disk: kill it and start another.
 """
 
 from __future__ import annotations
