@@ -92,12 +92,15 @@ def test_two_actors_share_the_storage(start):
 def test_a_learner_that_sends_nothing_newer_holds_its_actors_back_only_for_a_while(start):
     """Past version_wait_s the actor goes on, one chunk per wait: a learner that stopped
     publishing does not stall it for good."""
-    _, (actor,) = start(backpressure=True, wait_s=0.3)
+    wait_s = 0.3
+    _, (actor,) = start(backpressure=True, wait_s=wait_s)
     deadline = time.monotonic() + 60
     while actor.env_steps < STORAGE + 3 * CHUNK and time.monotonic() < deadline:
         time.sleep(0.1)
     assert actor.env_steps >= STORAGE + 3 * CHUNK
     assert actor.policy_version == 0
+    # It waited out its full share and each of the three chunks past it.
+    assert actor.waited_s >= 3 * wait_s
 
 
 def test_without_backpressure_the_actors_run_on_and_the_overflow_is_counted(start):
@@ -107,9 +110,10 @@ def test_without_backpressure_the_actors_run_on_and_the_overflow_is_counted(star
     while actor.env_steps < 2 * STORAGE and time.monotonic() < deadline:
         time.sleep(0.1)
     assert actor.env_steps >= 2 * STORAGE
-    sent = actor.env_steps
     learner.poll(0.5)  # one queue's worth: more than the storage holds
     dropped = learner.dropped()["storage_full"]
-    assert dropped >= sent - STORAGE - 128 * CHUNK
     assert dropped > 0 and dropped % CHUNK == 0
+    # Every step received is trained on, still stored or counted as dropped: none vanishes.
+    kept = learner.counters["samples_consumed"] + len(learner.storage)
+    assert learner.steps_received == kept + dropped
     assert dropped_transitions({"dropped": learner.dropped()}) == dropped  # `up` warns of it
