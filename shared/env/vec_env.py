@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import time
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -32,8 +33,34 @@ from shared.robot.actuation import (
 )
 from shared.robot.model import joint_table, load_model, set_mass_scale, spread_masses
 
-_QPOS_QVEL = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL
 _RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WARMSTART
+
+
+@dataclass(frozen=True)
+class _DataViews:
+    """The fields of one MjData that each control step writes or reads, as numpy views made
+    once: MjData's attributes build a new array at every access, a microsecond each."""
+
+    ctrl: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    xpos: np.ndarray
+    xquat: np.ndarray
+    pelvis_rotation: np.ndarray
+    geom_height: np.ndarray
+
+    @classmethod
+    def of(cls, data: mujoco.MjData) -> _DataViews:
+        """Return the views into ``data`` (they live as long as it does)."""
+        return cls(
+            data.ctrl,
+            data.qpos,
+            data.qvel,
+            data.xpos,
+            data.xquat,
+            data.xmat[1],
+            data.geom_xpos[:, 2],
+        )
 
 
 class BobVecEnv:
@@ -378,6 +405,7 @@ class BobVecEnv:
             pelvis_rotation=self._pelvis_rotation.reshape(n, 3, 3),
             geom_height=self._geom_height,
         )
+        self._views = [_DataViews.of(data) for data in self.datas]
         fresh = mujoco.MjData(m)
         self._initial_state = np.zeros(mujoco.mj_stateSize(m, _RESET_STATE))
         mujoco.mj_getState(m, fresh, self._initial_state, _RESET_STATE)
@@ -396,32 +424,34 @@ class BobVecEnv:
         no extra cost: the same `mj_step` calls, split where MuJoCo allows.
         """
         models, substeps, clock = self.models, self.substeps, time.perf_counter
+        step2, step, step1 = mujoco.mj_step2, mujoco.mj_step, mujoco.mj_step1
         physics = 0.0
-        for i, data in enumerate(self.datas):
-            model = models[i]
-            data.ctrl[:] = targets[i]
+        for i, (model, data, views) in enumerate(zip(models, self.datas, self._views, strict=True)):
+            views.ctrl[:] = targets[i]
             start = clock()
-            mujoco.mj_step2(model, data)
+            step2(model, data)
             if substeps > 1:
-                mujoco.mj_step(model, data, substeps - 1)
-            mujoco.mj_step1(model, data)
+                step(model, data, substeps - 1)
+            step1(model, data)
             physics += clock() - start
-            self._copy(i, data)
+            self._copy(i, views)
         self.physics_seconds += physics
 
     def _read(self, i: int, data: mujoco.MjData) -> None:
         """Copy simulation ``i``'s state, set from outside a step (a reset, a levelled pose),
         into the batch buffers, with the body frames of that state."""
         mujoco.mj_kinematics(self.model, data)
-        self._copy(i, data)
+        self._copy(i, self._views[i])
 
-    def _copy(self, i: int, data: mujoco.MjData) -> None:
+    def _copy(self, i: int, views: _DataViews) -> None:
         """Copy simulation ``i``'s state and body frames into the batch buffers."""
-        mujoco.mj_getState(self.model, data, self._state[i], _QPOS_QVEL)
-        self._xpos[i] = data.xpos
-        self._xquat[i] = data.xquat
-        self._pelvis_rotation[i] = data.xmat[1]
-        self._geom_height[i] = data.geom_xpos[:, 2]
+        sim = self.sim
+        sim.qpos[i] = views.qpos
+        sim.qvel[i] = views.qvel
+        self._xpos[i] = views.xpos
+        self._xquat[i] = views.xquat
+        self._pelvis_rotation[i] = views.pelvis_rotation
+        self._geom_height[i] = views.geom_height
 
     # ---- observations -----------------------------------------------------------------------
 
