@@ -279,6 +279,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             candidates,
             walk_limit_s=60.0 * args.walk_minutes,
             keep_runs=Path(args.keep_runs) if args.keep_runs else None,
+            actor_envs=args.actor_envs,
         )
     except KeepRunsExists as error:
         raise SystemExit(f"bobmimic bench: {error}") from None
@@ -459,6 +460,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="time-to-walk keeps each run's directory under DIR (a new folder): DIR/baseline, "
         "DIR/candidate-1, ..., for `metrics --plot --run-dir` and TensorBoard",
+    )
+    bench.add_argument(
+        "--actor-envs",
+        type=int,
+        metavar="N",
+        help="environments in the actor part's process (default: an actor's own, 32); more "
+        "share the batch's numpy work among more physics",
     )
     bench.add_argument("--quick", action="store_true", help="shorter timings, for smoke tests")
     bench.add_argument("--json", action="store_true", help="print one JSON document")

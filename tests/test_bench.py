@@ -260,3 +260,23 @@ def test_the_time_to_walk_options_reach_the_part(monkeypatch, tmp_path):
         ["time-to-walk"], candidates=[["--lr", "6e-4"]], walk_limit_s=60.0, keep_runs=keep
     )
     assert calls == [{"limit_s": 60.0, "candidates": [["--lr", "6e-4"]], "keep": keep}]
+
+
+def test_the_actor_envs_option_reaches_the_actor_part(monkeypatch):
+    """`bench --actor-envs N` runs the actor part's process with N environments (the part
+    itself, at 8, is measured above: here it records its call)."""
+    import services.bench.actor as actor
+    from services.cli import build_parser
+
+    calls = []
+
+    def recorded(**options):
+        calls.append(options)
+        return {"actor_steps_per_s": 1.0}
+
+    monkeypatch.setattr(actor, "bench_actor", recorded)
+    args = build_parser().parse_args(["bench", "actor", "--quick", "--actor-envs", "96"])
+    args.handler(args)
+    args = build_parser().parse_args(["bench", "actor", "--quick"])
+    args.handler(args)
+    assert calls == [{"quick": True, "envs": 96}, {"quick": True, "envs": 32}]

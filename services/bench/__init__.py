@@ -28,10 +28,12 @@ def run_benchmarks(
     candidates: Sequence[Sequence[str]] = (),
     walk_limit_s: float = 1200.0,
     keep_runs: Path | None = None,
+    actor_envs: int | None = None,
 ) -> dict:
     """Run ``parts`` (all when None), report each as it finishes, return {part: figures};
     ``candidates``: learner flags that time-to-walk also runs the main command with, each up to
-    ``walk_limit_s``, its run directories kept under ``keep_runs`` where given."""
+    ``walk_limit_s``, its run directories kept under ``keep_runs`` where given; ``actor_envs``:
+    the actor part's environments (None: an actor's own)."""
     # each part's module is imported when it runs: torch, MuJoCo and the services load only then
     from services.bench.actor import bench_actor
     from services.bench.env import bench_env
@@ -39,6 +41,7 @@ def run_benchmarks(
     from services.bench.sb3 import sb3_steps_per_s
     from services.bench.system import bench_system
     from services.bench.walk import refuse_existing, time_to_walk
+    from services.common import ENVS_PER_ACTOR
 
     parts = list(parts or PARTS)
     if "time-to-walk" in parts:
@@ -63,7 +66,7 @@ def run_benchmarks(
             _report(results, "env", env)
     for part, run in (
         ("learner", lambda: bench_all(seconds=2.0 if quick else 8.0)),
-        ("actor", lambda: bench_actor(quick=quick)),
+        ("actor", lambda: bench_actor(quick=quick, envs=actor_envs or ENVS_PER_ACTOR)),
         ("system", lambda: bench_system(quick=quick)),
         (
             "time-to-walk",
