@@ -22,6 +22,7 @@ def test_the_actor_part_measures_a_fresh_policy_and_the_committed_walk():
     for prefix in ("", "walking_"):
         assert 0.0 < figures[f"{prefix}actor_to_physics_ratio"] <= 1.0  # a share of the wall
         assert figures[f"{prefix}actor_steps_per_s"] > 0
+        assert figures[f"{prefix}actor_waited_s"] == 0.0  # the learner never holds it back
     # the walk's episodes last up to 10 s, the fresh policy's a fraction of one
     assert figures["walking_episodes_per_s"] < figures["episodes_per_s"] / 3
 

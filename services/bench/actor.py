@@ -1,7 +1,8 @@
 """The actor part: one actor process's steps/s with inference and publishing, against physics.
 
 A real learner answers the actor's config and weights queries over a real Zenoh router on
-loopback; the learner never trains (its queue overflows, counted), so the actor runs alone.
+loopback; the learner never trains (its queue overflows, counted; no back-pressure), so the
+actor runs alone and never waits for it (``*_waited_s``: 0).
 It runs twice: with a fresh policy (the paper's settings, episodes of a fraction of a second:
 a reset and an episode message every few steps, as at the start of training) and with the
 committed walk (`policies/walk` under its own settings, 10 s episodes: most of a training run).
@@ -41,11 +42,13 @@ def bench_actor(quick: bool = False, envs: int = ENVS_PER_ACTOR) -> dict:
         "physics_control_steps_per_s": fresh["physics_steps_per_s"],
         "actor_to_physics_ratio": fresh["physics_share"],
         "episodes_per_s": fresh["episodes_per_s"],
+        "actor_waited_s": fresh["waited_s"],
         "free_physics_control_steps_per_s": free,
         "actor_to_free_physics_ratio": rate / free,
         "walking_actor_steps_per_s": walking["steps_per_s"],
         "walking_actor_to_physics_ratio": walking["physics_share"],
         "walking_episodes_per_s": walking["episodes_per_s"],
+        "walking_actor_waited_s": walking["waited_s"],
         "walking_actor_to_free_physics_ratio": walking["steps_per_s"] / free,
         "envs": envs,
     }
@@ -72,6 +75,7 @@ def _actor_window(envs: int, seconds: float, policy: str | None) -> dict[str, fl
             run_dir=tmp,
             resume=False,
             init_from=policy,
+            backpressure=False,  # it never trains: a share of its storage would stall the actor
         )
         learner = LearnerService(lbus, config)
         learner.start()  # answers config and weights; its queue overflows (counted)
@@ -84,11 +88,12 @@ def _actor_window(envs: int, seconds: float, policy: str | None) -> dict[str, fl
         thread.start()
         time.sleep(2.0)  # warm-up
         steps, physics, episodes = actor.env_steps, actor.env.physics_seconds, actor.episodes
+        waited = actor.waited_s
         started = time.perf_counter()
         time.sleep(seconds)
         wall = time.perf_counter() - started
         stepped, physics = actor.env_steps - steps, actor.env.physics_seconds - physics
-        episodes = actor.episodes - episodes
+        episodes, waited = actor.episodes - episodes, actor.waited_s - waited
         stop.set()
         thread.join()
     return {
@@ -96,4 +101,5 @@ def _actor_window(envs: int, seconds: float, policy: str | None) -> dict[str, fl
         "physics_steps_per_s": stepped / physics,
         "physics_share": physics / wall,
         "episodes_per_s": episodes / wall,
+        "waited_s": waited,
     }
