@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import mujoco
 import numpy as np
 
 from shared.env.config import PerturbationConfig
@@ -117,20 +116,24 @@ def start_random_pushes(
         push(state, np.array([i]), force, max(1, int(round(config.push_seconds / control_dt))))
 
 
-def apply_pushes(datas: Sequence[mujoco.MjData], state: EpisodeState, pushed: bool) -> bool:
+def apply_pushes(
+    pelvis_forces: Sequence[np.ndarray], state: EpisodeState, pushed: np.ndarray
+) -> np.ndarray:
     """Set each pelvis' push force for the coming step (zero where none is under way), count
-    the pushes down, and return whether any force is now set.
+    the pushes down, and return the rows whose force is now set.
 
-    ``pushed``: whether the last call set a force; when neither it nor this step pushes, there
-    is nothing to write or clear.
+    ``pelvis_forces``: each environment's view of its pelvis' horizontal applied force
+    (``data.xfrc_applied[1, :2]``); ``pushed``: the rows the last call set a force on. Only
+    rows pushed now or then are written: the others hold zero already.
     """
     pushing = state.push_left > 0
-    if not (pushing.any() or pushed):
-        return False
-    for i, data in enumerate(datas):
-        data.xfrc_applied[1, :2] = state.push_force[i] if pushing[i] else 0.0
+    written = pushing | pushed
+    if not written.any():
+        return pushing
+    for i in np.flatnonzero(written):
+        pelvis_forces[i][:] = state.push_force[i] if pushing[i] else 0.0
     state.push_left = np.maximum(state.push_left - 1, 0)
-    return bool(pushing.any())
+    return pushing
 
 
 def add_observation_noise(rng: np.random.Generator, obs: np.ndarray, std: float) -> None:

@@ -48,6 +48,7 @@ class _DataViews:
     xquat: np.ndarray
     pelvis_rotation: np.ndarray
     geom_height: np.ndarray
+    pelvis_force: np.ndarray
 
     @classmethod
     def of(cls, data: mujoco.MjData) -> _DataViews:
@@ -60,6 +61,7 @@ class _DataViews:
             data.xquat,
             data.xmat[1],
             data.geom_xpos[:, 2],
+            data.xfrc_applied[1, :2],
         )
 
 
@@ -111,7 +113,7 @@ class BobVecEnv:
         self._blocks = reference.ReferenceBlocks(
             self._sample_with_chains, num_envs, config.control_dt
         )
-        self._pushed = False  # some pelvis force was set by the last step
+        self._pushed = np.zeros(num_envs, dtype=bool)  # rows the last step set a force on
         # actions -> servo targets
         self._driven_qpos = 7 + self.table.driven
         self._driven_qvel = 6 + self.table.driven
@@ -171,7 +173,7 @@ class BobVecEnv:
         if self.pushes.weighting > 0.0:
             self.pushes.observe(st.motion, self.phase(), self.headings())
         events.start_random_pushes(self.rng, st, cfg.perturbations, cfg.control_dt, self.pushes)
-        self._pushed = events.apply_pushes(self.datas, st, self._pushed)
+        self._pushed = events.apply_pushes(self._pelvis_forces, st, self._pushed)
         if len(self._history):  # this step's velocities become one step back
             self._history[1:] = self._history[:-1]
             self._history[0] = pelvis_velocities(self.sim.qvel, self.sim.pelvis_rotation)
@@ -406,6 +408,7 @@ class BobVecEnv:
             geom_height=self._geom_height,
         )
         self._views = [_DataViews.of(data) for data in self.datas]
+        self._pelvis_forces = [views.pelvis_force for views in self._views]
         fresh = mujoco.MjData(m)
         self._initial_state = np.zeros(mujoco.mj_stateSize(m, _RESET_STATE))
         mujoco.mj_getState(m, fresh, self._initial_state, _RESET_STATE)
