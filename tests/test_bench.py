@@ -281,3 +281,7 @@ def test_the_actor_envs_option_reaches_the_actor_part(monkeypatch):
     args = build_parser().parse_args(["bench", "actor", "--quick"])
     args.handler(args)
     assert calls == [{"quick": True, "envs": 96}, {"quick": True, "envs": 32}]
+    args = build_parser().parse_args(["bench", "actor", "--actor-envs", "0"])
+    with pytest.raises(SystemExit, match="at least 1"):
+        args.handler(args)
+    assert len(calls) == 2
