@@ -39,7 +39,7 @@ _RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WAR
 @dataclass(frozen=True)
 class _DataViews:
     """The fields of one MjData that each control step writes or reads, as numpy views made
-    once: MjData's attributes build a new array at every access, a microsecond each."""
+    once: MjData builds a new array object at every attribute access."""
 
     ctrl: np.ndarray
     qpos: np.ndarray
