@@ -272,8 +272,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
     candidates = [shlex.split(flags) for flags in args.candidate]
     if candidates and "time-to-walk" not in args.parts:
         raise SystemExit("bobmimic bench: --candidate is for time-to-walk; name that part")
-    if args.actor_envs is not None and args.actor_envs < 1:
-        raise SystemExit(f"bobmimic bench: --actor-envs must be at least 1, got {args.actor_envs}")
     try:
         results = run_benchmarks(
             args.parts or None,

@@ -33,7 +33,7 @@ def run_benchmarks(
     """Run ``parts`` (all when None), report each as it finishes, return {part: figures};
     ``candidates``: learner flags that time-to-walk also runs the main command with, each up to
     ``walk_limit_s``, its run directories kept under ``keep_runs`` where given; ``actor_envs``:
-    the actor part's environments (None: an actor's own)."""
+    the actor part's environments (None: an actor's own; below 1 refused before any part)."""
     # each part's module is imported when it runs: torch, MuJoCo and the services load only then
     from services.bench.actor import bench_actor
     from services.bench.env import bench_env
@@ -44,6 +44,9 @@ def run_benchmarks(
     from services.common import ENVS_PER_ACTOR
 
     parts = list(parts or PARTS)
+    if actor_envs is not None and actor_envs < 1:
+        raise SystemExit(f"bobmimic bench: --actor-envs must be at least 1, got {actor_envs}")
+    envs = ENVS_PER_ACTOR if actor_envs is None else actor_envs
     if "time-to-walk" in parts:
         refuse_existing(keep_runs)  # before any part runs, not after the others have
     unknown = sorted(set(parts) - set(PARTS) - set(OPT_IN))
@@ -66,7 +69,7 @@ def run_benchmarks(
             _report(results, "env", env)
     for part, run in (
         ("learner", lambda: bench_all(seconds=2.0 if quick else 8.0)),
-        ("actor", lambda: bench_actor(quick=quick, envs=actor_envs or ENVS_PER_ACTOR)),
+        ("actor", lambda: bench_actor(quick=quick, envs=envs)),
         ("system", lambda: bench_system(quick=quick)),
         (
             "time-to-walk",

@@ -48,7 +48,6 @@ class _DataViews:
     xquat: np.ndarray
     pelvis_rotation: np.ndarray
     geom_height: np.ndarray
-    pelvis_force: np.ndarray
 
     @classmethod
     def of(cls, data: mujoco.MjData) -> _DataViews:
@@ -61,7 +60,6 @@ class _DataViews:
             data.xquat,
             data.xmat[1],
             data.geom_xpos[:, 2],
-            data.xfrc_applied[1, :2],
         )
 
 
@@ -408,7 +406,7 @@ class BobVecEnv:
             geom_height=self._geom_height,
         )
         self._views = [_DataViews.of(data) for data in self.datas]
-        self._pelvis_forces = [views.pelvis_force for views in self._views]
+        self._pelvis_forces = [data.xfrc_applied[1, :2] for data in self.datas]  # pushes
         fresh = mujoco.MjData(m)
         self._initial_state = np.zeros(mujoco.mj_stateSize(m, _RESET_STATE))
         mujoco.mj_getState(m, fresh, self._initial_state, _RESET_STATE)
