@@ -21,11 +21,11 @@ _STRONG_ENV = {"action_mode": "residual", "torque_limits": "deepmimic"}
 _STRONG_PPO = {"gamma": 0.99, "init_log_std": -2.3, "target_kl": 0.05}
 # target_kl 0.05: at std 0.1 the KL guard of 0.02 ended nearly every update after its first
 # epoch; at 0.05 updates run two epochs on average and the walk reached success 1.0 after 4.3 M
-# steps instead of 6.0 M (README, Benchmarks: time to walk)
+# steps instead of 6.0 M (docs/benchmarks.md)
 _DYNAMIC_ENV = {**_STRONG_ENV, "velocity_feedforward": True}
 _STIFF = 3000.0
 """N m/rad of the 18 held joints in the skill recipes: ten times the default; tighter walks,
-runs and jumps (README, Walk and run with stiffer held joints)."""
+runs and jumps (docs/results/stiff.md)."""
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             "correlated at 0.5 from step to step (README, Results: what taught Bob to walk)",
             env=_STRONG_ENV,
             # rho 0.5: the walk sooner in three paired benches (0.90 of the minutes) and tighter
-            # at equal steps (53 mm root-relative against 61; README, Benchmarks: time to walk)
+            # at equal steps (53 mm root-relative against 61; docs/benchmarks.md)
             ppo={**_STRONG_PPO, "noise_correlation": 0.5},
             curriculum=False,
         ),

@@ -207,7 +207,7 @@ class EnvConfig:
     """Factor on every servo's kp and kd (kp 300 N m/rad, kd 50 N m s/rad; the torque limits
     unchanged). Per kilogram Bob's servos are about a third as stiff as DeepMimic's humanoid's
     (its hips and knees kp 500, on 45 kg). Doubled, the pushed walk learnt no faster and no
-    sturdier (README, Walk). 1: Bob's own gains, as in the paper."""
+    sturdier (docs/results/walk.md). 1: Bob's own gains, as in the paper."""
     future_frames: tuple[int, ...] = ()
     """Control steps ahead whose reference pose the observation also holds, e.g. (1, 5, 15)
     (MimicKit's target frames): per frame the reference pelvis against Bob's and the

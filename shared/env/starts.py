@@ -4,7 +4,7 @@ Uniform RSI (DeepMimic, the paper) hands every start phase the same share of epi
 of samples: a start that fails within 0.3 s adds 20 samples where one that lasts 10 s adds 600.
 Failure-weighted RSI draws a share of the starts in proportion to each phase bin's recent fall
 rate, so that the phases that fail get more of the episodes and the samples. Measured on the
-jump (README, Jump): it did not teach the crouch starts that cap it near 0.75 in 28 M steps.
+jump (docs/results/jump.md): it did not teach the crouch starts that cap it near 0.75 in 28 M steps.
 """
 
 from __future__ import annotations
@@ -64,8 +64,8 @@ class FootLeveller:
     pose puts the toes up to 5 cm into the floor. Lifting all of Bob out of it starts him on his
     toe tips with his pelvis 5 cm above the clip's, a state his own crouch never passes through.
     Bending each knee (a few Newton steps on the lowest sphere of its foot) lifts the foot to the
-    floor and keeps the pelvis where the clip has it. Measured on the jump (README, Jump): with
-    it, too, the crouch starts did not learn to take off in 12 M steps.
+    floor and keeps the pelvis where the clip has it. Measured on the jump
+    (docs/results/jump.md): with it, too, the crouch starts did not learn to take off in 12 M steps.
     """
 
     STEPS = 3

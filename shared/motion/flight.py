@@ -10,8 +10,8 @@ theta through poses whose inertias it gives, so it needs
 
 at the take-off. The humanoid's backflip tucks its knees to its chest; Bob's hips stop at
 1.2 rad, so the same flight on his poses needs more L per kilogram than the humanoid's own clip
-(`flight_momentum_per_kg` in each reference's figures; README, Backflip): pushed off the floor
-with strength that scales with his mass, he turns too slowly.
+(`flight_momentum_per_kg` in each reference's figures; docs/results/backflip.md): pushed off
+the floor with strength that scales with his mass, he turns too slowly.
 """
 
 from __future__ import annotations

@@ -7,10 +7,10 @@ clip's centre of mass goes on accelerating upward: a reset there starts Bob in t
 than the clip's flight. ``feet_up_at_takeoff_m`` (each reference's figures) says how high his
 feet are at the humanoid's last frame on the ground.
 
-Keeping his feet down until then does not fit his legs either (tried, not kept: README, Jump):
-his crouch is already at his knee and hip limits, so the pelvis cannot come down over the
-push-off: it stalls short of the take-off and would have to leave the floor at about 2 m/s from
-there.
+Keeping his feet down until then does not fit his legs either (tried, not kept:
+docs/results/jump.md): his crouch is already at his knee and hip limits, so the pelvis cannot
+come down over the push-off: it stalls short of the take-off and would have to leave the floor
+at about 2 m/s from there.
 """
 
 from __future__ import annotations
