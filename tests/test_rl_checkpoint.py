@@ -81,6 +81,20 @@ def test_resume_restores_adapted_learning_rate(tmp_path):
     assert target.learning_rate == source.learning_rate
 
 
+def test_a_critic_of_its_own_rate_resumes_exactly_and_not_into_one_group(tmp_path):
+    config = replace(CONFIG, critic_learning_rate=1e-3)
+    torch.manual_seed(0)
+    source = PPO(ActorCritic.from_config(OBS, ACT, config), config)
+    source.update(batch(0))
+    save_checkpoint(tmp_path, source.model, source.optimizer, 1, {})
+    target = PPO(ActorCritic.from_config(OBS, ACT, config), config)
+    load_latest(tmp_path, target.model, target.optimizer)
+    assert_same_optimizer(source.optimizer, target.optimizer)
+    assert [g["lr"] for g in target.optimizer.param_groups] == [CONFIG.learning_rate, 1e-3]
+    with pytest.raises(CheckpointError, match="none of the 1 checkpoints"):
+        load_latest(tmp_path, fresh_ppo().model, fresh_ppo().optimizer)  # one group: refused
+
+
 def test_keeps_only_the_newest_k(tmp_path):
     ppo = trained_ppo(updates=1)
     for version in range(1, 6):

@@ -163,6 +163,51 @@ def test_kl_early_stop_and_adaptive_learning_rate():
     assert PPO(make_model(), calm).update(batch)["learning_rate"] > 1e-5
 
 
+def _moved(before, after):
+    """Return per tensor whether it moved by more than 1e-6 anywhere (Adam's first step moves
+    each entry by about the learning rate)."""
+    return [
+        not torch.allclose(a, b, rtol=0.0, atol=1e-6) for a, b in zip(before, after, strict=True)
+    ]
+
+
+def test_critic_learning_rate_drives_the_value_network_alone():
+    assert len(PPO(make_model(), SMALL).optimizer.param_groups) == 1  # the default: one group
+    batch = make_batch()
+    for policy_rate, critic_rate in ((1e-2, 1e-30), (1e-30, 1e-2)):
+        config = replace(SMALL, learning_rate=policy_rate, critic_learning_rate=critic_rate)
+        ppo = PPO(make_model(), config)
+        assert [g["lr"] for g in ppo.optimizer.param_groups] == [policy_rate, critic_rate]
+        policy = [p for n, p in ppo.model.named_parameters() if not n.startswith("critic.")]
+        before = (
+            [p.detach().clone() for p in policy],
+            [p.detach().clone() for p in ppo.model.critic.parameters()],
+        )
+        ppo.update(dict(batch))
+        moved_policy = _moved(before[0], policy)
+        moved_critic = _moved(before[1], ppo.model.critic.parameters())
+        assert all(moved_policy) == (policy_rate > 1e-3) and any(moved_policy) == all(moved_policy)
+        assert all(moved_critic) == (critic_rate > 1e-3) and any(moved_critic) == all(moved_critic)
+    with pytest.raises(ValueError, match="critic_learning_rate"):
+        replace(SMALL, critic_learning_rate=0.0)
+
+
+def test_adaptive_learning_rate_leaves_the_critics_own_rate():
+    batch = make_batch(n=256)
+    batch["advantages"] *= 100.0
+    config = replace(
+        SMALL,
+        learning_rate=1e-2,
+        critic_learning_rate=3e-3,
+        target_kl=1e-7,
+        kl_mode="adaptive_lr",
+        normalize_advantages=False,
+    )
+    ppo = PPO(make_model(), config)
+    stats = ppo.update(batch)
+    assert stats["learning_rate"] < 1e-2 and ppo.optimizer.param_groups[1]["lr"] == 3e-3
+
+
 def test_value_clipping_limits_value_loss_gradient():
     batch = make_batch()
     clipped = PPO(make_model(), replace(SMALL, value_clip=1e-6, epochs=1, minibatch_size=96))

@@ -26,6 +26,11 @@ class PPOConfig:
     """Normalised observations are clipped to [-obs_clip, obs_clip]."""
     learning_rate: float = 3e-4
     """Adam learning rate (the initial one when kl_mode is "adaptive_lr")."""
+    critic_learning_rate: float | None = None
+    """Adam learning rate of the value network alone; None: learning_rate for both networks
+    (one parameter group). The policy's learning rate can then be lowered for a steadier policy
+    without slowing the critic; under kl_mode "adaptive_lr" only the policy's rate adapts. A
+    checkpoint saved with one parameter group does not resume under two (warm starts do)."""
     adam_eps: float = 1e-5
     """Adam epsilon."""
     gamma: float = 0.95
@@ -86,6 +91,10 @@ class PPOConfig:
             raise ValueError("gamma and gae_lambda must lie in [0, 1]")
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ValueError(f"noise_correlation must lie in [0, 1), got {self.noise_correlation}")
+        if self.critic_learning_rate is not None and not self.critic_learning_rate > 0.0:
+            raise ValueError(
+                f"critic_learning_rate must be positive or None, got {self.critic_learning_rate}"
+            )
         if self.epochs < 1 or self.minibatch_size < 1:
             raise ValueError("epochs and minibatch_size must be at least 1")
         if self.clip_ratio <= 0.0 or self.max_grad_norm <= 0.0 or self.obs_clip <= 0.0:

@@ -29,13 +29,13 @@ class PPO:
         self.device = resolve_device(config.device)
         self.model = model.to(self.device)
         self.optimizer = torch.optim.Adam(
-            model.parameters(), lr=config.learning_rate, eps=config.adam_eps
+            _parameter_groups(model, config), lr=config.learning_rate, eps=config.adam_eps
         )
         self.generator = torch.Generator().manual_seed(seed)
 
     @property
     def learning_rate(self) -> float:
-        """Return the optimiser's current learning rate."""
+        """Return the optimiser's current learning rate (the policy's, under a critic's own)."""
         return float(self.optimizer.param_groups[0]["lr"])
 
     def learn(self, storage: RolloutStorage) -> dict[str, float]:
@@ -140,13 +140,25 @@ class PPO:
             lr = max(cfg.min_learning_rate, lr / 1.5)
         elif kl < 0.5 * cfg.target_kl:
             lr = min(cfg.max_learning_rate, lr * 1.5)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        self.optimizer.param_groups[0]["lr"] = lr  # the policy's group (the only one by default)
 
     def _should_stop(self, epoch_kl: float) -> bool:
         cfg = self.config
         early_stop = cfg.kl_mode == "early_stop" and cfg.target_kl is not None
         return early_stop and epoch_kl > cfg.target_kl
+
+
+def _parameter_groups(model: ActorCritic, config: PPOConfig) -> list[dict]:
+    """Return Adam's parameter groups: all parameters in one, or under ``critic_learning_rate``
+    the policy's (log std included) first and the value network's, at its own rate, second."""
+    if config.critic_learning_rate is None:
+        return [{"params": list(model.parameters())}]
+    critic = set(model.critic.parameters())
+    policy = [p for p in model.parameters() if p not in critic]
+    return [
+        {"params": policy},
+        {"params": list(model.critic.parameters()), "lr": config.critic_learning_rate},
+    ]
 
 
 def _approx_kl(log_ratio: Tensor) -> Tensor:
