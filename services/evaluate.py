@@ -2,10 +2,11 @@
 
 The same deterministic episodes as the evaluator service (`evaluate_policy`), at full mass by
 default, optionally with one horizontal push on the pelvis per episode, directions spread over
-the circle, at one seed or several (`--seed 123 --seed 7 --seed 2024`: a table per seed and the
-successes over all of them). The README's results table is made with it. ``--plot`` draws
-where the pushed episodes failed: each episode's push direction from Bob's heading against the
-clip phase it came at, over all seeds.
+the circle, at one seed or several (`--seed 123 --seed 7 --seed 2024`, or `--seed 1000-1039`: a
+table per seed and the successes over all of them; `--jobs 2` runs the seeds in two processes).
+The README's results table is made with it. ``--plot`` draws where the pushed episodes failed:
+each episode's push direction from Bob's heading against the clip phase it came at, over all
+seeds.
 """
 
 from __future__ import annotations
@@ -13,9 +14,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from services.evaluator.evaluate import Push, evaluate_policy
@@ -56,10 +60,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mass-scale", type=float, default=1.0, help="mass scale to run at")
     parser.add_argument(
         "--seed",
-        type=int,
+        type=_seeds,
         action="append",
-        help="seed of the start phases (repeatable: each seed's figures, then the successes "
-        "over all; default 0)",
+        metavar="S or FIRST-LAST",
+        help="seed of the start phases, or an inclusive range of them (repeatable: each seed's "
+        "figures, then the successes over all; default 0). `--seed 1000-1039` is forty seeds",
+    )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="evaluate the seeds in this many processes at once (one per core; the figures are "
+        "the same as in one process, seed by seed)",
     )
     parser.add_argument(
         "--by-start",
@@ -77,14 +89,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
+def _seeds(text: str) -> list[int]:
+    """Parse one --seed: a seed, or FIRST-LAST, every seed from FIRST to LAST inclusive."""
+    first, dash, last = text.partition("-")
+    try:
+        seeds = [int(first)] if not dash else list(range(int(first), int(last) + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a seed or FIRST-LAST range: {text!r}") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError(f"empty range {text!r}: FIRST must not exceed LAST")
+    return seeds
+
+
 def evaluate(args: argparse.Namespace) -> dict:
     """Evaluate the policy on each asked motion at each seed; return the report of one seed
     ({motion: figures} with its version), or of several: each one's and the successes over all.
     """
-    seeds = args.seed or [0]
+    seeds = [seed for given in args.seed or [[0]] for seed in given]
+    jobs = getattr(args, "jobs", 1)
+    if jobs < 1:
+        raise PolicyError("--jobs must be at least 1")
     if len(seeds) == 1:
         return evaluate_seed(args, seeds[0])
-    reports = [evaluate_seed(args, seed) for seed in seeds]
+    if jobs == 1:
+        reports = [evaluate_seed(args, seed) for seed in seeds]
+    else:
+        reports = _evaluate_in_processes(args, seeds, jobs)
     return {
         "policy": str(args.policy),
         "version": reports[0]["version"],
@@ -92,6 +122,26 @@ def evaluate(args: argparse.Namespace) -> dict:
         "reports": reports,
         "total": _total(reports),
     }
+
+
+def _evaluate_in_processes(args: argparse.Namespace, seeds: list[int], jobs: int) -> list[dict]:
+    """Return each seed's report, in the order of ``seeds``, evaluated in ``jobs`` processes
+    (spawned: each loads the policy itself), with one progress bar over the seeds."""
+    load_policy(args.policy)  # a policy that cannot load fails here, once, with its error
+    options = argparse.Namespace(**{k: v for k, v in vars(args).items() if not callable(v)})
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(jobs, mp_context=context, initializer=_one_thread) as pool:
+        futures = [pool.submit(evaluate_seed, options, seed, False) for seed in seeds]
+        with tqdm(total=len(seeds), desc="seeds", unit="seed", leave=False, disable=None) as bar:
+            for future in as_completed(futures):
+                future.result()  # an error in one seed ends the command here
+                bar.update()
+        return [future.result() for future in futures]
+
+
+def _one_thread() -> None:
+    """Keep each evaluation process on one core (torch would start a thread per core)."""
+    torch.set_num_threads(1)
 
 
 def _total(reports: list[dict]) -> dict[str, dict]:
@@ -109,9 +159,9 @@ def _total(reports: list[dict]) -> dict[str, dict]:
     return total
 
 
-def evaluate_seed(args: argparse.Namespace, seed: int) -> dict:
+def evaluate_seed(args: argparse.Namespace, seed: int, bars: bool = True) -> dict:
     """Evaluate the policy on each asked motion at one seed; return {motion: figures} with its
-    version."""
+    version (``bars``: a progress bar per motion)."""
     model, version, env = load_policy(args.policy)
     motions = args.motion or list(env.motions)
     unknown = [m for m in motions if m not in env.motions]
@@ -126,7 +176,8 @@ def evaluate_seed(args: argparse.Namespace, seed: int) -> dict:
     push = Push(args.push) if args.push > 0 else None
     results = {}
     for motion in motions:
-        with tqdm(desc=f"{motion} seed {seed}", unit="step", leave=False, disable=None) as bar:
+        quiet = None if bars else True
+        with tqdm(desc=f"{motion} seed {seed}", unit="step", leave=False, disable=quiet) as bar:
 
             def follow(done: int, total: int, bar=bar) -> None:
                 bar.total = total

@@ -5,6 +5,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from services.cli import main
 from services.evaluator.evaluate import Push
@@ -160,3 +161,24 @@ def test_several_seeds_give_each_seeds_figures_and_the_successes_over_all(capsys
     assert out.rstrip().endswith(
         f"successes over seeds 4 / 5: walk {total['successes']} of 6 ({total['success_rate']:.2f})"
     )
+
+
+def test_a_seed_range_in_two_processes_gives_the_figures_of_the_seeds_one_by_one(capsys):
+    argv = ["evaluate", WALK, "--episodes", "2", "--push", "300", "--json"]
+    assert main([*argv, "--seed", "4", "--seed", "5", "--seed", "6", "--seed", "9"]) == 0
+    one_by_one = json.loads(capsys.readouterr().out)
+    assert main([*argv, "--seed", "4-6", "--seed", "9", "--jobs", "2"]) == 0
+    parallel = json.loads(capsys.readouterr().out)
+    assert parallel["seeds"] == [4, 5, 6, 9]
+    assert parallel == one_by_one
+
+
+def test_a_backward_range_or_no_jobs_is_a_clear_error(capsys):
+    with pytest.raises(SystemExit):
+        main(["evaluate", WALK, "--seed", "6-4"])
+    assert "FIRST must not exceed LAST" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", WALK, "--seed", "four"])
+    assert "not a seed or FIRST-LAST range" in capsys.readouterr().err
+    assert main(["evaluate", WALK, "--seed", "1-2", "--jobs", "0"]) == 2
+    assert "--jobs must be at least 1" in capsys.readouterr().err
