@@ -10,7 +10,9 @@ import torch
 
 from services.learner.service import LearnerConfig, LearnerService
 from shared.env.config import EnvConfig, PerturbationConfig
+from shared.env.events import PushSampler, PushSchedule, start_random_pushes
 from shared.env.observation import CRITIC_PUSH_DIM
+from shared.env.state import EpisodeState
 from shared.env.vec_env import BobVecEnv
 from shared.export import OnnxPolicy, write_onnx
 from shared.policy import load_policy
@@ -114,14 +116,19 @@ def test_observation_noise_leaves_the_critics_inputs_exact():
     assert np.allclose(obs[:, -1], 3 * config.control_dt)  # seconds left: no noise on them
 
 
-def test_a_learner_that_sees_the_push_starts_from_the_committed_walk(tmp_path):
+@pytest.mark.parametrize(
+    "sees",
+    [{"critic_sees_push": True}, {"critic_sees_push": True, "critic_sees_next_push": True}],
+)
+def test_a_learner_that_sees_the_push_starts_from_the_committed_walk(tmp_path, sees):
     walk, _version, walk_env = load_policy("policies/walk")
-    env = walk_env.__class__.from_dict({**walk_env.to_dict(), "critic_sees_push": True})
+    env = walk_env.__class__.from_dict({**walk_env.to_dict(), **sees})
     config = LearnerConfig(run="critic", run_dir=str(tmp_path), env=env, init_from="policies/walk")
     learner = LearnerService(InProcBus(), config)
     learner.start()
     model = learner.model
-    assert (model.obs_dim, model.critic_inputs) == (walk.obs_dim + CRITIC_PUSH_DIM, 3)
+    inputs = CRITIC_PUSH_DIM * len(sees)
+    assert (model.obs_dim, model.critic_inputs) == (walk.obs_dim + inputs, inputs)
     obs = torch.from_numpy(BobVecEnv(env, 4, seed=1).reset())
     seen = obs[:, : walk.obs_dim]
     assert torch.allclose(model.mean_action(obs), walk.mean_action(seen), atol=1e-5)
@@ -130,7 +137,7 @@ def test_a_learner_that_sees_the_push_starts_from_the_committed_walk(tmp_path):
     del learner
     gc.collect()
     saved, _version, saved_env = load_policy(tmp_path)
-    assert saved.critic_inputs == 3 and saved_env.critic_sees_push
+    assert saved.critic_inputs == inputs and saved_env.critic_sees_push
 
 
 def test_a_source_whose_critic_sees_more_seeds_only_its_own_layout():
@@ -159,3 +166,60 @@ def test_the_exported_policy_takes_the_policys_inputs_alone(tmp_path):
     with torch.no_grad():
         expected = model.mean_action(torch.from_numpy(obs)).numpy()
     assert np.allclose(onnx(obs), expected, atol=1e-5)  # the whole observation, tail cut off
+
+
+NEXT = EnvConfig(
+    critic_sees_next_push=True,
+    perturbations=PerturbationConfig(
+        push_force=300.0, push_force_min=200.0, push_interval_seconds=0.25
+    ),
+)
+
+
+def test_the_critic_is_shown_each_push_before_it_comes():
+    env = BobVecEnv(NEXT, 4, seed=2)
+    assert env.obs_dim == BobVecEnv(EnvConfig(), 1, seed=0).obs_dim + CRITIC_PUSH_DIM
+    obs, started = env.reset(), 0
+    for _ in range(45):
+        shown, yaw, idle = obs[:, -3:].copy(), env.headings(), env.state.push_left == 0
+        obs, _reward, terminated, truncated, _info = env.step(np.zeros((4, 26)))
+        went_on = ~(terminated | truncated)
+        now = env.state.push_left > 0
+        for i in np.flatnonzero(went_on & idle & now):  # a push started in this step
+            started += 1
+            assert shown[i, 2] == pytest.approx(NEXT.control_dt)  # it was one step away
+            fx, fy = env.state.push_force[i]  # the world force, in the heading frame before it
+            c, s = np.cos(yaw[i]), np.sin(yaw[i])
+            assert shown[i, :2] == pytest.approx([c * fx + s * fy, c * fy - s * fx], abs=1e-3)
+            assert 200.0 <= np.hypot(fx, fy) <= 300.0
+        waiting = went_on & idle & ~now
+        assert np.allclose(obs[waiting, -1], shown[waiting, 2] - NEXT.control_dt, atol=1e-6)
+    assert started >= 4  # about one a quarter second on each of 4 environments
+
+
+def test_pushes_drawn_ahead_come_as_often_as_pushes_drawn_step_by_step():
+    config, dt, envs, steps = NEXT.perturbations, NEXT.control_dt, 64, 3000
+    rates = []
+    for ahead in (False, True):
+        rng, state = np.random.default_rng(5), EpisodeState.zeros(envs)
+        schedule, sampler = PushSchedule(envs), PushSampler(1, envs, 0.0, dt)
+        schedule.draw(rng, np.arange(envs), config, dt)
+        starts = idle_steps = 0
+        for _ in range(steps):
+            idle = state.push_left == 0
+            if ahead:
+                schedule.start_due(rng, state, config, dt)
+            else:
+                start_random_pushes(rng, state, config, dt, sampler)
+            starts += int((idle & (state.push_left > 0)).sum())
+            idle_steps += int(idle.sum())
+            state.push_left = np.maximum(state.push_left - 1, 0)  # apply_pushes' count-down
+        rates.append(starts / idle_steps)
+    expected = dt / config.push_interval_seconds
+    assert rates[0] == pytest.approx(expected, rel=0.05)
+    assert rates[1] == pytest.approx(expected, rel=0.05)
+
+
+def test_next_pushes_and_weighted_directions_do_not_mix():
+    with pytest.raises(ValueError, match="push_weighting"):
+        EnvConfig(critic_sees_next_push=True, perturbations=PerturbationConfig(push_weighting=0.5))

@@ -224,6 +224,14 @@ class EnvConfig:
     (force in Bob's heading frame and seconds left; shared/env/observation.py). The policy
     never sees them; the critic then need not guess how much of a push is still to come.
     Off: policy and critic read the same observation, as in the paper."""
+    critic_sees_next_push: bool = False
+    """Draw each random push one ahead and show the value network the next one: its force in
+    Bob's heading frame and the seconds before it starts (after critic_sees_push's inputs,
+    when both are on). The pushes come as often and as hard as without it (an idle step starts
+    one with probability dt / push_interval_seconds); drawn ahead, their times and forces no
+    longer count in the critic's error, a baseline that knows the disturbances to come (Mao et
+    al. 2019, input-driven baselines). Needs push_weighting 0 (a weighted push's direction
+    depends on the phase it comes at)."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Reward weights and scales."""
     termination: TerminationConfig = field(default_factory=TerminationConfig)
@@ -245,6 +253,11 @@ class EnvConfig:
                 f"velocity_history must be steps back in [1, {MAX_HISTORY_STEPS}], "
                 f"got {self.velocity_history}"
             )
+        if self.critic_sees_next_push and self.perturbations.push_weighting > 0.0:
+            raise ValueError(
+                "critic_sees_next_push draws pushes ahead, so their directions cannot be "
+                "weighted by the phase they come at: set perturbations.push_weighting to 0"
+            )
         if not 0.0 < self.servo_gain_scale <= MAX_SERVO_GAIN_SCALE:
             raise ValueError(
                 f"servo_gain_scale must be in (0, {MAX_SERVO_GAIN_SCALE:g}], "
@@ -260,12 +273,13 @@ class EnvConfig:
             len(self.future_frames),
             self.critic_sees_push,
             len(self.velocity_history),
+            self.critic_sees_next_push,
         )
 
     @property
     def critic_inputs(self) -> int:
         """Return how many of the observation's last inputs only the critic reads."""
-        return CRITIC_PUSH_DIM if self.critic_sees_push else 0
+        return CRITIC_PUSH_DIM * (int(self.critic_sees_push) + int(self.critic_sees_next_push))
 
     @property
     def substeps(self) -> int:

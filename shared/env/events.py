@@ -116,6 +116,58 @@ def start_random_pushes(
         push(state, np.array([i]), force, max(1, int(round(config.push_seconds / control_dt))))
 
 
+class PushSchedule:
+    """Random pushes drawn one ahead (``critic_sees_next_push``): each environment holds its next
+    push, force and idle steps still to wait, so that the critic can be shown it.
+
+    The same process as `start_random_pushes`': an idle step starts a push with probability
+    dt / push_interval_seconds, so the idle steps before one are geometric; each force uniform
+    in [push_force_min, push_force], its direction uniform. Its draws differ from that
+    function's, so the same seed gives other pushes than with the schedule off.
+    """
+
+    def __init__(self, num_envs: int):
+        self.wait = np.zeros(num_envs, dtype=int)  # idle steps until the next push starts
+        self.force = np.zeros((num_envs, 2))  # the next push's force in the world (N)
+
+    def draw(
+        self,
+        rng: np.random.Generator,
+        rows: np.ndarray,
+        config: PerturbationConfig,
+        control_dt: float,
+    ) -> None:
+        """Draw the next push of environments ``rows`` (none while push_force is 0)."""
+        if config.push_force <= 0 or not len(rows):
+            return
+        self.wait[rows] = rng.geometric(control_dt / config.push_interval_seconds, len(rows))
+        magnitude = rng.uniform(config.push_force_min, config.push_force, len(rows))
+        angle = rng.uniform(0.0, 2.0 * np.pi, len(rows))
+        self.force[rows] = magnitude[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+
+    def start_due(
+        self,
+        rng: np.random.Generator,
+        state: EpisodeState,
+        config: PerturbationConfig,
+        control_dt: float,
+    ) -> None:
+        """Count one idle step down on every idle environment, start the pushes that are due
+        and draw the ones after them."""
+        if config.push_force <= 0:
+            return
+        idle = state.push_left == 0
+        self.wait[idle] -= 1
+        due = np.flatnonzero(idle & (self.wait <= 0))
+        if len(due):
+            push(state, due, self.force[due], max(1, int(round(config.push_seconds / control_dt))))
+            self.draw(rng, due, config, control_dt)
+
+    def seconds_to_next(self, state: EpisodeState, control_dt: float) -> np.ndarray:
+        """Return each environment's seconds before its next push starts acting [N]."""
+        return (state.push_left + self.wait) * control_dt
+
+
 def apply_pushes(
     pelvis_forces: Sequence[np.ndarray], state: EpisodeState, pushed: np.ndarray
 ) -> np.ndarray:

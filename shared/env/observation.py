@@ -16,6 +16,7 @@ Layout, in order (all in SI units; the learner's running normaliser standardises
 | +32 F | 32 F | with F future frames (`future_frames`): 32 per frame, below |
 | +6 H | 6 H | with H past steps (`velocity_history`): pelvis velocities then, heading frame now |
 | +3 | 3 | with `critic_sees_push`, the critic's alone: push force (x, y, heading frame), s left |
+| +3 | 3 | with `critic_sees_next_push`, the critic's alone: the next push's force, s until it |
 
 Per future frame k steps ahead: the reference pelvis at t + k dt minus Bob's (x, y in Bob's
 heading frame), the reference pelvis' height, the rotation vector of q_ref(t + k dt)^-1 q, and
@@ -56,6 +57,7 @@ def observation_dim(
     future_frames: int = 0,
     critic_push: bool = False,
     history_steps: int = 0,
+    critic_next_push: bool = False,
 ) -> int:
     """Return the observation size for a configuration."""
     return (
@@ -66,6 +68,7 @@ def observation_dim(
         + FUTURE_DIM * future_frames
         + HISTORY_DIM * history_steps
         + (CRITIC_PUSH_DIM if critic_push else 0)
+        + (CRITIC_PUSH_DIM if critic_next_push else 0)
     )
 
 
@@ -88,6 +91,7 @@ def build_observation(
     future: tuple[np.ndarray, np.ndarray] | None = None,
     push: tuple[np.ndarray, np.ndarray] | None = None,
     history: np.ndarray | None = None,
+    next_push: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Assemble observations [N, dim] from simulated and reference states.
 
@@ -97,7 +101,8 @@ def build_observation(
     qpos columns, for the future-frame block. ``history``: the pelvis' linear and angular
     velocity in the world at each past step [H, N, 2, 3], for the history block. ``push``: the
     push under way, its horizontal force in the world [N, 2] (N) and seconds left [N], for the
-    critic's block.
+    critic's block; ``next_push``, the next random push's force [N, 2] (N) and seconds until it
+    starts [N], for the block after it.
     """
     n = len(qpos)
     rotation = quat.to_matrix(qpos[:, 3:7]) if root_rotation is None else root_rotation
@@ -115,7 +120,9 @@ def build_observation(
     extra = (0 if command is None else COMMAND_DIM) + (0 if skill is None else skill.shape[1])
     extra += 0 if future is None else FUTURE_DIM * len(future[0])
     extra += 0 if history is None else HISTORY_DIM * len(history)
-    extra += 0 if push is None else CRITIC_PUSH_DIM
+    extra += (0 if push is None else CRITIC_PUSH_DIM) + (
+        0 if next_push is None else CRITIC_PUSH_DIM
+    )
     obs = np.empty((n, dim + extra), dtype=np.float32)
     obs[:, 0:2] = local[:, 0, :2]
     obs[:, 2] = qpos[:, 2]
@@ -147,9 +154,11 @@ def build_observation(
         for past in history:  # [N, 2, 3]: linear and angular velocity, world
             obs[:, dim : dim + HISTORY_DIM] = (past @ to_heading).reshape(n, HISTORY_DIM)
             dim += HISTORY_DIM
-    if push is not None:
-        (fx, fy), seconds = push[0].T, push[1]
-        obs[:, dim] = c * fx + s * fy  # in Bob's heading frame, as the velocities are
-        obs[:, dim + 1] = c * fy - s * fx
-        obs[:, dim + 2] = seconds
+    for block in (push, next_push):
+        if block is not None:
+            (fx, fy), seconds = block[0].T, block[1]
+            obs[:, dim] = c * fx + s * fy  # in Bob's heading frame, as the velocities are
+            obs[:, dim + 1] = c * fy - s * fx
+            obs[:, dim + 2] = seconds
+            dim += CRITIC_PUSH_DIM
     return obs

@@ -112,6 +112,7 @@ class BobVecEnv:
             self._sample_with_chains, num_envs, config.control_dt
         )
         self._pushed = np.zeros(num_envs, dtype=bool)  # rows the last step set a force on
+        self._schedule = events.PushSchedule(num_envs) if config.critic_sees_next_push else None
         # actions -> servo targets
         self._driven_qpos = 7 + self.table.driven
         self._driven_qvel = 6 + self.table.driven
@@ -170,7 +171,10 @@ class BobVecEnv:
         ref = self._blocks.next(st.start_time, st.steps, st.motion)  # the reference at t + dt
         if self.pushes.weighting > 0.0:
             self.pushes.observe(st.motion, self.phase(), self.headings())
-        events.start_random_pushes(self.rng, st, cfg.perturbations, cfg.control_dt, self.pushes)
+        if self._schedule is None:
+            events.start_random_pushes(self.rng, st, cfg.perturbations, cfg.control_dt, self.pushes)
+        else:
+            self._schedule.start_due(self.rng, st, cfg.perturbations, cfg.control_dt)
         self._pushed = events.apply_pushes(self._pelvis_forces, st, self._pushed)
         if len(self._history):  # this step's velocities become one step back
             self._history[1:] = self._history[:-1]
@@ -288,6 +292,8 @@ class BobVecEnv:
         st.steps[rows] = 0
         st.returns[rows] = 0.0
         st.push_left[rows] = 0
+        if self._schedule is not None:
+            self._schedule.draw(self.rng, rows, self.config.perturbations, self.config.control_dt)
         state = np.repeat(self._initial_state[None], len(rows), axis=0)
         nq, nv = self.model.nq, self.model.nv
         state[:, self._state_qpos : self._state_qpos + nq] = qpos
@@ -485,6 +491,10 @@ class BobVecEnv:
             left = self.state.push_left[rows]
             force = self.state.push_force[rows] * (left > 0)[:, None]
             push = (force, left * self.config.control_dt)
+        next_push = None
+        if self._schedule is not None:
+            seconds = self._schedule.seconds_to_next(self.state, self.config.control_dt)
+            next_push = (self._schedule.force[rows], seconds[rows])
         obs = build_observation(
             sim.qpos[rows],
             sim.qvel[rows],
@@ -497,6 +507,7 @@ class BobVecEnv:
             future=future,
             push=push,
             history=history,
+            next_push=next_push,
         )
         senses = obs[:, : self.obs_dim - self.config.critic_inputs]  # the critic's own: exact
         events.add_observation_noise(self.rng, senses, self.config.perturbations.observation_noise)
