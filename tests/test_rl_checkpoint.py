@@ -81,18 +81,38 @@ def test_resume_restores_adapted_learning_rate(tmp_path):
     assert target.learning_rate == source.learning_rate
 
 
-def test_a_critic_of_its_own_rate_resumes_exactly_and_not_into_one_group(tmp_path):
+def test_a_critic_of_its_own_rate_resumes_exactly_and_across_a_change_of_groups(tmp_path):
     config = replace(CONFIG, critic_learning_rate=1e-3)
-    torch.manual_seed(0)
-    source = PPO(ActorCritic.from_config(OBS, ACT, config), config)
-    source.update(batch(0))
-    save_checkpoint(tmp_path, source.model, source.optimizer, 1, {})
-    target = PPO(ActorCritic.from_config(OBS, ACT, config), config)
-    load_latest(tmp_path, target.model, target.optimizer)
-    assert_same_optimizer(source.optimizer, target.optimizer)
-    assert [g["lr"] for g in target.optimizer.param_groups] == [CONFIG.learning_rate, 1e-3]
-    with pytest.raises(CheckpointError, match="none of the 1 checkpoints"):
-        load_latest(tmp_path, fresh_ppo().model, fresh_ppo().optimizer)  # one group: refused
+
+    def two_groups() -> PPO:
+        torch.manual_seed(0)
+        return PPO(ActorCritic.from_config(OBS, ACT, config), config)
+
+    two = two_groups()
+    two.update(batch(0))
+    save_checkpoint(tmp_path / "two", two.model, two.optimizer, 1, {})
+    again = two_groups()
+    load_latest(tmp_path / "two", again.model, again.optimizer)
+    assert_same_optimizer(two.optimizer, again.optimizer)
+    assert [g["lr"] for g in again.optimizer.param_groups] == [CONFIG.learning_rate, 1e-3]
+    # one group saved, two now, and back: Adam's moments carry over, the rates are the config's
+    one = trained_ppo()
+    save_checkpoint(tmp_path / "one", one.model, one.optimizer, 2, {})
+    for directory, saved, target, rates in (
+        (tmp_path / "one", one, two_groups(), [CONFIG.learning_rate, 1e-3]),
+        (tmp_path / "two", two, fresh_ppo(), [CONFIG.learning_rate]),
+    ):
+        load_latest(directory, target.model, target.optimizer)
+        kept, restored = saved.optimizer.state_dict(), target.optimizer.state_dict()
+        assert kept["state"].keys() == restored["state"].keys()
+        for index, entries in kept["state"].items():
+            assert all(torch.equal(v, restored["state"][index][k]) for k, v in entries.items())
+        assert [g["lr"] for g in target.optimizer.param_groups] == rates
+    partial = fresh_ppo()  # an optimizer over other parameters: still refused
+    with pytest.raises(CheckpointError):
+        load_latest(
+            tmp_path / "one", partial.model, torch.optim.Adam(partial.model.actor.parameters())
+        )
 
 
 def test_keeps_only_the_newest_k(tmp_path):

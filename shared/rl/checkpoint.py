@@ -222,7 +222,12 @@ def _flatten_optimizer(optimizer: torch.optim.Optimizer) -> tuple[dict[str, Tens
 def _unflatten_optimizer(
     optimizer: torch.optim.Optimizer | None, tensors: dict[str, Tensor], saved: Any
 ) -> dict[str, Any]:
-    """Rebuild and validate an optimizer state_dict from _flatten_optimizer's two halves."""
+    """Rebuild and validate an optimizer state_dict from _flatten_optimizer's two halves.
+
+    Saved under other parameter groups over the same parameters (`ppo.critic_learning_rate`
+    set or unset since), the per-parameter state is restored and the groups, their learning
+    rates among them, are this optimizer's: the parameters keep their order either way.
+    """
     if optimizer is None:
         return {}
     params = [p for group in optimizer.param_groups for p in group["params"]]
@@ -231,8 +236,17 @@ def _unflatten_optimizer(
             {k: tuple(v) if k == "betas" else v for k, v in g.items()}
             for g in saved["param_groups"]
         ]
-        if [len(g["params"]) for g in groups] != [len(g["params"]) for g in optimizer.param_groups]:
-            raise CheckpointError("optimizer param_groups differ from this optimizer's")
+        sizes = [len(g["params"]) for g in groups]
+        if sizes != [len(g["params"]) for g in optimizer.param_groups]:
+            if sum(sizes) != len(params):
+                raise CheckpointError("optimizer param_groups differ from this optimizer's")
+            log.warning(
+                "the checkpoint's optimizer has %d parameter group(s), this one %d: Adam's "
+                "state restored, learning rates from the config",
+                len(sizes),
+                len(optimizer.param_groups),
+            )
+            groups = optimizer.state_dict()["param_groups"]
         state: dict[int, dict[str, Any]] = {
             int(i): dict(entries) for i, entries in saved["scalars"].items()
         }

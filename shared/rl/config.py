@@ -30,7 +30,7 @@ class PPOConfig:
     """Adam learning rate of the value network alone; None: learning_rate for both networks
     (one parameter group). The policy's learning rate can then be lowered for a steadier policy
     without slowing the critic; under kl_mode "adaptive_lr" only the policy's rate adapts. A
-    checkpoint saved with one parameter group does not resume under two (warm starts do)."""
+    run resumed across a change of it keeps Adam's state and takes the rates from the config."""
     adam_eps: float = 1e-5
     """Adam epsilon."""
     gamma: float = 0.95
