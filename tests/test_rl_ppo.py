@@ -85,7 +85,8 @@ def test_same_seed_and_data_give_identical_parameters():
     assert all(torch.equal(a, b) for a, b in zip(*params, strict=True))
     assert stats["epochs_run"] == 2.0 and stats["samples"] == 96.0
     expected = {"loss", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"}
-    expected |= {"grad_norm", "explained_variance", "behaviour_kl", "learning_rate"}
+    expected |= {"grad_norm", "policy_grad_norm", "critic_grad_norm", "explained_variance"}
+    expected |= {"behaviour_kl", "learning_rate"}
     assert expected <= stats.keys() and all(isinstance(v, float) for v in stats.values())
     other = PPO(make_model(seed=3), SMALL, seed=12)
     other.update(make_batch())
@@ -206,6 +207,33 @@ def test_adaptive_learning_rate_leaves_the_critics_own_rate():
     ppo = PPO(make_model(), config)
     stats = ppo.update(batch)
     assert stats["learning_rate"] < 1e-2 and ppo.optimizer.param_groups[1]["lr"] == 3e-3
+
+
+def _gradient_norms(ppo):
+    """Return the 2-norms of the policy's and the value network's gradients as they stand."""
+    critic = {id(p) for p in ppo.model.critic.parameters()}
+    grads = [(id(p) in critic, p.grad.ravel()) for p in ppo.model.parameters()]
+    policy = torch.cat([g for in_critic, g in grads if not in_critic])
+    return policy.norm().item(), torch.cat([g for in_critic, g in grads if in_critic]).norm().item()
+
+
+@pytest.mark.parametrize("per_network", [False, True])
+def test_gradients_clip_globally_or_per_network(per_network):
+    batch = make_batch()
+    batch["returns"] = batch["returns"] * 1e3  # the value loss's gradient dwarfs the policy's
+    config = replace(ONE_STEP, minibatch_size=96, max_grad_norm=0.5, clip_per_network=per_network)
+    ppo = PPO(make_model(), config)
+    stats = ppo.update(batch)  # one minibatch: the clipped gradients stay on the parameters
+    policy, critic = _gradient_norms(ppo)
+    before = stats["policy_grad_norm"], stats["critic_grad_norm"]
+    assert before[1] > 100.0 * before[0] and before[0] > 0.5
+    assert stats["grad_norm"] == pytest.approx(math.hypot(*before), rel=1e-5)
+    if per_network:  # each network's own norm at the clip
+        assert policy == pytest.approx(0.5, rel=1e-4) and critic == pytest.approx(0.5, rel=1e-4)
+    else:  # one factor for both: the policy's step shrinks with the critic's gradient
+        assert math.hypot(policy, critic) == pytest.approx(0.5, rel=1e-4)
+        assert policy / before[0] == pytest.approx(critic / before[1], rel=1e-4)
+        assert policy < 0.005
 
 
 def test_value_clipping_limits_value_loss_gradient():

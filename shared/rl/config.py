@@ -54,7 +54,13 @@ class PPOConfig:
     minibatch_size: int = 1024
     """Transitions per gradient step (the last minibatch of an epoch may be smaller)."""
     max_grad_norm: float = 1.0
-    """Global gradient norm clip."""
+    """Gradient norm clip: of all parameters together, or of each network alone under
+    clip_per_network."""
+    clip_per_network: bool = False
+    """Clip the policy's gradient (log std included) and the value network's each to
+    max_grad_norm on its own, instead of their global norm: the value loss's gradient then
+    no longer scales the policy's step down (under Adam a step's scale still matters, through
+    its moments' history and epsilon)."""
     normalize_advantages: bool = True
     """Standardise advantages over the whole batch before the epochs."""
     target_kl: float | None = 0.02

@@ -28,6 +28,7 @@ class PPO:
         self.config = config
         self.device = resolve_device(config.device)
         self.model = model.to(self.device)
+        self._networks = _split(model)
         self.optimizer = torch.optim.Adam(
             _parameter_groups(model, config), lr=config.learning_rate, eps=config.adam_eps
         )
@@ -89,7 +90,7 @@ class PPO:
         loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy_mean
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+        grad_norms = self._clip_gradients()
         self.optimizer.step()
         with torch.no_grad():
             approx_kl = _approx_kl(logp - mb["logp_start"])
@@ -101,7 +102,25 @@ class PPO:
             "entropy": entropy_mean.item(),
             "approx_kl": approx_kl.item(),
             "clip_fraction": clip_fraction.item(),
-            "grad_norm": grad_norm.item(),
+            **grad_norms,
+        }
+
+    def _clip_gradients(self) -> dict[str, float]:
+        """Clip the gradients (clip_per_network or their global norm); return the norms before."""
+        cfg, (policy, critic) = self.config, self._networks
+        if cfg.clip_per_network:
+            policy_norm = nn.utils.clip_grad_norm_(policy, cfg.max_grad_norm)
+            critic_norm = nn.utils.clip_grad_norm_(critic, cfg.max_grad_norm)
+            total = torch.hypot(policy_norm, critic_norm)
+        else:
+            with torch.no_grad():
+                policy_norm = _norm(policy)
+                critic_norm = _norm(critic)
+            total = nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+        return {
+            "grad_norm": total.item(),
+            "policy_grad_norm": policy_norm.item(),
+            "critic_grad_norm": critic_norm.item(),
         }
 
     @torch.no_grad()
@@ -148,17 +167,28 @@ class PPO:
         return early_stop and epoch_kl > cfg.target_kl
 
 
+def _split(model: ActorCritic) -> tuple[list[Tensor], list[Tensor]]:
+    """Return the policy's parameters (log std included) and the value network's."""
+    critic = list(model.critic.parameters())
+    in_critic = {id(p) for p in critic}
+    return [p for p in model.parameters() if id(p) not in in_critic], critic
+
+
 def _parameter_groups(model: ActorCritic, config: PPOConfig) -> list[dict]:
     """Return Adam's parameter groups: all parameters in one, or under ``critic_learning_rate``
     the policy's (log std included) first and the value network's, at its own rate, second."""
     if config.critic_learning_rate is None:
         return [{"params": list(model.parameters())}]
-    critic = set(model.critic.parameters())
-    policy = [p for p in model.parameters() if p not in critic]
-    return [
-        {"params": policy},
-        {"params": list(model.critic.parameters()), "lr": config.critic_learning_rate},
-    ]
+    policy, critic = _split(model)
+    return [{"params": policy}, {"params": critic, "lr": config.critic_learning_rate}]
+
+
+def _norm(parameters: list[Tensor]) -> Tensor:
+    """Return the 2-norm of the gradients of ``parameters`` together (0 without any)."""
+    grads = [p.grad for p in parameters if p.grad is not None]
+    if not grads:
+        return torch.zeros(())
+    return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
 
 
 def _approx_kl(log_ratio: Tensor) -> Tensor:
