@@ -69,11 +69,14 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
         "strong": Recipe(
             "residual actions, gamma 0.99, policy std 0.1, KL target 0.05, DeepMimic's torque "
             "limits scaled to Bob's mass, full mass from the start, exploration noise "
-            "correlated at 0.5 from step to step (README, Results: what taught Bob to walk)",
+            "correlated at 0.5 from step to step, the value network at its own learning rate "
+            "of 1e-3 (README, Results: what taught Bob to walk)",
             env=_STRONG_ENV,
             # rho 0.5: the walk sooner in three paired benches (0.90 of the minutes) and tighter
-            # at equal steps (53 mm root-relative against 61; docs/benchmarks.md)
-            ppo={**_STRONG_PPO, "noise_correlation": 0.5},
+            # at equal steps (53 mm root-relative against 61); the critic at 1e-3 (the policy at
+            # 3e-4): the walk after 0.56 and 0.80 of the baseline's env steps in two paired
+            # benches (docs/benchmarks.md, sessions 23-24)
+            ppo={**_STRONG_PPO, "noise_correlation": 0.5, "critic_learning_rate": 1e-3},
             curriculum=False,
         ),
         "dynamic": Recipe(

@@ -104,9 +104,9 @@ def run_learning(name: str = "strong-walk", chunks: int = 3, steps: int = 32) ->
                 obs = next_obs
             storage.add_chunk(builder.build(obs))
         stats.append(ppo.learn(storage))
-    keys = sorted(k for k in stats[0] if isinstance(stats[0][k], float))
+    names = sorted(k for k in stats[0] if isinstance(stats[0][k], float))
     return {
-        "stats": np.array([[s[k] for k in keys] for s in stats]),
+        **{f"stats.{name}": np.array([s[name] for s in stats]) for name in names},
         "parameters": np.concatenate([p.detach().double().ravel() for p in model.parameters()]),
         "normalizer": model.normalizer.mean.double().numpy().copy(),
     }

@@ -80,7 +80,11 @@ def test_the_cases_see_falls_resets_pushes_and_their_optional_parts(recorded):
 
 def test_acting_storing_and_two_ppo_updates_give_the_recorded_numbers(recorded):
     now = run_learning()
-    for key, value in now.items():
+    kept = {key.split("/", 1)[1]: v for key, v in recorded.items() if key.startswith("learning/")}
+    assert {"parameters", "normalizer", "stats.loss"} <= kept.keys()
+    # every recorded statistic still reported (one reported since is no change of behaviour)
+    assert kept.keys() <= now.keys(), "an update statistic the record holds is gone"
+    for key, value in kept.items():
         np.testing.assert_allclose(
-            value, recorded[f"learning/{key}"], rtol=1e-6, atol=1e-7, err_msg=key + versions_note()
+            now[key], value, rtol=1e-6, atol=1e-7, err_msg=key + versions_note()
         )

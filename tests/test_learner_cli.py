@@ -66,8 +66,14 @@ def test_a_recipe_sets_its_fields_and_a_given_flag_wins(tmp_path):
     strong, paper = _config(tmp_path, "--recipe", "strong"), _config(tmp_path)
     assert strong.ppo.target_kl == 0.05
     assert strong.ppo.noise_correlation == 0.5 and paper.ppo.noise_correlation == 0.0
+    assert strong.ppo.critic_learning_rate == 1e-3 and paper.ppo.critic_learning_rate is None
     unnamed = dataclasses.replace(
-        strong.ppo, gamma=0.95, init_log_std=-1.0, target_kl=0.02, noise_correlation=0.0
+        strong.ppo,
+        gamma=0.95,
+        init_log_std=-1.0,
+        target_kl=0.02,
+        noise_correlation=0.0,
+        critic_learning_rate=None,
     )
     assert unnamed == paper.ppo
     assert strong.env.commands == paper.env.commands and strong.env.reward == paper.env.reward
