@@ -30,7 +30,9 @@ class PPO:
         self.model = model.to(self.device)
         self._networks = _split(model)
         self.optimizer = torch.optim.Adam(
-            _parameter_groups(model, config), lr=config.learning_rate, eps=config.adam_eps
+            _parameter_groups(model, *self._networks, config),
+            lr=config.learning_rate,
+            eps=config.adam_eps,
         )
         self.generator = torch.Generator().manual_seed(seed)
 
@@ -112,11 +114,13 @@ class PPO:
             policy_norm = nn.utils.clip_grad_norm_(policy, cfg.max_grad_norm)
             critic_norm = nn.utils.clip_grad_norm_(critic, cfg.max_grad_norm)
             total = torch.hypot(policy_norm, critic_norm)
-        else:
-            with torch.no_grad():
-                policy_norm = _norm(policy)
-                critic_norm = _norm(critic)
-            total = nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+        else:  # each gradient's norm once; the networks' and the global one follow from them
+            norms = {p: torch.linalg.vector_norm(p.grad) for p in self.model.parameters()}
+            policy_norm, critic_norm, total = (
+                torch.linalg.vector_norm(torch.stack([norms[p] for p in params]))
+                for params in (policy, critic, norms)
+            )
+            nn.utils.clip_grads_with_norm_(self.model.parameters(), cfg.max_grad_norm, total)
         return {
             "grad_norm": total.item(),
             "policy_grad_norm": policy_norm.item(),
@@ -174,21 +178,15 @@ def _split(model: ActorCritic) -> tuple[list[Tensor], list[Tensor]]:
     return [p for p in model.parameters() if id(p) not in in_critic], critic
 
 
-def _parameter_groups(model: ActorCritic, config: PPOConfig) -> list[dict]:
-    """Return Adam's parameter groups: all parameters in one, or under ``critic_learning_rate``
-    the policy's (log std included) first and the value network's, at its own rate, second."""
+def _parameter_groups(
+    model: ActorCritic, policy: list[Tensor], critic: list[Tensor], config: PPOConfig
+) -> list[dict]:
+    """Return Adam's parameter groups: all of the model's parameters in one, in its order, or
+    under ``critic_learning_rate`` the policy's (`_split`) first and the value network's, at its
+    own rate, second."""
     if config.critic_learning_rate is None:
         return [{"params": list(model.parameters())}]
-    policy, critic = _split(model)
     return [{"params": policy}, {"params": critic, "lr": config.critic_learning_rate}]
-
-
-def _norm(parameters: list[Tensor]) -> Tensor:
-    """Return the 2-norm of the gradients of ``parameters`` together (0 without any)."""
-    grads = [p.grad for p in parameters if p.grad is not None]
-    if not grads:
-        return torch.zeros(())
-    return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
 
 
 def _approx_kl(log_ratio: Tensor) -> Tensor:
