@@ -44,6 +44,7 @@ ENV PATH=/opt/bobmimic/bin:$PATH \
     BOBMIMIC_ASSETS=/assets \
     MUJOCO_GL=disable \
     MPLCONFIGDIR=/tmp/matplotlib \
+    BOBMIMIC_CACHE=/tmp/bobmimic-cache \
     HOME=/home/bob
 # A fixed uid/gid (10001) so that volumes, k8s securityContext and compose `user:` agree.
 RUN groupadd --gid 10001 bob \

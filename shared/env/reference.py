@@ -1,8 +1,9 @@
 """The reference each environment imitates: its clip sampled at its time, in its command frame.
 
-A clip's reference trajectory is built once per process (`reference_for`); `sample_motions`
-interpolates each row's clip, `to_command_frame` turns it to the commanded heading and speed,
-`phase` is the clock the policy sees (eq. 1), and `ReferenceBlocks` samples all of it ahead.
+A clip's reference trajectory is built once and kept on disk (`shared.motion.cache`), then read
+once per process (`reference_for`); `sample_motions` interpolates each row's clip,
+`to_command_frame` turns it to the commanded heading and speed, `phase` is the clock the policy
+sees (eq. 1), and `ReferenceBlocks` samples all of it ahead.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import numpy as np
 
 from shared.env.state import ReferenceSample
 from shared.motion import quat
+from shared.motion.cache import cached_reference
 from shared.motion.clip import load_clip
 from shared.motion.retarget import Reference, build_reference
 
@@ -20,11 +22,14 @@ _REFERENCES: dict[tuple[str, float, str | None, bool], Reference] = {}
 
 
 def reference_for(motion: str, dt: float, assets: str | None, limit_ik: bool = False) -> Reference:
-    """Return the (cached, per process) reference trajectory of a motion; ``limit_ik``: its
-    clamped frames solved by IK (`build_reference`)."""
+    """Return the reference trajectory of a motion (kept per process, and on disk between
+    processes); ``limit_ik``: its clamped frames solved by IK (`build_reference`)."""
     key = (motion, dt, assets, limit_ik)
     if key not in _REFERENCES:
-        _REFERENCES[key] = build_reference(load_clip(motion, assets), dt, limit_ik=limit_ik)
+        clip = load_clip(motion, assets)  # checks the clip file even when the cache holds it
+        _REFERENCES[key] = cached_reference(
+            motion, dt, assets, limit_ik, lambda: build_reference(clip, dt, limit_ik=limit_ik)
+        )
     return _REFERENCES[key]
 
 
