@@ -49,6 +49,11 @@ class PPOConfig:
     """Weight of the value loss in the total loss."""
     entropy_coef: float = 0.0
     """Weight of the entropy bonus in the total loss."""
+    value_norm_rate: float = 0.0
+    """Standardise the value network's targets by running statistics of the returns, each
+    batch weighing this much in them (PopArt: `shared.rl.model.ValueScale`; the critic's last
+    layer is rescaled as they move, so V itself does not jump); 0: off, the network predicts
+    returns in their own scale."""
     epochs: int = 5
     """Passes over each batch."""
     minibatch_size: int = 1024
@@ -101,6 +106,8 @@ class PPOConfig:
             raise ValueError(
                 f"critic_learning_rate must be positive or None, got {self.critic_learning_rate}"
             )
+        if not 0.0 <= self.value_norm_rate <= 1.0:
+            raise ValueError(f"value_norm_rate must lie in [0, 1], got {self.value_norm_rate}")
         if self.epochs < 1 or self.minibatch_size < 1:
             raise ValueError("epochs and minibatch_size must be at least 1")
         if self.clip_ratio <= 0.0 or self.max_grad_norm <= 0.0 or self.obs_clip <= 0.0:

@@ -50,6 +50,47 @@ class RunningNormalizer(nn.Module):
         return ((x - mean) / std).clamp(-self.clip, self.clip)
 
 
+class ValueScale(nn.Module):
+    """Running mean and standard deviation of the value network's targets (PopArt, van Hasselt
+    et al. 2016): the network predicts (V - mean) / std, so that its targets stay near unit
+    scale while the returns grow from a fraction of a second's reward to tens of seconds'.
+
+    The statistics start at mean 0 and std 1 (V is the network's output, exactly) and follow
+    each batch with weight max(rate, 1 / batches seen): the first batch sets them, later ones
+    move them by ``rate``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean_square", torch.ones((), dtype=torch.float64))
+        self.register_buffer("batches", torch.zeros((), dtype=torch.float64))
+
+    @property
+    def std(self) -> Tensor:
+        """Return the standard deviation (float64; at least 1e-4)."""
+        return (self.mean_square - self.mean.square()).clamp(min=1e-8).sqrt()
+
+    @torch.no_grad()
+    def update(self, targets: Tensor, rate: float) -> None:
+        """Move the statistics toward those of a batch of targets."""
+        x = targets.detach().reshape(-1).to(self.mean)
+        if x.numel() == 0:
+            return
+        self.batches += 1
+        weight = max(rate, 1.0 / float(self.batches))
+        self.mean.lerp_(x.mean(), weight)
+        self.mean_square.lerp_(x.square().mean(), weight)
+
+    def standardise(self, values: Tensor) -> Tensor:
+        """Return (values - mean) / std in the values' dtype."""
+        return (values - self.mean.to(values.dtype)) / self.std.to(values.dtype)
+
+    def restore(self, standardised: Tensor) -> Tensor:
+        """Return standardised values back in the targets' scale: x std + mean."""
+        dtype = standardised.dtype
+        return standardised * self.std.to(dtype) + self.mean.to(dtype)
+
+
 def mlp(
     in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str, out_gain: float
 ) -> nn.Sequential:
@@ -78,6 +119,9 @@ class ActorCritic(nn.Module):
     The last ``critic_inputs`` of the ``obs_dim`` inputs are the critic's alone (privileged
     inputs: what training knows and Bob could not sense, such as a push under way): the policy
     reads the first ``policy_dim``, and takes observations of either width.
+
+    With ``value_scale`` the critic predicts standardised values (`ValueScale`); `value`
+    returns them in the returns' scale either way.
     """
 
     def __init__(
@@ -90,6 +134,7 @@ class ActorCritic(nn.Module):
         obs_clip: float = 10.0,
         critic_hidden_sizes: tuple[int, ...] = (),
         critic_inputs: int = 0,
+        value_scale: bool = False,
     ) -> None:
         super().__init__()
         if activation not in _ACTIVATIONS:
@@ -107,6 +152,7 @@ class ActorCritic(nn.Module):
         self.actor = mlp(self.policy_dim, self.hidden_sizes, act_dim, activation, out_gain=0.01)
         self.critic = mlp(obs_dim, self.critic_hidden_sizes, 1, activation, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
+        self.value_scale = ValueScale() if value_scale else None
 
     @classmethod
     def from_config(
@@ -122,6 +168,7 @@ class ActorCritic(nn.Module):
             config.obs_clip,
             config.critic_hidden_sizes,
             critic_inputs,
+            value_scale=config.value_norm_rate > 0.0,
         )
 
     @property
@@ -131,7 +178,28 @@ class ActorCritic(nn.Module):
 
     def value(self, obs: Tensor) -> Tensor:
         """Return V(obs) with shape obs.shape[:-1]."""
-        return self.critic(self.normalizer(obs)).squeeze(-1)
+        value = self.critic(self.normalizer(obs)).squeeze(-1)
+        return value if self.value_scale is None else self.value_scale.restore(value)
+
+    def standardised(self, *values: Tensor) -> tuple[Tensor, ...]:
+        """Return values in the scale the critic predicts (unchanged without a value scale)."""
+        if self.value_scale is None:
+            return values
+        return tuple(self.value_scale.standardise(v) for v in values)
+
+    @torch.no_grad()
+    def update_value_scale(self, targets: Tensor, rate: float) -> None:
+        """Move the value scale toward a batch of targets and rescale the critic's last layer
+        so that V(obs) stays as it was (PopArt's output-preserving update)."""
+        scale, last = self.value_scale, self.critic[-1]
+        if scale is None:
+            raise ValueError("this model has no value scale (build it with value_scale=True)")
+        old_mean, old_std = scale.mean.clone(), scale.std
+        scale.update(targets, rate)
+        new_std = scale.std
+        weight, bias = last.weight, last.bias
+        weight.copy_((weight.double() * (old_std / new_std)).to(weight.dtype))
+        bias.copy_(((bias.double() * old_std + old_mean - scale.mean) / new_std).to(bias.dtype))
 
     def mean_action(self, obs: Tensor) -> Tensor:
         """Return the Gaussian mean mu(obs) [..., act_dim] of observations [..., obs_dim] or

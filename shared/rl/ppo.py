@@ -25,6 +25,10 @@ class PPO:
     """
 
     def __init__(self, model: ActorCritic, config: PPOConfig, seed: int = 0) -> None:
+        if config.value_norm_rate > 0.0 and model.value_scale is None:
+            raise ValueError(
+                "value_norm_rate needs a model with a value scale (ActorCritic.from_config)"
+            )
         self.config = config
         self.device = resolve_device(config.device)
         self.model = model.to(self.device)
@@ -54,6 +58,8 @@ class PPO:
         """Run epochs x minibatches of PPO on a batch (keys in storage.Batch); return statistics."""
         cfg = self.config
         batch = {key: value.to(self.device) for key, value in batch.items()}
+        if cfg.value_norm_rate > 0.0:  # the batch's values keep their scale: V is preserved
+            self.model.update_value_scale(batch["returns"], cfg.value_norm_rate)
         batch["advantages"] = self._normalized(batch["advantages"])
         batch.update(self._ratio_anchor(batch))
         sums: dict[str, float] = defaultdict(float)
@@ -87,7 +93,7 @@ class PPO:
         clipped = ratio.clamp(1.0 - cfg.clip_ratio, 1.0 + cfg.clip_ratio)
         # L = -E_mu[w min(r A, clip(r, 1 - eps, 1 + eps) A)]
         policy_loss = -(mb["weight"] * torch.min(ratio * adv, clipped * adv)).mean()
-        value_loss = self._value_loss(value, mb["values"], mb["returns"])
+        value_loss = self._value_loss(*self.model.standardised(value, mb["values"], mb["returns"]))
         entropy_mean = entropy.mean()
         loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy_mean
         self.optimizer.zero_grad(set_to_none=True)

@@ -33,16 +33,18 @@ def model_metadata(model: ActorCritic) -> dict[str, Any]:
         "activation": model.activation,
         "obs_clip": model.obs_clip,
         "critic_inputs": model.critic_inputs,
+        "value_scale": model.value_scale is not None,
     }
 
 
 def read_model_metadata(meta: Any) -> dict[str, Any]:
     """Validate a model description and return it with what older files lack filled in
-    (`critic_hidden_sizes`: the policy's widths; `critic_inputs`: none); raise WeightsError
-    naming a bad field."""
+    (`critic_hidden_sizes`: the policy's widths; `critic_inputs`: none; `value_scale`: off);
+    raise WeightsError naming a bad field."""
     if not isinstance(meta, dict):
         raise WeightsError("metadata must be a JSON object")
-    meta = {"critic_hidden_sizes": meta.get("hidden_sizes"), "critic_inputs": 0, **meta}
+    defaults = {"critic_hidden_sizes": meta.get("hidden_sizes"), "critic_inputs": 0}
+    meta = {**defaults, "value_scale": False, **meta}
     _check_metadata(meta)
     return meta
 
@@ -62,6 +64,7 @@ def _build(meta: dict[str, Any]) -> ActorCritic:
         obs_clip=float(meta["obs_clip"]),
         critic_hidden_sizes=tuple(meta["critic_hidden_sizes"]),
         critic_inputs=meta["critic_inputs"],
+        value_scale=meta["value_scale"],
     )
 
 
@@ -166,6 +169,8 @@ def _check_metadata(meta: dict[str, Any]) -> None:
         raise WeightsError(
             f"critic_inputs must be an integer in [0, obs_dim = {meta['obs_dim']}), got {critic!r}"
         )
+    if not isinstance(meta.get("value_scale"), bool):
+        raise WeightsError(f"value_scale must be true or false, got {meta.get('value_scale')!r}")
     if meta.get("activation") not in ACTIVATIONS:
         raise WeightsError(f"activation must be in {ACTIVATIONS}, got {meta.get('activation')!r}")
     clip = meta.get("obs_clip")

@@ -12,6 +12,10 @@ The target may also end its observation in inputs that only its critic reads (a 
 The target's hidden layers may also be wider than the source's (as many layers, none narrower):
 a wider value network, say. The new units keep the target's fresh initial weights into them and
 start with zero weights out of them, so again the copy acts exactly as its source.
+
+A value scale (`ValueScale`, PopArt) may be on in either and off in the other: a target with
+one the source lacks starts it at mean 0 and std 1 (its V is the copied network's, exactly);
+a source's scale that the target lacks is folded into the target's last critic layer.
 """
 
 from __future__ import annotations
@@ -59,6 +63,8 @@ def warm_start(target: ActorCritic, source: ActorCritic) -> None:
     shared = source.obs_dim
     theirs = source.state_dict()
     for name, mine in target.state_dict().items():
+        if name not in theirs:  # the target's own value scale: it starts at the identity
+            continue
         value = theirs[name]
         if mine.shape == value.shape:
             mine.copy_(value)
@@ -71,6 +77,10 @@ def warm_start(target: ActorCritic, source: ActorCritic) -> None:
             mine[:rows, cols:] = 0.0
         else:  # a layer's biases: new units keep theirs (zero)
             mine[: len(value)] = value
+    if source.value_scale is not None and target.value_scale is None:
+        scale, last = source.value_scale, target.critic[-1]  # V = (W h + b) std + mean
+        last.weight.copy_((last.weight.double() * scale.std).to(last.weight.dtype))
+        last.bias.copy_((last.bias.double() * scale.std + scale.mean).to(last.bias.dtype))
 
 
 def _check_widths(what: str, source: tuple[int, ...], target: tuple[int, ...]) -> None:
