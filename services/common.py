@@ -16,7 +16,6 @@ import logging
 import os
 import signal
 import socket
-import tempfile
 import threading
 import time
 from collections.abc import Collection
@@ -24,6 +23,7 @@ from pathlib import Path
 from typing import IO, Any, TypeVar
 
 from services.supervise import REFUSED
+from shared.atomic import write_atomic
 from shared.wire import keys
 from shared.wire.bus import Bus, ZenohBus, default_endpoint
 from shared.wire.runs import RunChoiceError, wait_for_run
@@ -36,22 +36,8 @@ more rows (`bobmimic bench env`: 0.60 of the time in `mj_step` at 8 rows, 0.74 a
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write obj as JSON to path through a temporary file and a rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)  # make the rename itself durable
-        finally:
-            os.close(dir_fd)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write obj as JSON to path through a temporary file and a rename (`shared.atomic`)."""
+    write_atomic(path, json.dumps(obj, indent=2, sort_keys=True).encode())
 
 
 class RunDirLocked(RuntimeError):

@@ -26,9 +26,12 @@ def reference_for(motion: str, dt: float, assets: str | None, limit_ik: bool = F
     processes); ``limit_ik``: its clamped frames solved by IK (`build_reference`)."""
     key = (motion, dt, assets, limit_ik)
     if key not in _REFERENCES:
-        clip = load_clip(motion, assets)  # checks the clip file even when the cache holds it
         _REFERENCES[key] = cached_reference(
-            motion, dt, assets, limit_ik, lambda: build_reference(clip, dt, limit_ik=limit_ik)
+            motion,
+            dt,
+            assets,
+            limit_ik,
+            lambda: build_reference(load_clip(motion, assets), dt, limit_ik=limit_ik),
         )
     return _REFERENCES[key]
 

@@ -12,17 +12,17 @@ not hold what its key promises is built again and replaced, with a warning.
 
 The directory is ``$BOBMIMIC_CACHE`` (``off`` or empty: no cache), else
 ``$XDG_CACHE_HOME/bobmimic/references``, else ``~/.cache/bobmimic/references``. Files are
-written to a temporary name and renamed, so processes that start together and a kill at any
-moment leave either no file or a whole one.
+written whole or not at all (`shared.atomic`), so processes that start together and a kill at
+any moment leave either no file or a whole one.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import logging
 import os
-import tempfile
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.assets import REPO_ROOT, asset_path, motion_file
+from shared.atomic import write_atomic
 from shared.motion.humanoid import CHARACTER_ASSET
 from shared.motion.retarget import Reference
 from shared.robot.mjcf import MODEL_PATH
@@ -107,33 +108,23 @@ def cached_reference(
 
 
 def write_reference(path: Path, reference: Reference) -> None:
-    """Write a reference to ``path`` through a temporary file and a rename."""
+    """Write a reference to ``path`` whole or not at all (`shared.atomic`)."""
+    meta = {
+        "motion": reference.motion,
+        "loop": reference.loop,
+        "dt": reference.dt,
+        "duration": reference.duration,
+        "joint_names": list(reference.joint_names),
+        "stats": reference.stats,
+    }
+    buffer = io.BytesIO()
+    np.savez(
+        buffer,
+        meta=np.array(json.dumps(meta)),
+        **{name: getattr(reference, name) for name in ARRAYS},
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                meta=np.array(
-                    json.dumps(
-                        {
-                            "motion": reference.motion,
-                            "loop": reference.loop,
-                            "dt": reference.dt,
-                            "duration": reference.duration,
-                            "joint_names": list(reference.joint_names),
-                            "stats": reference.stats,
-                        }
-                    )
-                ),
-                **{name: getattr(reference, name) for name in ARRAYS},
-            )
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, buffer.getvalue())
 
 
 def read_reference(path: Path, motion: str, dt: float) -> Reference:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,7 @@ import safetensors.torch
 import torch
 from torch import Tensor
 
+from shared.atomic import write_atomic
 from shared.rl.model import ActorCritic
 from shared.rl.serialize import (
     WeightsError,
@@ -88,8 +88,8 @@ def save_checkpoint(
     text = json.dumps(doc, indent=1, allow_nan=False).encode()
     path, tensors_path = directory / f"{stem}.json", directory / f"{stem}.safetensors"
     try:
-        _atomic_write(tensors_path, blob)
-        _atomic_write(path, text)
+        write_atomic(tensors_path, blob)
+        write_atomic(path, text)
     except BaseException:  # not saved: leave no file of this checkpoint behind
         path.unlink(missing_ok=True)
         tensors_path.unlink(missing_ok=True)
@@ -262,29 +262,6 @@ def _unflatten_optimizer(
             raise CheckpointError(f"{key}: contains NaN or infinite values")
         state.setdefault(int(index), {})[name] = value
     return {"state": state, "param_groups": groups}
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write data to path so that readers see the old file or the whole new one, never a part."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def _prune(directory: Path, keep: int, keep_every: int = 0) -> None:

@@ -91,6 +91,17 @@ class ValueScale(nn.Module):
         return standardised * self.std.to(dtype) + self.mean.to(dtype)
 
 
+@torch.no_grad()
+def rescale_output(layer: nn.Linear, old: tuple[Tensor, Tensor], new: tuple[Tensor, Tensor]):
+    """Rescale a one-output layer y = W h + b read as y old_std + old_mean so that y new_std +
+    new_mean is the same value: W <- W old_std / new_std, b <- (b old_std + old_mean -
+    new_mean) / new_std (in float64)."""
+    (old_mean, old_std), (new_mean, new_std) = old, new
+    weight, bias = layer.weight, layer.bias
+    weight.copy_((weight.double() * (old_std / new_std)).to(weight.dtype))
+    bias.copy_(((bias.double() * old_std + old_mean - new_mean) / new_std).to(bias.dtype))
+
+
 def mlp(
     in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str, out_gain: float
 ) -> nn.Sequential:
@@ -196,10 +207,7 @@ class ActorCritic(nn.Module):
             raise ValueError("this model has no value scale (build it with value_scale=True)")
         old_mean, old_std = scale.mean.clone(), scale.std
         scale.update(targets, rate)
-        new_std = scale.std
-        weight, bias = last.weight, last.bias
-        weight.copy_((weight.double() * (old_std / new_std)).to(weight.dtype))
-        bias.copy_(((bias.double() * old_std + old_mean - scale.mean) / new_std).to(bias.dtype))
+        rescale_output(last, (old_mean, old_std), (scale.mean, scale.std))
 
     def mean_action(self, obs: Tensor) -> Tensor:
         """Return the Gaussian mean mu(obs) [..., act_dim] of observations [..., obs_dim] or

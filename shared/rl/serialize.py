@@ -43,8 +43,12 @@ def read_model_metadata(meta: Any) -> dict[str, Any]:
     raise WeightsError naming a bad field."""
     if not isinstance(meta, dict):
         raise WeightsError("metadata must be a JSON object")
-    defaults = {"critic_hidden_sizes": meta.get("hidden_sizes"), "critic_inputs": 0}
-    meta = {**defaults, "value_scale": False, **meta}
+    older = {
+        "critic_hidden_sizes": meta.get("hidden_sizes"),
+        "critic_inputs": 0,
+        "value_scale": False,
+    }
+    meta = {**older, **meta}
     _check_metadata(meta)
     return meta
 

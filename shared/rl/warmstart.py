@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import torch
 
-from shared.rl.model import ActorCritic
+from shared.rl.model import ActorCritic, rescale_output
 
 
 class WarmStartError(ValueError):
@@ -63,8 +63,8 @@ def warm_start(target: ActorCritic, source: ActorCritic) -> None:
     shared = source.obs_dim
     theirs = source.state_dict()
     for name, mine in target.state_dict().items():
-        if name not in theirs:  # the target's own value scale: it starts at the identity
-            continue
+        if name.startswith("value_scale.") and source.value_scale is None:
+            continue  # the target's own value scale: it starts at the identity
         value = theirs[name]
         if mine.shape == value.shape:
             mine.copy_(value)
@@ -78,9 +78,9 @@ def warm_start(target: ActorCritic, source: ActorCritic) -> None:
         else:  # a layer's biases: new units keep theirs (zero)
             mine[: len(value)] = value
     if source.value_scale is not None and target.value_scale is None:
-        scale, last = source.value_scale, target.critic[-1]  # V = (W h + b) std + mean
-        last.weight.copy_((last.weight.double() * scale.std).to(last.weight.dtype))
-        last.bias.copy_((last.bias.double() * scale.std + scale.mean).to(last.bias.dtype))
+        scale = source.value_scale
+        identity = (torch.zeros((), dtype=torch.float64), torch.ones((), dtype=torch.float64))
+        rescale_output(target.critic[-1], (scale.mean, scale.std), identity)  # mean 0, std 1
 
 
 def _check_widths(what: str, source: tuple[int, ...], target: tuple[int, ...]) -> None:
