@@ -91,6 +91,7 @@ def children(args: argparse.Namespace, endpoint: str, run_dir: Path) -> list[Chi
                 "--metrics-port",
                 str(port + 2),
                 *(["--push-force", f"{push:g}"] if push > 0 else []),
+                *_sets(args.evaluator_set),
             ],
             logs.log("evaluator"),
         )
@@ -214,6 +215,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FIELD=VALUE",
         help="set an actor config field on every actor (repeatable), e.g. noise_correlation=0.9 "
         "(exploration noise that lasts about 10 control steps; `bobmimic actor --help`)",
+    )
+    parser.add_argument(
+        "--evaluator-set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="set an evaluator config field (repeatable), e.g. episodes=20 (calm episodes per "
+        "evaluation; `bobmimic evaluator --help`)",
     )
     parser.add_argument(
         "--give-up-after",

@@ -185,6 +185,15 @@ def test_a_candidate_runs_the_main_command_with_its_learner_flags_and_is_paired(
         "--lr",
         "6e-4",
     )
+    evaluator = ["--lr", "6e-4", "--evaluator-set", "episodes=10"]
+    assert walk_flags(evaluator) == (
+        *MAIN_COMMAND,
+        "--evaluator-set",
+        "episodes=10",
+        "--learner-args",
+        "--lr",
+        "6e-4",
+    )
     curriculum = ["--curriculum", "--curriculum-set", "rules.start_scale=0.5"]
     assert walk_flags(curriculum) == (*MAIN_COMMAND, *curriculum)
     assert walk_flags(["--actor-set", "noise_correlation=0.5"]) == (

@@ -110,6 +110,15 @@ def test_actor_settings_reach_every_actor(tmp_path):
     )
 
 
+def test_evaluator_settings_reach_the_evaluator_alone(tmp_path):
+    procs = _children(tmp_path, "--evaluator-set", "episodes=10", "--evaluator-set", "seed=3")
+    argv = procs["evaluator"].argv
+    told = [argv[i + 1] for i, flag in enumerate(argv) if flag == "--set"]
+    assert told == ["episodes=10", "seed=3"]
+    assert all("episodes=10" not in procs[name].argv for name in procs if name != "evaluator")
+    assert "--set" not in _children(tmp_path)["evaluator"].argv
+
+
 def test_actors_wait_for_a_curriculum_only_where_one_runs(tmp_path):
     """Without a curriculum service the actors start at once (they waited 5 s for an answer
     that could not come); an --actor-set given goes after, so it wins."""

@@ -7,12 +7,11 @@ reaches the target ends the part. The clock starts when `up` is started, so it c
 user waits for: start-up, training and the evaluator's own lag behind the weights.
 
 With candidates (learner flags, `bench time-to-walk --candidate "--lr 6e-4" --candidate ...`;
-``--actor-set FIELD=VALUE``, ``--curriculum`` and ``--curriculum-set FIELD=VALUE`` among them
-go to `up` instead), the main command runs again with each one's flags after `--learner-args`,
-and the part prints
-every run's figures and each candidate's ratios to the baseline: levers measured against the
-baseline on the same machine, one after the other, as every lever of the README's time-to-walk
-tables was.
+``--actor-set FIELD=VALUE``, ``--evaluator-set FIELD=VALUE``, ``--curriculum`` and
+``--curriculum-set FIELD=VALUE`` among them go to `up` instead), the main command runs again
+with each one's flags after `--learner-args`, and the part prints every run's figures and each
+candidate's ratios to the baseline: levers measured against the baseline on the same machine,
+one after the other, as every lever of the README's time-to-walk tables was.
 """
 
 from __future__ import annotations
@@ -93,7 +92,7 @@ def paired(baseline: dict, candidate: dict[str, float], number: int = 1) -> dict
     return figures
 
 
-UP_FLAGS = ("--actor-set", "--curriculum-set")
+UP_FLAGS = ("--actor-set", "--evaluator-set", "--curriculum-set")
 """Candidate flags (each with its value) that `up` takes itself rather than the learner."""
 UP_SWITCHES = ("--curriculum",)
 """Candidate flags without a value that `up` takes itself."""
