@@ -446,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
         '"--lr 6e-4" (one quoted string; repeat for more; the main command runs first, then '
         "again with each one's flags after --learner-args, and every run's figures and each "
         "candidate's ratios to the first are printed); --actor-set FIELD=VALUE, --evaluator-set "
-        'FIELD=VALUE, --curriculum and --curriculum-set FIELD=VALUE among them go to up, e.g. '
+        "FIELD=VALUE, --curriculum and --curriculum-set FIELD=VALUE among them go to up, e.g. "
         '"--actor-set noise_correlation=0.5"',
     )
     bench.add_argument(
