@@ -116,6 +116,27 @@ def test_time_to_walk_stops_at_the_first_evaluation_that_walks(tmp_path):
         up.wait()
 
 
+def test_a_run_that_walked_is_judged_again_on_more_episodes(tmp_path):
+    """The check loads the run directory's newest checkpoint and runs the evaluator's own
+    episodes on it: a walking policy passes, a run without checkpoints gives no figures."""
+    import shutil
+    from pathlib import Path
+
+    from services.bench.walk import CHECK_EPISODES, check
+    from shared.rundir import RunDir
+
+    run = RunDir(tmp_path / "walk")
+    run.checkpoints.mkdir(parents=True)
+    assert check(run) == {}
+    source = Path(__file__).resolve().parents[1] / "policies" / "walk-main"
+    for name in ("ckpt-000000001956.json", "ckpt-000000001956.safetensors"):
+        shutil.copy(source / name, run.checkpoints / name)
+    shutil.copy(source / "learner_config.json", run.root / "learner_config.json")
+    figures = check(run)
+    assert figures == {"time_to_walk_check_success": 1.0, "time_to_walk_check_version": 1956.0}
+    assert CHECK_EPISODES > 8  # more than the evaluator's own
+
+
 def test_the_seed_stack_part_trains_sb3_ppo_on_subprocess_workers():
     """SB3's PPO really trains BobMimic-v0 on SubprocVecEnv workers and reports its rate."""
     from services.bench.sb3 import sb3_steps_per_s

@@ -4,7 +4,9 @@ Runs the README's main command (`bobmimic up --motion walk --recipe strong`) in 
 on a fresh run directory and free ports, and follows the evaluator's history on disk
 (``eval_history.jsonl``, what `metrics --plot` reads): the first evaluation whose walk success
 reaches the target ends the part. The clock starts when `up` is started, so it counts what a
-user waits for: start-up, training and the evaluator's own lag behind the weights.
+user waits for: start-up, training and the evaluator's own lag behind the weights. A run that
+walked is then judged once more, its last checkpoint on 20 episodes at seed 1 (the evaluator's
+8 at seed 0 decide the time; this says how sure that verdict is).
 
 With candidates (learner flags, `bench time-to-walk --candidate "--lr 6e-4" --candidate ...`;
 ``--actor-set FIELD=VALUE``, ``--evaluator-set FIELD=VALUE``, ``--curriculum`` and
@@ -26,12 +28,18 @@ from pathlib import Path
 
 from services.bench.system import up_command
 from services.common import free_port
+from services.evaluator.evaluate import evaluate_policy
 from services.evaluator.history import load_history
+from shared.policy import PolicyError, load_policy
 from shared.rundir import RunDir
 
 TARGET = 0.9
 """Walk success (the evaluator's 8 deterministic episodes at full mass) that counts as walking."""
 
+
+CHECK_EPISODES, CHECK_SEED = 20, 1
+"""The run's last policy, once it walked, judged again on more episodes at a seed other than
+the evaluator's: its 8 can pass a policy that 20 put at 0.75 (docs/benchmarks.md, Session 26)."""
 
 MAIN_COMMAND = ("--motion", "walk", "--recipe", "strong")
 """The README's main command's flags to `bobmimic up`."""
@@ -76,7 +84,13 @@ def _said(run: dict[str, float]) -> str:
     """Return one run's figures in words (printed as each run ends)."""
     verb = "walked after" if run["reached"] else "did not walk in"
     steps = run["time_to_walk_env_steps"] / 1e6
-    return f"{verb} {run['time_to_walk_min']:.2f} min, {steps:.2f} M env steps"
+    said = f"{verb} {run['time_to_walk_min']:.2f} min, {steps:.2f} M env steps"
+    if "time_to_walk_check_success" in run:
+        said += (
+            f" (v{run['time_to_walk_check_version']:.0f} on {CHECK_EPISODES} episodes at seed"
+            f" {CHECK_SEED}: {run['time_to_walk_check_success']:.2f})"
+        )
+    return said
 
 
 def paired(baseline: dict, candidate: dict[str, float], number: int = 1) -> dict[str, float]:
@@ -131,10 +145,25 @@ def _time_to_walk(
         started = time.time()
         up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            return _follow(run_dir.eval_history, started, target, limit_s, up)
+            figures = _follow(run_dir.eval_history, started, target, limit_s, up)
         finally:
             up.terminate()
             up.wait(120)
+        return {**figures, **check(run_dir)} if figures["reached"] else figures
+
+
+def check(run_dir: RunDir) -> dict[str, float]:
+    """Return the walk success of the run's newest checkpoint (the one `up` wrote as it
+    stopped) on CHECK_EPISODES episodes at CHECK_SEED, and its version; empty without one."""
+    try:
+        model, version, env = load_policy(run_dir.root)
+    except PolicyError:
+        return {}
+    figures = evaluate_policy(model, env, "walk", 1.0, CHECK_EPISODES, CHECK_SEED)
+    return {
+        "time_to_walk_check_success": figures["success_rate"],
+        "time_to_walk_check_version": float(version),
+    }
 
 
 def _follow(
