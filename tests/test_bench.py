@@ -118,23 +118,38 @@ def test_time_to_walk_stops_at_the_first_evaluation_that_walks(tmp_path):
 
 def test_a_run_that_walked_is_judged_again_on_more_episodes(tmp_path):
     """The check loads the run directory's newest checkpoint and runs the evaluator's own
-    episodes on it: a walking policy passes, a run without checkpoints gives no figures."""
+    episodes on it: a walking policy passes, the same network untrained fails, a run without
+    checkpoints gives no figures."""
+    import json
     import shutil
     from pathlib import Path
 
-    from services.bench.walk import CHECK_EPISODES, check
+    import torch
+
+    from services.bench.walk import check
+    from shared.rl.checkpoint import save_checkpoint
+    from shared.rl.serialize import model_from_metadata
     from shared.rundir import RunDir
 
-    run = RunDir(tmp_path / "walk")
-    run.checkpoints.mkdir(parents=True)
-    assert check(run) == {}
     source = Path(__file__).resolve().parents[1] / "policies" / "walk-main"
-    for name in ("ckpt-000000001956.json", "ckpt-000000001956.safetensors"):
-        shutil.copy(source / name, run.checkpoints / name)
-    shutil.copy(source / "learner_config.json", run.root / "learner_config.json")
-    figures = check(run)
-    assert figures == {"time_to_walk_check_success": 1.0, "time_to_walk_check_version": 1956.0}
-    assert CHECK_EPISODES > 8  # more than the evaluator's own
+    walked, untrained = RunDir(tmp_path / "walk"), RunDir(tmp_path / "fresh")
+    for run in (walked, untrained):
+        run.checkpoints.mkdir(parents=True)
+        shutil.copy(source / "learner_config.json", run.root / "learner_config.json")
+    assert check(walked) == {}
+    stem = "ckpt-000000001956"
+    for suffix in (".json", ".safetensors"):
+        shutil.copy(source / f"{stem}{suffix}", walked.checkpoints / f"{stem}{suffix}")
+    assert check(walked) == {
+        "time_to_walk_check_success": 1.0,
+        "time_to_walk_check_version": 1956.0,
+    }
+    fresh = model_from_metadata(json.loads((source / f"{stem}.json").read_text())["model"])
+    save_checkpoint(untrained.checkpoints, fresh, torch.optim.Adam(fresh.parameters()), 7, {})
+    assert check(untrained) == {
+        "time_to_walk_check_success": 0.0,
+        "time_to_walk_check_version": 7.0,
+    }
 
 
 def test_the_seed_stack_part_trains_sb3_ppo_on_subprocess_workers():
