@@ -24,7 +24,6 @@ import argparse
 import json
 import math
 import sys
-import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -44,7 +43,7 @@ from shared.env.vec_env import BobVecEnv
 from shared.policy import PolicyError, learner_config_file, load_policy
 from shared.rl import ActorCritic
 from shared.rl.checkpoint import save_checkpoint
-from shared.rl.imitate import ImitateConfig, imitate
+from shared.rl.imitate import ImitateConfig, imitate, load_rescues, stack_rescues
 from shared.robot.model import joint_table
 from shared.rundir import RunDir
 
@@ -363,28 +362,6 @@ def rescue(
         "rows": rows,
     }
     return report, rescued
-
-
-def stack_rescues(rescued: list[dict]) -> dict[str, np.ndarray]:
-    """Return the rescued episodes' steps end to end, with each episode's number."""
-    return {
-        "obs": np.concatenate([r["obs"] for r in rescued]),
-        "actions": np.concatenate([r["actions"] for r in rescued]),
-        "window": np.concatenate([r["window"] for r in rescued]),
-        "episode": np.concatenate([np.full(len(r["obs"]), i) for i, r in enumerate(rescued)]),
-    }
-
-
-def load_rescues(paths: list[Path]) -> dict[str, np.ndarray]:
-    """Return saved rescues (`--save`) end to end."""
-    parts = []
-    try:
-        for path in paths:
-            with np.load(path) as data:
-                parts.append({name: data[name] for name in ("obs", "actions", "window")})
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as error:
-        raise ValueError(f"cannot read the rescues {path}: {error}") from None
-    return stack_rescues(parts)
 
 
 def learn(policy: str, data: dict[str, np.ndarray], out: Path, config: ImitateConfig) -> dict:

@@ -69,6 +69,7 @@ from shared.rl import (
 )
 from shared.rl.checkpoint import list_checkpoints, remove_stale_temporaries
 from shared.rl.config import ACTIVATIONS
+from shared.rl.imitate import load_rescues
 from shared.rl.warmstart import warm_start
 from shared.robot.actuation import MODES
 from shared.robot.constants import NUM_DRIVEN
@@ -170,6 +171,10 @@ class LearnerConfig:
     simulating steps that arrive while the storage is full and are dropped (`storage_full`),
     which leaves the core to the learner where they share one (the pushed walk's updates:
     1.17 x the samples trained per second, README Benchmarks). Off: actors never wait."""
+    demonstrations: tuple[str, ...] = ()
+    """Saved rescues (`bobmimic rescue --save FILE.npz`) whose window steps, the searched
+    actions that caught a push, the policy is cloned toward under ppo.demo_coef (DAPG); both
+    or neither. Empty: PPO alone."""
 
 
 SAME_PROBLEM = (
@@ -186,6 +191,10 @@ SAME_PROBLEM = (
 """Settings that define what a run's checkpoints learnt: a resume may change the others
 (reward weights, learning rate, start options, and so the recipe among those that agree on
 these: `strong` then `walk-push`, `dynamic` then `run`), not these."""
+
+
+class BadDemonstrations(ValueError):
+    """The demonstrations cannot be read, or do not fit the policy."""
 
 
 class RunMismatch(RuntimeError):
@@ -279,6 +288,8 @@ class LearnerService:
                 _log.info("resumed from %s: version %d", checkpoint.path.name, self.version)
         if checkpoint is None and self.config.init_from:
             self._warm_start(self.config.init_from)
+        if self.config.demonstrations or self.config.ppo.demo_coef > 0.0:
+            self._load_demonstrations(self.config.demonstrations)
         _log.info("learner epoch %d", self.epoch)
         run = self.config.run
         run_config = {
@@ -310,6 +321,35 @@ class LearnerService:
             with torch.no_grad():
                 self.model.log_std.fill_(widened)
             _log.info("policy log std set to %.2f (std %.3f)", widened, np.exp(widened))
+
+    def _load_demonstrations(self, paths: tuple[str, ...]) -> None:
+        """Hand the rescues' window steps to PPO's cloning term; raise BadDemonstrations if
+        the files cannot be read or their states or actions do not fit this policy, or if
+        only one of them and ppo.demo_coef > 0 is given."""
+        if not paths or self.config.ppo.demo_coef <= 0.0:
+            raise BadDemonstrations(
+                "demonstrations and ppo.demo_coef > 0 go together: got "
+                f"{len(paths)} file(s), demo_coef {self.config.ppo.demo_coef}"
+            )
+        try:
+            rescues = load_rescues([Path(path) for path in paths])
+        except ValueError as err:
+            raise BadDemonstrations(str(err)) from None
+        obs, actions, window = rescues["obs"], rescues["actions"], rescues["window"]
+        fits = obs.ndim == actions.ndim == 2 and window.shape == obs.shape[:1] == actions.shape[:1]
+        if not fits or obs.shape[1] < self.model.policy_dim or actions.shape[1] != self.act_dim:
+            raise BadDemonstrations(
+                f"demonstrations of states {obs.shape}, actions {actions.shape} and window "
+                f"flags {window.shape} do not fit this policy ({self.model.policy_dim} inputs, "
+                f"{self.act_dim} actions)"
+            )
+        window = window.astype(bool)
+        obs, actions = obs[window], actions[window]
+        if len(obs) == 0 or not (np.isfinite(obs).all() and np.isfinite(actions).all()):
+            raise BadDemonstrations("the demonstrations hold no window step, or a non-finite one")
+        policy_inputs = torch.as_tensor(obs[:, : self.model.policy_dim], dtype=torch.float32)
+        self.ppo.set_demonstrations(policy_inputs, torch.as_tensor(actions, dtype=torch.float32))
+        _log.info("cloning toward %d demonstrated steps of %d file(s)", len(obs), len(paths))
 
     # ---- the loop ---------------------------------------------------------------------------
 
@@ -391,6 +431,8 @@ class LearnerService:
         started = time.perf_counter()
         samples = len(self.storage)
         saved = self._snapshot()
+        if self.ppo.demonstrations is not None:
+            self.ppo.demo_weight = self.config.ppo.demo_weight(self.version)
         stats = self.ppo.learn(self.storage)
         if not weights_finite(self.model):  # never publish or checkpoint non-finite weights
             self._restore(saved)
@@ -631,5 +673,8 @@ def main(args: argparse.Namespace) -> int:
         except RunDirLocked as err:
             _log.error("not starting: %s", err)
             return 3
+        except BadDemonstrations as err:
+            _log.error("not starting: %s", err)
+            return REFUSED
         learner.run(stop)
     return 0

@@ -84,6 +84,18 @@ class PPOConfig:
     in the run config): 0, independent noise at every step (PPO's own); 0.5, noise that lasts
     about two steps. Each action's log-probability stays the policy's own."""
 
+    demo_coef: float = 0.0
+    """Weight of a behaviour-cloning term on demonstrations (the learner's `demonstrations`,
+    DAPG: Rajeswaran et al. 2018): the squared error of the policy's mean action at the
+    demonstrated states against the demonstrated actions, summed over the actions and averaged
+    over a minibatch of them, added to each PPO step's loss. 0: off, PPO alone."""
+    demo_half_life: float = 100.0
+    """Updates over which demo_coef halves (DAPG's decaying weight: the demonstrations lead
+    early, PPO's own returns later), counted by the learner's weights version, so a resumed
+    run goes on where it stopped."""
+    demo_minibatch_size: int = 256
+    """Demonstrated steps drawn for each PPO step's cloning term."""
+
     def __post_init__(self) -> None:
         """Reject inconsistent values early, with the field name in the message."""
         if not self.hidden_sizes or any(h <= 0 for h in self.hidden_sizes):
@@ -108,6 +120,13 @@ class PPOConfig:
             )
         if not 0.0 <= self.value_norm_rate <= 1.0:
             raise ValueError(f"value_norm_rate must lie in [0, 1], got {self.value_norm_rate}")
+        if not self.demo_coef >= 0.0 or not self.demo_half_life > 0.0:  # NaN included
+            raise ValueError(
+                f"demo_coef must be >= 0 and demo_half_life > 0, got {self.demo_coef} and "
+                f"{self.demo_half_life}"
+            )
+        if self.demo_minibatch_size < 1:
+            raise ValueError(f"demo_minibatch_size must be >= 1, got {self.demo_minibatch_size}")
         if self.epochs < 1 or self.minibatch_size < 1:
             raise ValueError("epochs and minibatch_size must be at least 1")
         if self.clip_ratio <= 0.0 or self.max_grad_norm <= 0.0 or self.obs_clip <= 0.0:
@@ -116,3 +135,8 @@ class PPOConfig:
         object.__setattr__(
             self, "critic_hidden_sizes", tuple(int(h) for h in self.critic_hidden_sizes)
         )
+
+    def demo_weight(self, version: int) -> float:
+        """Return the cloning term's weight for the update after weights ``version``:
+        demo_coef halved every demo_half_life updates."""
+        return self.demo_coef * 0.5 ** (version / self.demo_half_life)

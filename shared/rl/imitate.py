@@ -6,12 +6,16 @@ the rescued episodes teaches it the corrected actions inside the windows, while 
 outside them, where the labels are the policy's own actions, hold it where it was (anchors).
 This is one round of expert iteration: search improves on the policy, the policy imitates the
 search. Only the actor moves: the critic, the exploration noise and the observation
-normaliser stay as they were, so PPO can go on from the result.
+normaliser stay as they were, so PPO can go on from the result. The saved rescues
+(`bobmimic rescue --save`, read by `load_rescues`) are also the learner's demonstrations, the
+states and actions of PPO's cloning term (`PPOConfig.demo_coef`).
 """
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -82,3 +86,28 @@ def imitate(
             optimizer.step()
         history.append(errors())
     return history
+
+
+def stack_rescues(rescued: list[dict]) -> dict[str, np.ndarray]:
+    """Return the rescued episodes' steps end to end, with each episode's number."""
+    return {
+        "obs": np.concatenate([r["obs"] for r in rescued]),
+        "actions": np.concatenate([r["actions"] for r in rescued]),
+        "window": np.concatenate([r["window"] for r in rescued]),
+        "episode": np.concatenate([np.full(len(r["obs"]), i) for i, r in enumerate(rescued)]),
+    }
+
+
+def load_rescues(paths: list[Path]) -> dict[str, np.ndarray]:
+    """Return saved rescues (`bobmimic rescue --save`) end to end; raise ValueError naming a
+    file that cannot be read as one."""
+    if not paths:
+        raise ValueError("no rescue files given")
+    parts = []
+    try:
+        for path in paths:
+            with np.load(path) as data:
+                parts.append({name: data[name] for name in ("obs", "actions", "window")})
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise ValueError(f"cannot read the rescues {path}: {error}") from None
+    return stack_rescues(parts)

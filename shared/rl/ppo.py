@@ -39,6 +39,21 @@ class PPO:
             eps=config.adam_eps,
         )
         self.generator = torch.Generator().manual_seed(seed)
+        self.demonstrations: tuple[Tensor, Tensor] | None = None
+        self.demo_weight = 0.0
+        """The cloning term's weight in the next update (the learner sets it from the config's
+        schedule); 0: PPO alone, whatever the demonstrations."""
+
+    def set_demonstrations(self, obs: Tensor, actions: Tensor) -> None:
+        """Hold demonstrated raw observations [N, D] and actions [N, A] for the cloning term
+        (`PPOConfig.demo_coef`); their own generator draws them, so PPO's minibatches stay
+        those of a run without them."""
+        if len(obs) != len(actions) or len(obs) == 0:
+            raise ValueError(
+                f"need as many demonstrated states as actions, got {len(obs)}, {len(actions)}"
+            )
+        self.demonstrations = (obs.to(self.device), actions.to(self.device))
+        self._demo_generator = torch.Generator().manual_seed(self.generator.initial_seed() + 1)
 
     @property
     def learning_rate(self) -> float:
@@ -96,6 +111,11 @@ class PPO:
         value_loss = self._value_loss(*self.model.standardised(value, mb["values"], mb["returns"]))
         entropy_mean = entropy.mean()
         loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy_mean
+        demo = {}
+        if self.demonstrations is not None and self.demo_weight > 0.0:
+            demo_error = self._demo_error()
+            loss = loss + self.demo_weight * demo_error
+            demo = {"demo_error": demo_error.item(), "demo_weight": self.demo_weight}
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norms = self._clip_gradients()
@@ -111,7 +131,15 @@ class PPO:
             "approx_kl": approx_kl.item(),
             "clip_fraction": clip_fraction.item(),
             **grad_norms,
+            **demo,
         }
+
+    def _demo_error(self) -> Tensor:
+        """Return E ||mu(s) - a||^2 over a minibatch of the demonstrations (the cloning term)."""
+        obs, actions = self.demonstrations
+        size = min(self.config.demo_minibatch_size, len(obs))
+        rows = torch.randint(len(obs), (size,), generator=self._demo_generator).to(self.device)
+        return (self.model.mean_action(obs[rows]) - actions[rows]).square().sum(-1).mean()
 
     def _clip_gradients(self) -> dict[str, float]:
         """Clip the gradients (clip_per_network or their global norm); return the norms before."""
