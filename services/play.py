@@ -141,7 +141,7 @@ def run_episode(
         first = round(push.at_s / dt)
         push_steps = range(first, first + max(1, round(push.seconds / dt)))
     for step in range(int(seconds / dt)):
-        episode.poses.append(env.datas[0].qpos.copy())
+        episode.poses.append(env.sim.qpos[0].copy())
         episode.reference.append(env.reference_state()[0][0].copy())
         if push is not None and step == push_steps.start:
             rotation = env.sim.pelvis_rotation[0]
@@ -152,10 +152,11 @@ def run_episode(
         obs, reward, terminated, truncated, info = env.step(act(obs))
         episode.rewards.append(float(reward[0]))
         episode.body_error_m.append(float(info["body_error_m"][0]))
-        saturated.append(np.abs(env.datas[0].actuator_force) >= 0.99 * limits)
+        data = env.snapshot(0)
+        saturated.append(np.abs(data.actuator_force) >= 0.99 * limits)
         if targets is not None:  # how far the PD targets jump per step (jitter shows here)
-            target_steps.append(np.abs(env.datas[0].ctrl - targets))
-        targets = env.datas[0].ctrl.copy()
+            target_steps.append(np.abs(data.ctrl - targets))
+        targets = data.ctrl.copy()
         if terminated[0] or truncated[0]:
             break
     names = [env.model.actuator(i).name for i in range(env.model.nu)]
@@ -334,7 +335,7 @@ def view(
             done = False
             while viewer.is_running() and not done and time.monotonic() < end:
                 started = time.perf_counter()
-                bob, reference = env.datas[0].qpos, env.reference_state()[0][0]
+                bob, reference = env.sim.qpos[0], env.reference_state()[0][0]
                 with viewer.lock():
                     data.qpos[: len(bob)] = bob
                     data.qpos[len(bob) :] = reference

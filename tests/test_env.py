@@ -22,6 +22,11 @@ from shared.robot.model import ankle_sphere_geoms
 DEFAULT_MOTIONS = ("walk", "run", "jump")
 
 
+def snapshots(env: BobVecEnv) -> list[mujoco.MjData]:
+    """Return each of the batch's simulations as an MjData of its own."""
+    return [env.snapshot(i) for i in range(env.num_envs)]
+
+
 def reference_now(env: BobVecEnv) -> ReferenceSample:
     """Return the reference at each environment's time, sampled afresh (no look-ahead)."""
     qpos, qvel, body = env.reference_state()
@@ -65,7 +70,7 @@ def test_reset_places_bob_on_the_reference():
     env.reset()
     ref_qpos, ref_qvel, ref_body = env.reference_state()
     spheres = env._spheres
-    for i, data in enumerate(env.datas):
+    for i, data in enumerate(snapshots(env)):
         lift = data.qpos[2] - ref_qpos[i, 2]  # only where the clip's feet dip into the floor
         assert np.allclose(np.delete(data.qpos, 2), np.delete(ref_qpos[i], 2))
         assert 0.0 <= lift < 0.01
@@ -83,13 +88,13 @@ def test_batch_buffers_hold_each_simulation_and_resets_are_fresh():
     env.reset()
     for _ in range(40):  # long enough for some episodes to end and reset
         env.step(np.random.default_rng(1).uniform(-1, 1, (3, 26)))
-    for i, data in enumerate(env.datas):
+    for i, data in enumerate(snapshots(env)):
         assert np.array_equal(env.sim.qpos[i], data.qpos)
         assert np.array_equal(env.sim.qvel[i], data.qvel)
         assert np.array_equal(env.sim.body_pos[i], data.xpos[1:])
         assert np.allclose(env.sim.pelvis_rotation[i], quat.to_matrix(data.qpos[3:7]))
     env._reset_rows(np.array([1]))
-    fresh = env.datas[1]
+    fresh = env.snapshot(1)
     assert fresh.time == 0.0 and not fresh.qacc_warmstart.any() and not fresh.xfrc_applied.any()
     assert np.array_equal(fresh.ctrl, fresh.qpos[7:][env.table.driven])
 
@@ -124,7 +129,7 @@ def test_non_loop_clip_ends_at_phase_one():
     assert env.phase()[0] <= 0.5  # none clips start in [0, 0.5]
     env.state.start_time[:] = env.references[0].duration - 0.5 * config.control_dt
     ref_qpos, ref_qvel, _ = env.reference_state()
-    env.datas[0].qpos[:], env.datas[0].qvel[:] = ref_qpos[0], ref_qvel[0]
+    env.place(np.array([0]), env.state.start_time[:1], ref_qpos[:1], ref_qvel[:1])
     _, _, terminated, _, info = env.step(env.reference_actions())
     assert terminated[0] and not info["fell"][0]
 
@@ -133,8 +138,9 @@ def test_fall_terminates():
     config = EnvConfig(termination=TerminationConfig(max_body_error_m=10.0, max_tilt_rad=3.2))
     env = BobVecEnv(config, 1, seed=0)
     env.reset()
-    env.datas[0].qpos[2] = 0.25  # drop the pelvis to the floor: low and in contact
-    env.datas[0].qvel[:] = 0
+    env.batch.qpos[0, 2] = 0.25  # drop the pelvis to the floor: low and in contact
+    env.batch.qvel[0] = 0
+    env.batch.forward(np.array([0]), stage=mujoco.mjtStage.mjSTAGE_VEL)  # as a step ends
     _, _, terminated, _, info = env.step(np.zeros((1, 26)))
     assert terminated[0] and info["fell"][0]
     assert "final_obs" in info and info["episode_length"][0] == 1
@@ -199,12 +205,12 @@ def test_commands_turn_the_initial_heading_and_speed():
     env = BobVecEnv(config, 8, seed=2)
     obs = env.reset()
     assert obs.shape[1] == STATE_DIM + 2 + 3
-    yaw = quat.yaw(np.stack([d.qpos[3:7] for d in env.datas]))
+    yaw = quat.yaw(np.stack([d.qpos[3:7] for d in snapshots(env)]))
     plain_yaw = quat.yaw(env.references[0].at(env.state.start_time)[0][:, 3:7])
     # The reference walk heads along +x; the command turns Bob by the commanded heading.
     turned = np.angle(np.exp(1j * (yaw - plain_yaw - env.state.heading)))
     assert np.abs(turned).max() < 1e-6
-    velocity = np.stack([d.qvel[:2] for d in env.datas])
+    velocity = np.stack([d.qvel[:2] for d in snapshots(env)])
     heading_of_velocity = np.arctan2(velocity[:, 1], velocity[:, 0])
     assert np.abs(np.angle(np.exp(1j * (heading_of_velocity - env.state.heading)))).max() < 0.5
     _, _, _, _, info = env.step(env.reference_actions())
@@ -263,7 +269,7 @@ def test_pushes_and_noise_are_off_by_default_and_work_when_on():
     env = BobVecEnv(noisy, 2, seed=0)
     env.reset()
     env.step(np.zeros((2, 26)))
-    assert np.abs(env.datas[0].xfrc_applied[1, :2]).sum() > 0
+    assert np.abs(env.snapshot(0).xfrc_applied[1, :2]).sum() > 0
 
 
 def test_pushes_keep_to_their_force_range():
@@ -280,7 +286,7 @@ def test_pushes_keep_to_their_force_range():
     forces = []
     for _ in range(40):
         env.step(np.zeros((8, 26)))
-        forces += [np.linalg.norm(d.xfrc_applied[1, :2]) for d in env.datas]
+        forces += [np.linalg.norm(d.xfrc_applied[1, :2]) for d in snapshots(env)]
     pushed = np.array([f for f in forces if f > 0])
     assert len(pushed) > 100 and pushed.min() >= 300.0 - 1e-9 and pushed.max() <= 400.0
     with pytest.raises(ValueError, match="push_force_min"):
@@ -373,6 +379,34 @@ def test_mass_randomisation_draws_each_episodes_masses_within_the_spread():
         PerturbationConfig(body_mass_spread=1.0)
 
 
+def test_the_batch_steps_as_a_loop_over_one_mjdata_each_does():
+    """One batched step is, bit for bit, mj_step2, mj_step and mj_step1 on each simulation's
+    own MjData and model, here under per-environment masses and pushes."""
+    perturbed = PerturbationConfig(
+        body_mass_spread=0.2, push_force=300.0, push_interval_seconds=0.1
+    )
+    env = BobVecEnv(dataclasses.replace(EnvConfig(), perturbations=perturbed), 4, seed=5)
+    env.reset()
+    rng = np.random.default_rng(2)
+    compared = 0
+    for _ in range(20):
+        before = snapshots(env)
+        _, _, terminated, truncated, _ = env.step(rng.uniform(-0.5, 0.5, (4, 26)))
+        after = snapshots(env)
+        for i in np.flatnonzero(~(terminated | truncated)):  # a reset row starts anew
+            data, model = before[i], env.models[i]
+            data.ctrl[:], data.xfrc_applied[:] = after[i].ctrl, after[i].xfrc_applied
+            mujoco.mj_step2(model, data)
+            mujoco.mj_step(model, data, env.substeps - 1)
+            mujoco.mj_step1(model, data)
+            assert np.array_equal(data.qpos, env.sim.qpos[i])
+            assert np.array_equal(data.qvel, env.sim.qvel[i])
+            assert np.array_equal(data.xpos[1:], env.sim.body_pos[i])
+            assert np.array_equal(data.geom_xpos[:, 2], env.sim.geom_height[i])
+            compared += 1
+    assert compared > 40 and len({m.body_mass[3] for m in env.models}) == 4
+
+
 def test_config_round_trips_through_a_dict():
     config = EnvConfig(motions=("walk", "run"), commands=CommandConfig(enabled=True))
     assert EnvConfig.from_dict(config.to_dict()) == config
@@ -406,7 +440,7 @@ def test_velocity_feedforward_servos_damp_toward_the_reference_velocity():
     controls = env._targets(np.zeros((3, 26)), qpos, qvel)
     driven = env.table.driven
     target = np.clip(qpos[:, 7 + driven], env._lower, env._upper)
-    for i, data in enumerate(env.datas):
+    for i, data in enumerate(snapshots(env)):
         data.ctrl[:] = controls[i]
         mujoco.mj_forward(env.model, data)  # actuator forces of the current state
         q, qd = data.qpos[7 + driven], data.qvel[6 + driven]
@@ -518,7 +552,7 @@ def test_a_push_acts_for_its_steps_and_then_lets_go():
     forces = []
     for _ in range(4):
         env.step(np.zeros((3, 26)))
-        forces.append(np.stack([d.xfrc_applied[1, :2].copy() for d in env.datas]))
+        forces.append(np.stack([d.xfrc_applied[1, :2].copy() for d in snapshots(env)]))
     assert np.array_equal(forces[0][1], [300.0, -100.0]) and np.array_equal(
         forces[1][1], forces[0][1]
     )
@@ -542,7 +576,7 @@ def test_stiffer_held_springs_keep_the_unmapped_hinges_still(mass_scale):
         for _ in range(200):
             obs = env.step(rng.uniform(-1, 1, (8, env.act_dim)))[0]
             assert np.isfinite(obs).all()
-            angles = np.array([d.qpos[7:][held] for d in env.datas])
+            angles = np.array([d.qpos[7:][held] for d in snapshots(env)])
             bend = max(bend, float(np.abs(angles - default).max()))
         return bend
 
@@ -570,7 +604,7 @@ def test_servo_gain_scale_multiplies_each_servos_torque_for_the_same_error(veloc
         )
         env = BobVecEnv(config, 1, seed=3)
         env.reset()
-        model, data = env.model, env.datas[0]
+        model, data = env.model, env.snapshot(0)
         rng = np.random.default_rng(7)
         data.qvel[6:] = rng.normal(0.0, 0.5, model.nv - 6)
         data.ctrl[:] = data.qpos[7 + env.table.driven] + rng.normal(0.0, 0.05, model.nu)

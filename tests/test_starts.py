@@ -74,10 +74,10 @@ def test_levelled_feet_start_on_the_floor_with_the_pelvis_where_the_clip_has_it(
         env.starts.draw = lambda rng, motion: 0.3  # the crouch: toes 5 cm into the floor
         env.reset()
     ref_qpos = level.reference_state()[0][0]
-    lifted = plain.datas[0].qpos[2] - ref_qpos[2]
+    lifted = plain.sim.qpos[0][2] - ref_qpos[2]
     assert lifted > 0.03  # without levelling all of Bob is lifted onto his toe tips
-    assert abs(level.datas[0].qpos[2] - ref_qpos[2]) < 1e-3
+    assert abs(level.sim.qpos[0][2] - ref_qpos[2]) < 1e-3
     knees = [level.model.joint(n).qposadr[0] for n in ("lKnee", "rKnee")]
-    bent = level.datas[0].qpos[knees] - ref_qpos[knees]
+    bent = level.sim.qpos[0][knees] - ref_qpos[knees]
     assert np.all(bent > 0.05) and np.all(bent <= 0.3 + 1e-9)
-    assert level._sink(0) == 0.0
+    assert level._sink(level.snapshot(0)) == 0.0

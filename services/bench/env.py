@@ -30,9 +30,10 @@ def _time_env(env: BobVecEnv, steps: int, rng: np.random.Generator) -> tuple[flo
 def _time_physics(env: BobVecEnv, steps: int) -> float:
     """Return seconds for as many free-running ``mj_step`` calls from the same states."""
     model, substeps = env.model, env.substeps
+    datas = [env.snapshot(i) for i in range(env.num_envs)]
     start = time.perf_counter()
     for _ in range(steps):
-        for data in env.datas:
+        for data in datas:
             mujoco.mj_step(model, data, substeps)
     return time.perf_counter() - start
 
@@ -40,9 +41,9 @@ def _time_physics(env: BobVecEnv, steps: int) -> float:
 def bench_env(batch_sizes=(1, 8, 32), seconds: float = 3.0, rounds: int = 3) -> dict:
     """Measure control steps/s of the environment at each batch size against physics.
 
-    Two physics figures, both from the same run and MjData: the time the environment's own
-    steps spent inside ``mj_step`` (the same contacts, solver iterations and cache state: the
-    figure the environment's overhead is judged against), and free-running ``mj_step`` from the
+    Two physics figures, both from the same run: the time the environment's own steps spent
+    inside ``mj_step`` (the same contacts, solver iterations and cache state: the figure the
+    environment's overhead is judged against), and free-running ``mj_step`` from copies of the
     states it left (no policy driving Bob, fewer contacts: faster, the raw rate of the model).
     Rounds alternate on the same machine load; the median round is reported. The environment
     runs as the actors run it, without the evaluation-only diagnostics.

@@ -77,7 +77,7 @@ class BobMimicEnv(gym.Env):
 
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self._vec.model, 320, 480)
-        data = self._vec.datas[0]
+        data = self._vec.snapshot(0)
         self._renderer.update_scene(data, camera=Camera().look_at(data.xpos[1]))
         return self._renderer.render().copy()
 

@@ -1,8 +1,10 @@
 """A batch of Bob imitation environments in one process, with auto-reset.
 
 All environments share one MuJoCo model (so a mass-scale change reaches every one of them at
-once) and own one MjData each; under mass randomisation (`body_mass_spread`) each also steps a
-copy of the model of its own, its masses redrawn at every episode's start. Observations and
+once) and step together in one `mujoco.batch.Batch`, one C call per control step for the whole
+batch (it keeps one MjData per simulation, and its results are those of a loop over them, bit
+for bit); under mass randomisation (`body_mass_spread`) each also steps a copy of the model of
+its own, its masses redrawn at every episode's start. Observations and
 rewards are computed on arrays over the batch. The class keeps the physics, the batch buffers,
 reset and step; `step()` calls into the parts: `reference` (what to imitate), `events` (pushes,
 observation noise), `rewards` (the reward table), `termination` (falls, clip ends, the time
@@ -13,9 +15,9 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass
 
 import mujoco
+import mujoco.batch
 import numpy as np
 
 from shared.env import events, reference, termination
@@ -34,33 +36,9 @@ from shared.robot.actuation import (
 from shared.robot.model import joint_table, load_model, set_mass_scale, spread_masses
 
 _RESET_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WARMSTART
-
-
-@dataclass(frozen=True)
-class _DataViews:
-    """The fields of one MjData that each control step writes or reads, as numpy views made
-    once: MjData builds a new array object at every attribute access."""
-
-    ctrl: np.ndarray
-    qpos: np.ndarray
-    qvel: np.ndarray
-    xpos: np.ndarray
-    xquat: np.ndarray
-    pelvis_rotation: np.ndarray
-    geom_height: np.ndarray
-
-    @classmethod
-    def of(cls, data: mujoco.MjData) -> _DataViews:
-        """Return the views into ``data`` (they live as long as it does)."""
-        return cls(
-            data.ctrl,
-            data.qpos,
-            data.qvel,
-            data.xpos,
-            data.xquat,
-            data.xmat[1],
-            data.geom_xpos[:, 2],
-        )
+"""The state a reset writes: the batch's state rows (mjSTATE_INTEGRATION holds the warm start)."""
+_FIRST_HALF = mujoco.mjtStage.mjSTAGE_VEL
+"""The stages computed at a new state: `mj_step1`'s (kinematics, collisions, velocity terms)."""
 
 
 class BobVecEnv:
@@ -75,7 +53,7 @@ class BobVecEnv:
         (body_error_relative_m, joint_error_rad, speed); actors turn it off (7 % of a step).
         """
         self.config = config
-        self.num_envs = num_envs
+        self.num_envs = n = num_envs
         self.diagnostics = diagnostics
         self.rng = np.random.default_rng(seed)
         self.state = EpisodeState.zeros(num_envs)
@@ -87,7 +65,6 @@ class BobVecEnv:
         )
         scale_servo_gains(self.model, config.servo_gain_scale)
         self.substeps = config.substeps
-        self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self.table = joint_table()
         self.obs_dim = config.obs_dim
         self.act_dim = len(self.table.driven)
@@ -124,7 +101,7 @@ class BobVecEnv:
         # the model each environment steps: the shared one, or (mass randomisation) its own
         self._mass_spread = config.perturbations.body_mass_spread
         randomised = self._mass_spread > 0.0
-        self.models = [copy.deepcopy(self.model) if randomised else self.model for _ in self.datas]
+        self.models = [copy.deepcopy(self.model) if randomised else self.model for _ in range(n)]
         self.mass_factors = np.ones((num_envs, self.model.nbody))  # each body's, per environment
         # physics
         self._spheres = termination.collision_spheres(self.model)
@@ -147,10 +124,11 @@ class BobVecEnv:
         """Scale every body's mass and inertia at once, for all environments (curriculum)."""
         set_mass_scale(self.model, scale)
         self._mass_scale = float(scale)
-        for i, data in enumerate(self.datas):  # the next step's first half, at the new masses
-            if self._mass_spread > 0.0:
-                spread_masses(self.models[i], self.model, self.mass_factors[i])
-            mujoco.mj_step1(self.models[i], data)
+        if self._mass_spread > 0.0:
+            for i, model in enumerate(self.models):
+                spread_masses(model, self.model, self.mass_factors[i])
+        self._step_on_models()
+        self.batch.forward(stage=_FIRST_HALF)  # the next step's first half, at the new masses
 
     def set_training_steps(self, env_steps: float) -> None:
         """Tell the batch how many env steps the run has trained on: with the episode-length
@@ -295,35 +273,38 @@ class BobVecEnv:
         if self._schedule is not None:
             self._schedule.draw(self.rng, rows, self.config.perturbations, self.config.control_dt)
         state = np.repeat(self._initial_state[None], len(rows), axis=0)
-        nq, nv = self.model.nq, self.model.nv
+        m = self.model
+        nq, nv = m.nq, m.nv
         state[:, self._state_qpos : self._state_qpos + nq] = qpos
         state[:, self._state_qpos + nq : self._state_qpos + nq + nv] = qvel
         state[:, self._state_ctrl : self._state_ctrl + self.act_dim] = qpos[:, self._driven_qpos]
-        for k, i in enumerate(rows):  # setState from a fresh MjData's state: a cheap reset
-            data = self.datas[i]
-            if self._mass_spread > 0.0:  # this episode's masses
-                spread, bodies = self._mass_spread, self.model.nbody
-                self.mass_factors[i] = self.rng.uniform(1.0 - spread, 1.0 + spread, bodies)
+        data, spread = self._scratch, self._mass_spread
+        for k, i in enumerate(rows):  # the pose placed on a scratch MjData, then the batch's row
+            if spread > 0.0:  # this episode's masses
+                self.mass_factors[i] = self.rng.uniform(1.0 - spread, 1.0 + spread, m.nbody)
                 spread_masses(self.models[i], self.model, self.mass_factors[i])
-            mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
-            self._read(i, data)
-            levelling = self._leveller is not None and self._sink(i) > 0.0
-            if levelling and self._leveller.level(self.model, data):
+            mujoco.mj_setState(m, data, state[k], _RESET_STATE)
+            mujoco.mj_kinematics(m, data)
+            levelling = self._leveller is not None and self._sink(data) > 0.0
+            if levelling and self._leveller.level(m, data):
                 state[k, self._state_qpos : self._state_qpos + nq] = data.qpos
-                self._read(i, data)
-            sink = self._sink(i)
+            sink = self._sink(data)
             if sink > 0.0:  # the clip's pose dips below the floor: start on it, not in it
                 state[k, self._state_qpos + 2] += sink
-                mujoco.mj_setState(self.model, data, state[k], _RESET_STATE)
-                self._read(i, data)
-            mujoco.mj_step1(self.models[i], data)  # the first step's first half (`_simulate`)
+        self.batch.state[rows] = state
+        if spread > 0.0:
+            self._step_on_models()
+        self.batch.forward(rows, stage=_FIRST_HALF)  # the first step's first half (`_simulate`)
+        self._gather(rows)
         if len(self._history):  # no past yet: every step back holds the start's velocities
             sim = self.sim
             self._history[:, rows] = pelvis_velocities(sim.qvel[rows], sim.pelvis_rotation[rows])
 
-    def _sink(self, i: int) -> float:
-        """Return how far simulation ``i``'s lowest collision sphere reaches below the floor."""
-        bottoms = self._geom_height[i, self._spheres] - self.model.geom_size[self._spheres, 0]
+    def _sink(self, data: mujoco.MjData) -> float:
+        """Return how far the lowest collision sphere of ``data``'s pose (kinematics done)
+        reaches below the floor."""
+        spheres = self._spheres
+        bottoms = data.geom_xpos[spheres, 2] - self.model.geom_size[spheres, 0]
         return float(max(0.0, -bottoms.min()))
 
     def _draw_motion(self) -> int:
@@ -394,7 +375,8 @@ class BobVecEnv:
         return kd / kp
 
     def _allocate_buffers(self) -> None:
-        """Allocate the per-environment copies of MjData fields that the batch math reads."""
+        """Make the physics batch and the per-environment copies of the fields that the batch
+        math reads (contiguous, as the numpy parts have always read them)."""
         m, n = self.model, self.num_envs
         self._state = np.zeros((n, m.nq + m.nv))
         self._xpos = np.zeros((n, m.nbody, 3))
@@ -411,8 +393,15 @@ class BobVecEnv:
             pelvis_rotation=self._pelvis_rotation.reshape(n, 3, 3),
             geom_height=self._geom_height,
         )
-        self._views = [_DataViews.of(data) for data in self.datas]
-        self._pelvis_forces = [data.xfrc_applied[1, :2] for data in self.datas]  # pushes
+        self.batch = mujoco.batch.Batch(m, n, nthread=1, persistent=True)
+        self._step_on_models()
+        b = self.batch
+        self._ctrl = b.bind("ctrl")  # views of the state rows: written, they are the state
+        self._pelvis_forces = b.bind("xfrc_applied")[:, 1, :2]  # pushes
+        outputs = (b.qpos, b.qvel, b.xpos, b.xquat, b.xmat[:, 1], b.geom_xpos[:, :, 2])
+        copies = (self.sim.qpos, self.sim.qvel, self._xpos, self._xquat, self._pelvis_rotation)
+        self._outputs = tuple(zip(outputs, (*copies, self._geom_height), strict=True))
+        self._scratch = mujoco.MjData(m)  # where a reset's pose is placed
         fresh = mujoco.MjData(m)
         self._initial_state = np.zeros(mujoco.mj_stateSize(m, _RESET_STATE))
         mujoco.mj_getState(m, fresh, self._initial_state, _RESET_STATE)
@@ -421,44 +410,36 @@ class BobVecEnv:
         before_ctrl = _RESET_STATE & (mujoco.mjtState.mjSTATE_CTRL - 1)
         self._state_ctrl = mujoco.mj_stateSize(m, before_ctrl)
 
+    def _step_on_models(self) -> None:
+        """Point the batch at the models its simulations step (the shared one or, under mass
+        randomisation, each its own), again after their masses change."""
+        self.batch.set_models(self.models if self._mass_spread > 0.0 else self.model)
+
     def _simulate(self, targets: np.ndarray) -> None:
         """Step every simulation to the next control step and read its new state.
 
         The first physics step runs as its second half alone (`mj_step2`: actuation, contact
         forces, integration): its first half (`mj_step1`: kinematics, collisions, velocity
         terms, which the controls do not enter) ran when its state was read. Ending each control
-        step on `mj_step1` gives the body frames of the new state, which the rewards read, at
-        no extra cost: the same `mj_step` calls, split where MuJoCo allows.
+        step on `mj_step1` (the batch's stage after its steps) gives the body frames of the new
+        state, which the rewards read, at no extra cost: the same `mj_step` calls, split where
+        MuJoCo allows.
         """
-        models, substeps, clock = self.models, self.substeps, time.perf_counter
-        step2, step, step1 = mujoco.mj_step2, mujoco.mj_step, mujoco.mj_step1
-        physics = 0.0
-        for i, (model, data, views) in enumerate(zip(models, self.datas, self._views, strict=True)):
-            views.ctrl[:] = targets[i]
-            start = clock()
-            step2(model, data)
-            if substeps > 1:
-                step(model, data, substeps - 1)
-            step1(model, data)
-            physics += clock() - start
-            self._copy(i, views)
-        self.physics_seconds += physics
+        self._ctrl[:] = targets
+        start = time.perf_counter()
+        self.batch.step(nstep=self.substeps, stage=_FIRST_HALF)
+        self.physics_seconds += time.perf_counter() - start
+        self._gather()
 
-    def _read(self, i: int, data: mujoco.MjData) -> None:
-        """Copy simulation ``i``'s state, set from outside a step (a reset, a levelled pose),
-        into the batch buffers, with the body frames of that state."""
-        mujoco.mj_kinematics(self.model, data)
-        self._copy(i, self._views[i])
+    def _gather(self, rows: np.ndarray | slice = slice(None)) -> None:
+        """Copy the batch's state and body frames of simulations ``rows`` into the buffers."""
+        for batch_field, copy_ in self._outputs:
+            copy_[rows] = batch_field[rows]
 
-    def _copy(self, i: int, views: _DataViews) -> None:
-        """Copy simulation ``i``'s state and body frames into the batch buffers."""
-        sim = self.sim
-        sim.qpos[i] = views.qpos
-        sim.qvel[i] = views.qvel
-        self._xpos[i] = views.xpos
-        self._xquat[i] = views.xquat
-        self._pelvis_rotation[i] = views.pelvis_rotation
-        self._geom_height[i] = views.geom_height
+    def snapshot(self, i: int) -> mujoco.MjData:
+        """Return simulation ``i`` as an MjData of its own (state and the fields of its last
+        step), to read or render; writing it changes nothing in the batch."""
+        return self.batch.get_data(i)
 
     # ---- observations -----------------------------------------------------------------------
 
