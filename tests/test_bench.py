@@ -13,6 +13,11 @@ def test_physics_and_env_figures():
     for n in (1, 8, 32):
         ratio = results["env"][f"env_to_physics_ratio_n{n}"]
         assert math.isfinite(ratio) and 0.0 < ratio <= 1.0  # a share of the wall time
+    env = results["env"]  # the batch against the loop it replaced (which it checks it equals)
+    assert env["env_batch_physics_us_n32"] > 0.0 and env["env_loop_physics_us_n32"] > 0.0
+    assert env["env_batch_to_loop_ratio_n32"] == pytest.approx(
+        env["env_batch_physics_us_n32"] / env["env_loop_physics_us_n32"], rel=0.5
+    )
 
 
 def test_the_actor_part_measures_a_fresh_policy_and_the_committed_walk():
@@ -45,6 +50,7 @@ def test_the_header_names_only_the_parts_asked_for(monkeypatch, capsys, parts, h
 
     figures = {"mj_step_per_s": 1.0, "substeps": 4}
     monkeypatch.setattr(services.bench.env, "bench_env", lambda *_args, **_kw: figures)
+    monkeypatch.setattr(services.bench.env, "bench_batch", lambda *_args, **_kw: {})
     if parts is None:  # every part: stop after physics and env
         monkeypatch.setattr("services.bench.PARTS", ("physics", "env"))
     run_benchmarks(parts, quick=True)

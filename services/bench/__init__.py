@@ -36,7 +36,7 @@ def run_benchmarks(
     the actor part's environments (None: an actor's own; below 1 refused before any part)."""
     # each part's module is imported when it runs: torch, MuJoCo and the services load only then
     from services.bench.actor import bench_actor
-    from services.bench.env import bench_env
+    from services.bench.env import bench_batch, bench_env
     from services.bench.learner import bench_all, bench_update_sizes
     from services.bench.sb3 import sb3_steps_per_s
     from services.bench.system import bench_system
@@ -66,6 +66,7 @@ def run_benchmarks(
                 for k, v in figures.items()
                 if k.startswith(("env_", "physics_control", "free_physics"))
             }
+            env.update(bench_batch(32, steps=60 if quick else 120, rounds=2 if quick else 8))
             _report(results, "env", env)
     for part, run in (
         ("learner", lambda: bench_all(seconds=2.0 if quick else 8.0)),

@@ -1,10 +1,14 @@
-"""The physics and env parts: raw ``mj_step`` against the batched environment's step."""
+"""The physics and env parts: raw ``mj_step`` against the batched environment's step, and the
+environment's one batch call per control step against the loop over one MjData each it
+replaced (session 27)."""
 
 from __future__ import annotations
 
+import copy
 import time
 
 import mujoco
+import mujoco.batch
 import numpy as np
 
 from shared.env.config import EnvConfig
@@ -36,6 +40,84 @@ def _time_physics(env: BobVecEnv, steps: int) -> float:
         for data in datas:
             mujoco.mj_step(model, data, substeps)
     return time.perf_counter() - start
+
+
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+_FIRST_HALF = mujoco.mjtStage.mjSTAGE_VEL
+
+
+def _batch_and_loop(
+    model: mujoco.MjModel, states: list[mujoco.MjData]
+) -> tuple[mujoco.batch.Batch, list[mujoco.MjData]]:
+    """Return a batch and one MjData per simulation, both at ``states`` with the first half
+    of their next step done, as the environment keeps them."""
+    datas = [copy.copy(state) for state in states]
+    batch = mujoco.batch.Batch(model, len(states), nthread=1, persistent=True)
+    batch.set_models(model)
+    for i, data in enumerate(datas):
+        mujoco.mj_getState(model, data, batch.state[i], _STATE)
+    batch.forward(stage=_FIRST_HALF)
+    return batch, datas
+
+
+def bench_batch(num_envs: int = 32, steps: int = 120, rounds: int = 8) -> dict:
+    """Time the environment's physics call (`mujoco.batch`) against the per-environment loop
+    it replaced (`mj_step2`, `mj_step`, `mj_step1` and six copies per MjData), each with its
+    copies into the batch buffers, on the same states and controls (a tracking policy's,
+    recorded from the environment), alternating in one process; return microseconds per env
+    step of each and their ratio (median of the rounds' ratios)."""
+    env = BobVecEnv(EnvConfig(), num_envs, seed=0, diagnostics=False)
+    rng = np.random.default_rng(0)
+    env.reset()
+    for _ in range(30):
+        env.step(tracking_actions(env, rng, 0.2))
+    snapshots = [env.snapshot(i) for i in range(num_envs)]
+    controls = []
+    for _ in range(steps):
+        env.step(tracking_actions(env, rng, 0.2))
+        controls.append(env.batch.ctrl.copy())
+    model, n = env.model, num_envs
+    buffers = (np.zeros((n, model.nq)), np.zeros((n, model.nv)), np.zeros((n, model.nbody, 3)))
+    buffers += (np.zeros((n, model.nbody, 4)), np.zeros((n, 9)), np.zeros((n, model.ngeom)))
+
+    def loop(datas: list[mujoco.MjData]) -> None:
+        views = [
+            (d.ctrl, d.qpos, d.qvel, d.xpos, d.xquat, d.xmat[1], d.geom_xpos[:, 2]) for d in datas
+        ]
+        for ctrl in controls:
+            for i, (data, view) in enumerate(zip(datas, views, strict=True)):
+                view[0][:] = ctrl[i]
+                mujoco.mj_step2(model, data)
+                mujoco.mj_step(model, data, env.substeps - 1)
+                mujoco.mj_step1(model, data)
+                for buffer, field in zip(buffers, view[1:], strict=True):
+                    buffer[i] = field
+
+    def batched(batch: mujoco.batch.Batch) -> None:
+        ctrl, b = batch.bind("ctrl"), batch
+        fields = (b.qpos, b.qvel, b.xpos, b.xquat, b.xmat[:, 1], b.geom_xpos[:, :, 2])
+        for controls_now in controls:
+            ctrl[:] = controls_now
+            batch.step(nstep=env.substeps, stage=_FIRST_HALF)
+            for buffer, field in zip(buffers, fields, strict=True):
+                buffer[:] = field
+
+    times: dict[str, list[float]] = {"loop": [], "batch": []}
+    for r in range(rounds):
+        batch, datas = _batch_and_loop(model, snapshots)
+        runs = [("loop", loop, datas), ("batch", batched, batch)]
+        for name, run, physics in runs if r % 2 == 0 else runs[::-1]:
+            start = time.perf_counter()
+            run(physics)
+            times[name].append(1e6 * (time.perf_counter() - start) / (steps * n))
+        if not np.array_equal(batch.qpos, np.stack([d.qpos for d in datas])):
+            raise RuntimeError("the batch and the loop went apart: they must step alike")
+    loop_us, batch_us = np.array(times["loop"]), np.array(times["batch"])
+    return {
+        f"env_loop_physics_us_n{n}": float(np.median(loop_us)),
+        f"env_batch_physics_us_n{n}": float(np.median(batch_us)),
+        f"env_batch_to_loop_ratio_n{n}": float(np.median(batch_us / loop_us)),
+    }
 
 
 def bench_env(batch_sizes=(1, 8, 32), seconds: float = 3.0, rounds: int = 3) -> dict:
