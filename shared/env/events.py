@@ -10,8 +10,6 @@ start phases.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
 from shared.env.config import PerturbationConfig
@@ -168,15 +166,14 @@ class PushSchedule:
         return (state.push_left + self.wait) * control_dt
 
 
-def apply_pushes(
-    pelvis_forces: Sequence[np.ndarray], state: EpisodeState, pushed: np.ndarray
-) -> np.ndarray:
+def apply_pushes(pelvis_forces: np.ndarray, state: EpisodeState, pushed: np.ndarray) -> np.ndarray:
     """Set each pelvis' push force for the coming step (zero where none is under way), count
     the pushes down, and return the rows whose force is now set.
 
-    ``pelvis_forces``: each environment's view of its pelvis' horizontal applied force
-    (``data.xfrc_applied[1, :2]``); ``pushed``: the rows the last call set a force on. Only
-    rows pushed now or then are written: the others hold zero already.
+    ``pelvis_forces``: the pelvis' horizontal applied force of every environment [N, 2], a
+    view into the physics' state (the batch's ``xfrc_applied[:, 1, :2]``); ``pushed``: the
+    rows the last call set a force on. Only rows pushed now or then are written: the others
+    hold zero already.
     """
     pushing = state.push_left > 0
     written = pushing | pushed

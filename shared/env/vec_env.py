@@ -4,11 +4,10 @@ All environments share one MuJoCo model (so a mass-scale change reaches every on
 once) and step together in one `mujoco.batch.Batch`, one C call per control step for the whole
 batch (it keeps one MjData per simulation, and its results are those of a loop over them, bit
 for bit); under mass randomisation (`body_mass_spread`) each also steps a copy of the model of
-its own, its masses redrawn at every episode's start. Observations and
-rewards are computed on arrays over the batch. The class keeps the physics, the batch buffers,
-reset and step; `step()` calls into the parts: `reference` (what to imitate), `events` (pushes,
-observation noise), `rewards` (the reward table), `termination` (falls, clip ends, the time
-limit).
+its own, its masses redrawn at every episode's start. Observations and rewards are computed
+on arrays over the batch. The class keeps the physics, the batch buffers, reset and step;
+`step()` calls into the parts: `reference` (what to imitate), `events` (pushes, observation
+noise), `rewards` (the reward table), `termination` (falls, clip ends, the time limit).
 """
 
 from __future__ import annotations

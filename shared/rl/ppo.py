@@ -40,20 +40,20 @@ class PPO:
         )
         self.generator = torch.Generator().manual_seed(seed)
         self.demonstrations: tuple[Tensor, Tensor] | None = None
+        # the cloning term's weight in the next update (the learner sets it from the config's
+        # schedule; 0: PPO alone, whatever the demonstrations), and the demonstrations' own
+        # draws, so that PPO's minibatches stay those of a run without them
         self.demo_weight = 0.0
-        """The cloning term's weight in the next update (the learner sets it from the config's
-        schedule); 0: PPO alone, whatever the demonstrations."""
+        self._demo_generator = torch.Generator().manual_seed(seed + 1)
 
     def set_demonstrations(self, obs: Tensor, actions: Tensor) -> None:
         """Hold demonstrated raw observations [N, D] and actions [N, A] for the cloning term
-        (`PPOConfig.demo_coef`); their own generator draws them, so PPO's minibatches stay
-        those of a run without them."""
+        (`PPOConfig.demo_coef`)."""
         if len(obs) != len(actions) or len(obs) == 0:
             raise ValueError(
                 f"need as many demonstrated states as actions, got {len(obs)}, {len(actions)}"
             )
         self.demonstrations = (obs.to(self.device), actions.to(self.device))
-        self._demo_generator = torch.Generator().manual_seed(self.generator.initial_seed() + 1)
 
     @property
     def learning_rate(self) -> float:
