@@ -79,7 +79,7 @@ def test_normalizer_merges_batches_like_one_pass():
 def test_same_seed_and_data_give_identical_parameters():
     params = []
     for _ in range(2):
-        ppo = PPO(make_model(seed=3), SMALL, seed=11)
+        ppo = _ppo()
         stats = ppo.update(make_batch())
         params.append([p.detach().clone() for p in ppo.model.parameters()])
     assert all(torch.equal(a, b) for a, b in zip(*params, strict=True))
@@ -234,6 +234,64 @@ def test_gradients_clip_globally_or_per_network(per_network):
         assert math.hypot(policy, critic) == pytest.approx(0.5, rel=1e-4)
         assert policy / before[0] == pytest.approx(critic / before[1], rel=1e-4)
         assert policy < 0.005
+
+
+def _ppo():
+    return PPO(make_model(seed=3), SMALL, seed=11)
+
+
+def _demonstrations(n=64):
+    g = torch.Generator().manual_seed(5)
+    obs = torch.randn(n, OBS, generator=g)
+    return obs, torch.tanh(obs[:, :ACT]) * 0.8  # actions the fresh policy does not take
+
+
+def _demo_error(ppo, obs, actions):
+    with torch.no_grad():
+        return float((ppo.model.mean_action(obs) - actions).square().sum(-1).mean())
+
+
+def test_the_cloning_term_pulls_the_mean_action_toward_the_demonstrations():
+    obs, actions = _demonstrations()
+    plain, cloned = _ppo(), _ppo()
+    cloned.set_demonstrations(obs, actions)
+    cloned.demo_weight = 5.0
+    before = _demo_error(cloned, obs, actions)
+    for _ in range(40):
+        plain.update(make_batch())
+        stats = cloned.update(make_batch())
+    assert stats["demo_weight"] == 5.0 and stats["demo_error"] > 0.0
+    assert _demo_error(cloned, obs, actions) < 0.5 * before
+    assert _demo_error(plain, obs, actions) > 0.8 * before  # PPO alone does not get there
+
+
+def test_at_weight_zero_the_demonstrations_change_nothing():
+    obs, actions = _demonstrations()
+    plain, held = _ppo(), _ppo()
+    held.set_demonstrations(obs, actions)  # demo_weight stays 0
+    for _ in range(3):
+        stats = held.update(make_batch())
+        plain.update(make_batch())
+    pairs = zip(plain.model.parameters(), held.model.parameters(), strict=True)
+    assert all(torch.equal(a, b) for a, b in pairs) and "demo_error" not in stats
+    held.demo_weight = 0.5  # and once weighed, they do
+    held.update(make_batch())
+    plain.update(make_batch())
+    pairs = zip(plain.model.parameters(), held.model.parameters(), strict=True)
+    assert not all(torch.equal(a, b) for a, b in pairs)
+
+
+def test_the_weight_halves_every_half_life_and_bad_settings_are_refused():
+    config = PPOConfig(demo_coef=0.8, demo_half_life=50.0)
+    assert [config.demo_weight(v) for v in (0, 50, 100)] == pytest.approx([0.8, 0.4, 0.2])
+    assert PPOConfig().demo_weight(0) == 0.0
+    for bad in ({"demo_coef": -1.0}, {"demo_coef": float("nan")}, {"demo_half_life": 0.0}):
+        with pytest.raises(ValueError, match="demo_"):
+            PPOConfig(**bad)
+    with pytest.raises(ValueError, match="demo_minibatch_size"):
+        PPOConfig(demo_minibatch_size=0)
+    with pytest.raises(ValueError, match="as many"):
+        _ppo().set_demonstrations(torch.zeros(3, OBS), torch.zeros(2, ACT))
 
 
 def test_value_clipping_limits_value_loss_gradient():
