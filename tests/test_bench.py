@@ -13,11 +13,32 @@ def test_physics_and_env_figures():
     for n in (1, 8, 32):
         ratio = results["env"][f"env_to_physics_ratio_n{n}"]
         assert math.isfinite(ratio) and 0.0 < ratio <= 1.0  # a share of the wall time
-    env = results["env"]  # the batch against the loop it replaced (which it checks it equals)
-    assert env["env_batch_physics_us_n32"] > 0.0 and env["env_loop_physics_us_n32"] > 0.0
-    assert env["env_batch_to_loop_ratio_n32"] == pytest.approx(
-        env["env_batch_physics_us_n32"] / env["env_loop_physics_us_n32"], rel=0.5
-    )
+    env = results["env"]  # the batch against the loop it replaced (it raises if they differ)
+    for n in (32, 64):
+        times = [env[f"env_{arm}_physics_us_n{n}"] for arm in ("batch", "loop")]
+        ratio = env[f"env_batch_to_loop_ratio_n{n}"]
+        assert all(math.isfinite(t) and t > 0.0 for t in times) and math.isfinite(ratio)
+
+
+def test_the_batch_figure_is_refused_when_the_environment_steps_otherwise(monkeypatch):
+    """The batch-against-loop figure steps the environment's own physics beside the loop and
+    raises when they end apart: here an environment that steps one substep too many."""
+    import mujoco
+
+    from services.bench.env import bench_batch
+    from shared.env.vec_env import BobVecEnv
+
+    simulate = BobVecEnv._simulate
+
+    def one_substep_more(env, targets):
+        simulate(env, targets)
+        env.batch.step(nstep=1, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        env._gather()
+
+    assert bench_batch(4, steps=5, rounds=1)["env_batch_to_loop_ratio_n4"] > 0.0
+    monkeypatch.setattr(BobVecEnv, "_simulate", one_substep_more)
+    with pytest.raises(RuntimeError, match="went apart"):
+        bench_batch(4, steps=5, rounds=1)
 
 
 def test_the_actor_part_measures_a_fresh_policy_and_the_committed_walk():

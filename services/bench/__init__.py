@@ -66,7 +66,8 @@ def run_benchmarks(
                 for k, v in figures.items()
                 if k.startswith(("env_", "physics_control", "free_physics"))
             }
-            env.update(bench_batch(32, steps=60 if quick else 120, rounds=2 if quick else 8))
+            for n in (32, 64):  # the physics call against the loop it replaced
+                env.update(bench_batch(n, steps=60 if quick else 120, rounds=2 if quick else 8))
             _report(results, "env", env)
     for part, run in (
         ("learner", lambda: bench_all(seconds=2.0 if quick else 8.0)),

@@ -8,7 +8,6 @@ import copy
 import time
 
 import mujoco
-import mujoco.batch
 import numpy as np
 
 from shared.env.config import EnvConfig
@@ -42,30 +41,24 @@ def _time_physics(env: BobVecEnv, steps: int) -> float:
     return time.perf_counter() - start
 
 
-_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
-_FIRST_HALF = mujoco.mjtStage.mjSTAGE_VEL
-
-
-def _batch_and_loop(
-    model: mujoco.MjModel, states: list[mujoco.MjData]
-) -> tuple[mujoco.batch.Batch, list[mujoco.MjData]]:
-    """Return a batch and one MjData per simulation, both at ``states`` with the first half
-    of their next step done, as the environment keeps them."""
-    datas = [copy.copy(state) for state in states]
-    batch = mujoco.batch.Batch(model, len(states), nthread=1, persistent=True)
-    batch.set_models(model)
-    for i, data in enumerate(datas):
-        mujoco.mj_getState(model, data, batch.state[i], _STATE)
-    batch.forward(stage=_FIRST_HALF)
-    return batch, datas
+def _put_back(env: BobVecEnv, states: list[mujoco.MjData]) -> list[mujoco.MjData]:
+    """Put the environment's simulations back to ``states`` (MjData snapshots with the first
+    half of their next step done, as the environment keeps them) and return copies of them for
+    the loop to step."""
+    integration = mujoco.mjtState.mjSTATE_INTEGRATION  # the batch's state rows
+    for i, state in enumerate(states):
+        mujoco.mj_getState(env.model, state, env.batch.state[i], integration)
+    env.batch.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
+    return [copy.copy(state) for state in states]
 
 
 def bench_batch(num_envs: int = 32, steps: int = 120, rounds: int = 8) -> dict:
-    """Time the environment's physics call (`mujoco.batch`) against the per-environment loop
-    it replaced (`mj_step2`, `mj_step`, `mj_step1` and six copies per MjData), each with its
-    copies into the batch buffers, on the same states and controls (a tracking policy's,
-    recorded from the environment), alternating in one process; return microseconds per env
-    step of each and their ratio (median of the rounds' ratios)."""
+    """Time the environment's physics step (`BobVecEnv._simulate`: one `mujoco.batch` call and
+    the copies into its buffers) against the per-environment loop it replaced (`mj_step2`,
+    `mj_step`, `mj_step1` and six row copies per MjData), on the same states and controls (a
+    tracking policy's, recorded from the environment), alternating in one process; return
+    microseconds per env step of each and their ratio (median of the rounds' ratios). Raise
+    RuntimeError if the two do not step alike."""
     env = BobVecEnv(EnvConfig(), num_envs, seed=0, diagnostics=False)
     rng = np.random.default_rng(0)
     env.reset()
@@ -93,24 +86,19 @@ def bench_batch(num_envs: int = 32, steps: int = 120, rounds: int = 8) -> dict:
                 for buffer, field in zip(buffers, view[1:], strict=True):
                     buffer[i] = field
 
-    def batched(batch: mujoco.batch.Batch) -> None:
-        ctrl, b = batch.bind("ctrl"), batch
-        fields = (b.qpos, b.qvel, b.xpos, b.xquat, b.xmat[:, 1], b.geom_xpos[:, :, 2])
-        for controls_now in controls:
-            ctrl[:] = controls_now
-            batch.step(nstep=env.substeps, stage=_FIRST_HALF)
-            for buffer, field in zip(buffers, fields, strict=True):
-                buffer[:] = field
+    def batched(_datas: list[mujoco.MjData]) -> None:
+        for ctrl in controls:
+            env._simulate(ctrl)  # the controls are the servo targets it writes
 
     times: dict[str, list[float]] = {"loop": [], "batch": []}
     for r in range(rounds):
-        batch, datas = _batch_and_loop(model, snapshots)
-        runs = [("loop", loop, datas), ("batch", batched, batch)]
-        for name, run, physics in runs if r % 2 == 0 else runs[::-1]:
+        datas = _put_back(env, snapshots)
+        runs = [("loop", loop), ("batch", batched)]
+        for name, run in runs if r % 2 == 0 else runs[::-1]:
             start = time.perf_counter()
-            run(physics)
+            run(datas)
             times[name].append(1e6 * (time.perf_counter() - start) / (steps * n))
-        if not np.array_equal(batch.qpos, np.stack([d.qpos for d in datas])):
+        if not np.array_equal(env.sim.qpos, np.stack([d.qpos for d in datas])):
             raise RuntimeError("the batch and the loop went apart: they must step alike")
     loop_us, batch_us = np.array(times["loop"]), np.array(times["batch"])
     return {
