@@ -294,6 +294,51 @@ def test_the_weight_halves_every_half_life_and_bad_settings_are_refused():
         _ppo().set_demonstrations(torch.zeros(3, OBS), torch.zeros(2, ACT))
 
 
+class _ToyMirror:
+    """A mirror of the toy problem: inputs negated, the first two actions trading places."""
+
+    def observations(self, obs):
+        return -obs
+
+    def actions(self, actions):
+        return actions[..., [1, 0, 2]] * torch.tensor([1.0, 1.0, -1.0])
+
+
+def _mirror_error(ppo, obs):
+    mirror = _ToyMirror()
+    with torch.no_grad():
+        mirrored = mirror.actions(ppo.model.mean_action(mirror.observations(obs)))
+        return float((ppo.model.mean_action(obs) - mirrored).square().sum(-1).mean())
+
+
+def test_the_mirror_term_makes_the_policy_symmetric_where_ppo_alone_does_not():
+    plain = _ppo()
+    mirrored = PPO(make_model(seed=3), replace(SMALL, mirror_coef=5.0), seed=11)
+    mirrored.set_mirror(_ToyMirror())
+    for ppo in (plain, mirrored):  # a policy far from symmetric to start from
+        torch.nn.init.normal_(ppo.model.actor[-1].weight, std=0.5)
+    states = make_batch(seed=9)["obs"]
+    before = _mirror_error(mirrored, states)
+    for _ in range(40):
+        plain.update(make_batch())
+        stats = mirrored.update(make_batch())
+    assert stats["mirror_error"] > 0.0
+    assert _mirror_error(mirrored, states) < 0.2 * before
+    assert _mirror_error(plain, states) > 0.8 * before
+
+
+def test_at_weight_zero_the_mirror_changes_nothing():
+    plain, held = _ppo(), _ppo()
+    held.set_mirror(_ToyMirror())  # mirror_coef stays 0
+    for _ in range(3):
+        stats = held.update(make_batch())
+        plain.update(make_batch())
+    pairs = zip(plain.model.parameters(), held.model.parameters(), strict=True)
+    assert all(torch.equal(a, b) for a, b in pairs) and "mirror_error" not in stats
+    with pytest.raises(ValueError, match="mirror_coef"):
+        PPOConfig(mirror_coef=float("nan"))
+
+
 def test_value_clipping_limits_value_loss_gradient():
     batch = make_batch()
     clipped = PPO(make_model(), replace(SMALL, value_clip=1e-6, epochs=1, minibatch_size=96))

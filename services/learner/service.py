@@ -56,6 +56,7 @@ from services.supervise import REFUSED
 from shared.chunk import TrajectoryChunk
 from shared.configs import replace_fields
 from shared.env.config import EnvConfig
+from shared.env.mirror import MirrorUnsupported, PolicyMirror
 from shared.recipes import RECIPES
 from shared.rl import (
     PPO,
@@ -290,6 +291,9 @@ class LearnerService:
             self._warm_start(self.config.init_from)
         if self.config.demonstrations or self.config.ppo.demo_coef > 0.0:
             self._load_demonstrations(self.config.demonstrations)
+        if self.config.ppo.mirror_coef > 0.0:  # MirrorUnsupported where the setup has none
+            self.ppo.set_mirror(PolicyMirror(self.config.env))
+            _log.info("mirror-symmetry term at weight %g", self.config.ppo.mirror_coef)
         _log.info("learner epoch %d", self.epoch)
         run = self.config.run
         run_config = {
@@ -673,7 +677,7 @@ def main(args: argparse.Namespace) -> int:
         except RunDirLocked as err:
             _log.error("not starting: %s", err)
             return 3
-        except BadDemonstrations as err:
+        except (BadDemonstrations, MirrorUnsupported) as err:
             _log.error("not starting: %s", err)
             return REFUSED
         learner.run(stop)

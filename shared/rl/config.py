@@ -95,6 +95,12 @@ class PPOConfig:
     run goes on where it stopped."""
     demo_minibatch_size: int = 256
     """Demonstrated steps drawn for each PPO step's cloning term."""
+    mirror_coef: float = 0.0
+    """Weight of a mirror-symmetry term (Yu et al. 2018): the squared error of the policy's
+    mean action against the mirror of its mean action at the mirrored state, half a gait cycle
+    on (`shared.env.mirror`), summed over the actions and averaged over each minibatch, added
+    to each PPO step's loss: a catch learnt on one foot serves the other. Looping clips with
+    residual actions only; 0: off, PPO alone."""
 
     def __post_init__(self) -> None:
         """Reject inconsistent values early, with the field name in the message."""
@@ -125,6 +131,8 @@ class PPOConfig:
                 f"demo_coef must be >= 0 and demo_half_life > 0, got {self.demo_coef} and "
                 f"{self.demo_half_life}"
             )
+        if not self.mirror_coef >= 0.0:  # NaN included
+            raise ValueError(f"mirror_coef must be >= 0, got {self.mirror_coef}")
         if self.demo_minibatch_size < 1:
             raise ValueError(f"demo_minibatch_size must be >= 1, got {self.demo_minibatch_size}")
         if self.epochs < 1 or self.minibatch_size < 1:

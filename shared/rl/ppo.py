@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import defaultdict
+from typing import Protocol
 
 import torch
 from torch import Tensor, nn
@@ -11,6 +12,14 @@ from shared.rl.config import PPOConfig
 from shared.rl.device import resolve_device
 from shared.rl.model import ActorCritic
 from shared.rl.storage import Batch, RolloutStorage, iterate_minibatches
+
+
+class Mirror(Protocol):
+    """A left-right mirror of a policy's raw inputs [B, D] and of its actions [B, A]."""
+
+    def observations(self, obs: Tensor) -> Tensor: ...
+
+    def actions(self, actions: Tensor) -> Tensor: ...
 
 
 class PPO:
@@ -45,6 +54,7 @@ class PPO:
         # draws, so that PPO's minibatches stay those of a run without them
         self.demo_weight = 0.0
         self._demo_generator = torch.Generator().manual_seed(seed + 1)
+        self.mirror: Mirror | None = None
 
     def set_demonstrations(self, obs: Tensor, actions: Tensor) -> None:
         """Hold demonstrated raw observations [N, D] and actions [N, A] for the cloning term
@@ -54,6 +64,11 @@ class PPO:
                 f"need as many demonstrated states as actions, got {len(obs)}, {len(actions)}"
             )
         self.demonstrations = (obs.to(self.device), actions.to(self.device))
+
+    def set_mirror(self, mirror: Mirror) -> None:
+        """Hold the mirror of the policy's inputs and actions for the symmetry term
+        (`PPOConfig.mirror_coef`; `shared.env.mirror.PolicyMirror`)."""
+        self.mirror = mirror
 
     @property
     def learning_rate(self) -> float:
@@ -111,11 +126,15 @@ class PPO:
         value_loss = self._value_loss(*self.model.standardised(value, mb["values"], mb["returns"]))
         entropy_mean = entropy.mean()
         loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy_mean
-        demo = {}
+        terms = {}
         if self.demonstrations is not None and self.demo_weight > 0.0:
             demo_error = self._demo_error()
             loss = loss + self.demo_weight * demo_error
-            demo = {"demo_error": demo_error.item(), "demo_weight": self.demo_weight}
+            terms = {"demo_error": demo_error.item(), "demo_weight": self.demo_weight}
+        if self.mirror is not None and cfg.mirror_coef > 0.0:
+            mirror_error = self._mirror_error(mb["obs"])
+            loss = loss + cfg.mirror_coef * mirror_error
+            terms["mirror_error"] = mirror_error.item()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norms = self._clip_gradients()
@@ -131,7 +150,7 @@ class PPO:
             "approx_kl": approx_kl.item(),
             "clip_fraction": clip_fraction.item(),
             **grad_norms,
-            **demo,
+            **terms,
         }
 
     def _demo_error(self) -> Tensor:
@@ -140,6 +159,12 @@ class PPO:
         size = min(self.config.demo_minibatch_size, len(obs))
         rows = torch.randint(len(obs), (size,), generator=self._demo_generator).to(self.device)
         return (self.model.mean_action(obs[rows]) - actions[rows]).square().sum(-1).mean()
+
+    def _mirror_error(self, obs: Tensor) -> Tensor:
+        """Return E ||mu(s) - M_a mu(M_s s)||^2 over a minibatch's states (the symmetry term)."""
+        inputs = obs[:, : self.model.policy_dim]
+        mirrored = self.mirror.actions(self.model.mean_action(self.mirror.observations(inputs)))
+        return (self.model.mean_action(inputs) - mirrored).square().sum(-1).mean()
 
     def _clip_gradients(self) -> dict[str, float]:
         """Clip the gradients (clip_per_network or their global norm); return the norms before."""
