@@ -117,7 +117,9 @@ class PPO:
 
     def _step(self, mb: Batch) -> dict[str, float]:
         cfg = self.config
-        logp, entropy, value = self.model.evaluate(mb["obs"], mb["actions"])
+        mean = self.model.mean_action(mb["obs"])  # as model.evaluate, the mean kept for the mirror
+        logp = self.model.log_prob(mean, mb["actions"])
+        entropy, value = self.model.entropy().expand_as(logp), self.model.value(mb["obs"])
         ratio = torch.exp(logp - mb["logp_anchor"])  # r = pi_theta(a|s) / anchor(a|s)
         adv = mb["advantages"]
         clipped = ratio.clamp(1.0 - cfg.clip_ratio, 1.0 + cfg.clip_ratio)
@@ -132,7 +134,7 @@ class PPO:
             loss = loss + self.demo_weight * demo_error
             terms = {"demo_error": demo_error.item(), "demo_weight": self.demo_weight}
         if self.mirror is not None and cfg.mirror_coef > 0.0:
-            mirror_error = self._mirror_error(mb["obs"])
+            mirror_error = self._mirror_error(mb["obs"], mean)
             loss = loss + cfg.mirror_coef * mirror_error
             terms["mirror_error"] = mirror_error.item()
         self.optimizer.zero_grad(set_to_none=True)
@@ -160,11 +162,12 @@ class PPO:
         rows = torch.randint(len(obs), (size,), generator=self._demo_generator).to(self.device)
         return (self.model.mean_action(obs[rows]) - actions[rows]).square().sum(-1).mean()
 
-    def _mirror_error(self, obs: Tensor) -> Tensor:
-        """Return E ||mu(s) - M_a mu(M_s s)||^2 over a minibatch's states (the symmetry term)."""
-        inputs = obs[:, : self.model.policy_dim]
-        mirrored = self.mirror.actions(self.model.mean_action(self.mirror.observations(inputs)))
-        return (self.model.mean_action(inputs) - mirrored).square().sum(-1).mean()
+    def _mirror_error(self, obs: Tensor, mean: Tensor) -> Tensor:
+        """Return E ||mu(s) - M_a mu(M_s s)||^2 over a minibatch's states and their mean
+        actions mu(s) (the symmetry term)."""
+        mirrored_obs = self.mirror.observations(obs[:, : self.model.policy_dim])
+        mirrored = self.mirror.actions(self.model.mean_action(mirrored_obs))
+        return (mean - mirrored).square().sum(-1).mean()
 
     def _clip_gradients(self) -> dict[str, float]:
         """Clip the gradients (clip_per_network or their global norm); return the norms before."""
