@@ -142,6 +142,16 @@ def test_the_map_is_its_own_inverse_and_takes_the_reference_to_its_shifted_phase
         )
 
 
+def test_on_its_reference_a_state_is_bob_exactly_on_the_clip():
+    mirror = PolicyMirror(WALK)
+    obs = torch.as_tensor(BobVecEnv(WALK, 8, seed=6).reset())  # starts on the reference
+    moved = obs.clone()
+    moved[:, :100] += torch.randn(8, 100)  # Bob anywhere else, at the same phase
+    # the table's bins are 2.5 ms apart, the clip's rows 17 ms: where a row falls inside a bin
+    # the joint velocities' two interpolations differ by up to about 0.02 rad/s
+    torch.testing.assert_close(mirror.on_reference(moved), obs, atol=0.03, rtol=0)
+
+
 def test_a_mirrored_action_sets_the_mirrored_servo_targets():
     mirror = PolicyMirror(WALK)
     env = BobVecEnv(WALK, 1, seed=0)

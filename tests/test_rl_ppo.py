@@ -303,6 +303,9 @@ class _ToyMirror:
     def actions(self, actions):
         return actions[..., [1, 0, 2]] * torch.tensor([1.0, 1.0, -1.0])
 
+    def on_reference(self, obs):
+        return torch.zeros_like(obs)
+
 
 def _mirror_error(ppo, obs):
     mirror = _ToyMirror()
@@ -325,6 +328,21 @@ def test_the_mirror_term_makes_the_policy_symmetric_where_ppo_alone_does_not():
     assert stats["mirror_error"] > 0.0
     assert _mirror_error(mirrored, states) < 0.2 * before
     assert _mirror_error(plain, states) > 0.8 * before
+
+
+def test_the_feedback_mirror_leaves_the_nominal_actions_free():
+    """A policy that acts the same everywhere, asymmetrically, breaks the mirror of its
+    actions and not that of its answers to deviations (it has none)."""
+    states = make_batch(seed=9)["obs"]
+    errors = {}
+    for feedback in (False, True):
+        ppo = PPO(make_model(seed=3), replace(SMALL, mirror_coef=1.0, mirror_feedback=feedback))
+        ppo.set_mirror(_ToyMirror())
+        with torch.no_grad():
+            ppo.model.actor[-1].weight.zero_()
+            ppo.model.actor[-1].bias.copy_(torch.tensor([0.3, -0.2, 0.1]))
+            errors[feedback] = ppo._mirror_error(states, ppo.model.mean_action(states)).item()
+    assert errors[False] > 0.1 and errors[True] == 0.0
 
 
 def test_at_weight_zero_the_mirror_changes_nothing():

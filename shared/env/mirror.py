@@ -31,7 +31,13 @@ from torch import Tensor
 
 from shared.env import reference as R
 from shared.env.config import EnvConfig
-from shared.env.observation import COMMAND_DIM, HISTORY_DIM, PHASE_DIM, STATE_DIM
+from shared.env.observation import (
+    COMMAND_DIM,
+    HISTORY_DIM,
+    PHASE_DIM,
+    STATE_DIM,
+    build_observation,
+)
 from shared.motion.retarget import Reference
 from shared.robot.model import joint_table, load_model
 
@@ -152,15 +158,36 @@ class PolicyMirror:
             np.stack([r.at(phases * r.duration)[1][:, 6:] for r in references]),
             dtype=torch.float32,
         )
+        # Bob on his reference: the observation's state columns at each bin (for the feedback
+        # term, `on_reference`)
+        self.reference_states = torch.as_tensor(
+            np.stack([_reference_states(r, phases) for r in references]), dtype=torch.float32
+        )
         self.motions = len(references)
         self.commands = config.commands.enabled
         self.history_steps = len(config.velocity_history)
+
+    def _motion(self, obs: Tensor) -> Tensor:
+        """Return each row's motion index (from the skill one-hot; 0 for a single clip)."""
+        if self.motions == 1:
+            return obs.new_zeros(len(obs), dtype=torch.long)
+        start = STATE_DIM + PHASE_DIM + (COMMAND_DIM if self.commands else 0)
+        return obs[:, start : start + self.motions].argmax(1)
 
     def actions(self, actions: Tensor) -> Tensor:
         """Return the mirrored residual actions [..., 26] (actuator order)."""
         mirrored = torch.empty_like(actions)
         mirrored[..., self.action_index] = actions * self.action_scale.to(actions.device)
         return mirrored
+
+    def on_reference(self, obs: Tensor) -> Tensor:
+        """Return the inputs [B, D] with Bob's state replaced by his reference's at the same
+        phase (the phase, commands, skill and history as they are)."""
+        out = obs.clone()
+        out[:, :STATE_DIM] = _lerp(
+            self.reference_states.to(obs.device), self._motion(obs), _phase(obs)
+        )
+        return out
 
     def observations(self, obs: Tensor) -> Tensor:
         """Return the mirrored policy inputs [B, D] of raw observations [B, D] (D: the policy's
@@ -172,15 +199,13 @@ class PolicyMirror:
         out[:, 3:6] = obs[:, 3:6] * flip_axial  # rotation relative to the reference
         out[:, 50:53] = obs[:, 50:53] * flip_heading
         out[:, 53:56] = obs[:, 53:56] * flip_axial
-        phi = torch.remainder(torch.atan2(obs[:, 100], obs[:, 101]) / (2 * torch.pi), 1.0)
+        phi = _phase(obs)
         dim = STATE_DIM + PHASE_DIM
         if self.commands:  # speed stays; the goal heading relative to Bob's turns
             out[:, dim + 2] = -obs[:, dim + 2]
             dim += COMMAND_DIM
-        motion = obs.new_zeros(len(obs), dtype=torch.long)
-        if self.motions > 1:  # the one-hot stays: a mirrored walk is a walk
-            motion = obs[:, dim : dim + self.motions].argmax(1)
-            dim += self.motions
+        motion = self._motion(obs)  # the one-hot stays: a mirrored walk is a walk
+        dim += self.motions if self.motions > 1 else 0
         for _ in range(self.history_steps):
             out[:, dim : dim + 3] = obs[:, dim : dim + 3] * flip_heading
             out[:, dim + 3 : dim + 6] = obs[:, dim + 3 : dim + 6] * flip_axial
@@ -194,6 +219,19 @@ class PolicyMirror:
             out[:, columns] = then + offset[:, self.joint_index]  # the mate's offset, mirrored
         out[:, PHASE] = obs[:, PHASE] * self._phase_sign.to(obs.device)[motion, None]
         return out
+
+
+def _phase(obs: Tensor) -> Tensor:
+    """Return each row's clip phase in [0, 1) from its (sin, cos) columns."""
+    return torch.remainder(
+        torch.atan2(obs[:, PHASE][:, 0], obs[:, PHASE][:, 1]) / (2 * torch.pi), 1.0
+    )
+
+
+def _reference_states(reference: Reference, phases: np.ndarray) -> np.ndarray:
+    """Return the observation's state columns [K, 100] of a Bob exactly on his reference."""
+    qpos, qvel, _ = reference.at(phases * reference.duration)
+    return build_observation(qpos, qvel, qpos, phases, None, None)[:, :STATE_DIM]
 
 
 def _lerp(table: Tensor, motion: Tensor, phi: Tensor) -> Tensor:

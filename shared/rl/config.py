@@ -101,6 +101,10 @@ class PPOConfig:
     on (`shared.env.mirror`), summed over the actions and averaged over each minibatch, added
     to each PPO step's loss: a catch learnt on one foot serves the other. Looping clips with
     residual actions only; 0: off, PPO alone."""
+    mirror_feedback: bool = False
+    """Mirror only the policy's answer to where Bob is off his reference: mu(s) minus mu at the
+    same inputs with Bob's state put on the reference, so that the nominal gait stays free to
+    correct a clip that is not quite symmetric, and the responses to deviations mirror."""
 
     def __post_init__(self) -> None:
         """Reject inconsistent values early, with the field name in the message."""

@@ -21,6 +21,8 @@ class Mirror(Protocol):
 
     def actions(self, actions: Tensor) -> Tensor: ...
 
+    def on_reference(self, obs: Tensor) -> Tensor: ...
+
 
 class PPO:
     """Clipped-surrogate PPO on an ActorCritic, with an Adam optimiser and a KL guard.
@@ -163,11 +165,17 @@ class PPO:
         return (self.model.mean_action(obs[rows]) - actions[rows]).square().sum(-1).mean()
 
     def _mirror_error(self, obs: Tensor, mean: Tensor) -> Tensor:
-        """Return E ||mu(s) - M_a mu(M_s s)||^2 over a minibatch's states and their mean
-        actions mu(s) (the symmetry term)."""
-        mirrored_obs = self.mirror.observations(obs[:, : self.model.policy_dim])
-        mirrored = self.mirror.actions(self.model.mean_action(mirrored_obs))
-        return (mean - mirrored).square().sum(-1).mean()
+        """Return E ||f(s) - M_a f(M_s s)||^2 over a minibatch's states, given their mean
+        actions mu(s) (the symmetry term): f = mu, or under mirror_feedback f(s) = mu(s) -
+        mu(s on its reference)."""
+        inputs = obs[:, : self.model.policy_dim]
+        mirrored_inputs = self.mirror.observations(inputs)
+        mirrored = self.model.mean_action(mirrored_inputs)
+        if self.config.mirror_feedback:
+            on_reference = self.mirror.on_reference
+            mean = mean - self.model.mean_action(on_reference(inputs))
+            mirrored = mirrored - self.model.mean_action(on_reference(mirrored_inputs))
+        return (mean - self.mirror.actions(mirrored)).square().sum(-1).mean()
 
     def _clip_gradients(self) -> dict[str, float]:
         """Clip the gradients (clip_per_network or their global norm); return the norms before."""
