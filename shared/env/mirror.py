@@ -19,7 +19,8 @@ joint offsets do.
 
 `PolicyMirror` holds the maps for one environment configuration as torch operations on a
 batch of raw observations and actions; PPO's symmetry term (`PPOConfig.mirror_coef`) asks
-mu(s) = M_a mu(M_s s).
+mu(s) = M_a mu(M_s s), or under `mirror_feedback` the same of mu(s) - mu(s on its reference),
+the policy's answer to a deviation alone (`PolicyMirror.on_reference`).
 """
 
 from __future__ import annotations

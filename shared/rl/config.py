@@ -97,14 +97,16 @@ class PPOConfig:
     """Demonstrated steps drawn for each PPO step's cloning term."""
     mirror_coef: float = 0.0
     """Weight of a mirror-symmetry term (Yu et al. 2018): the squared error of the policy's
-    mean action against the mirror of its mean action at the mirrored state, half a gait cycle
-    on (`shared.env.mirror`), summed over the actions and averaged over each minibatch, added
-    to each PPO step's loss: a catch learnt on one foot serves the other. Looping clips with
-    residual actions only; 0: off, PPO alone."""
+    mean action against the mirror of its mean action at the mirrored state, taken at each
+    clip's own phase shift (half a cycle for the walk and run, none for the two-footed jump;
+    `shared.env.mirror`), summed over the actions and averaged over each minibatch, added to
+    each PPO step's loss. Residual actions and clips near their own mirror only; 0: off, PPO
+    alone."""
     mirror_feedback: bool = False
-    """Mirror only the policy's answer to where Bob is off his reference: mu(s) minus mu at the
-    same inputs with Bob's state put on the reference, so that the nominal gait stays free to
-    correct a clip that is not quite symmetric, and the responses to deviations mirror."""
+    """Under mirror_coef, mirror only the policy's answer to where Bob is off his reference:
+    mu(s) minus mu at the same inputs with Bob's state put on the reference, so that the
+    nominal gait stays free to correct a clip that is not quite symmetric while the responses
+    to deviations mirror."""
 
     def __post_init__(self) -> None:
         """Reject inconsistent values early, with the field name in the message."""
