@@ -19,6 +19,7 @@ from shared.env.mirror import (
     FLIP_HEADING,
     MirrorUnsupported,
     PolicyMirror,
+    clip_mismatch,
     joint_mirror,
     mate,
     mirror_shift,
@@ -112,10 +113,29 @@ def test_the_observation_map_is_the_observation_of_the_mirrored_state():
     np.testing.assert_allclose(got, expected, atol=1e-5)
 
 
-def test_each_clip_is_mirrored_at_the_shift_that_maps_it_onto_itself():
-    walk, jump = (reference_for(m, WALK.control_dt, None) for m in ("walk", "jump"))
-    assert mirror_shift(walk) == (0.5, pytest.approx(0.058, abs=0.01))  # one step on
-    assert mirror_shift(jump) == (0.0, pytest.approx(0.112, abs=0.01))  # two-footed
+@pytest.mark.parametrize(
+    "motion, shift, distance",
+    [
+        ("walk", 0.5, 0.058),  # one step on
+        ("run", 0.5, 0.097),
+        ("jump", 0.0, 0.112),  # two-footed
+        ("backflip", 0.0, 0.086),
+        ("spinkick", 0.5, 0.487),  # no mirror (MAX_ASYMMETRY)
+    ],
+)
+def test_each_clip_is_mirrored_at_the_shift_that_maps_it_onto_itself(motion, shift, distance):
+    reference = reference_for(motion, WALK.control_dt, None)
+    assert mirror_shift(reference) == (shift, pytest.approx(distance, abs=0.005))
+
+
+def test_the_walks_shoulder_torsions_are_the_least_symmetric_of_its_joints():
+    """Where the reference-relative map matters: Bob's right shoulder torsion is clamped at its
+    range and the left one is not, so the plain mirror of the walk half a cycle on misses."""
+    miss = clip_mismatch(reference_for("walk", WALK.control_dt, None), 0.5).max(0)
+    names = joint_table().names
+    worst = sorted(np.argsort(miss)[-2:])
+    assert [names[i] for i in worst] == ["lShoulder_torsion", "rShoulder_torsion"]
+    assert miss[worst] == pytest.approx([0.60, 0.60], abs=0.01)
 
 
 @pytest.mark.parametrize("motions", [("walk",), ("walk", "jump")])
@@ -133,7 +153,7 @@ def test_the_map_is_its_own_inverse_and_takes_the_reference_to_its_shifted_phase
         shift = mirror_shift(reference)[0]
         later = reference.at((env.phase()[rows] + shift) * reference.duration)[0]
         # the clips are only nearly symmetric, so this holds through the reference-relative
-        # map (a plain joint mirror misses the walk's right shoulder torsion by up to 0.7 rad)
+        # map (a plain joint mirror misses the walk's shoulder torsions by up to 0.6 rad)
         torch.testing.assert_close(
             mirrored[rows, 6:50],
             torch.as_tensor(later[:, 7:], dtype=torch.float32),
@@ -183,6 +203,8 @@ def test_a_learner_under_a_mirror_weight_holds_its_walks_mirror(tmp_path):
     learner.start()
     assert isinstance(learner.ppo.mirror, PolicyMirror)
     assert learner.ppo.mirror.shifts.tolist() == [0.5]
+    assert learner.ppo.mirror.asymmetry == {"walk": pytest.approx(0.058, abs=0.005)}
+    assert str(learner.ppo.mirror) == "walk at phase shift 0.5, 0.058 rad off"
     learner.close()
 
 

@@ -5,6 +5,7 @@ replaced (session 27)."""
 from __future__ import annotations
 
 import copy
+import functools
 import time
 
 import mujoco
@@ -86,17 +87,17 @@ def bench_batch(num_envs: int = 32, steps: int = 120, rounds: int = 8) -> dict:
                 for buffer, field in zip(buffers, view[1:], strict=True):
                     buffer[i] = field
 
-    def batched(_datas: list[mujoco.MjData]) -> None:
+    def batched() -> None:
         for ctrl in controls:
             env._simulate(ctrl)  # the controls are the servo targets it writes
 
     times: dict[str, list[float]] = {"loop": [], "batch": []}
     for r in range(rounds):
         datas = _put_back(env, snapshots)
-        runs = [("loop", loop), ("batch", batched)]
+        runs = [("loop", functools.partial(loop, datas)), ("batch", batched)]
         for name, run in runs if r % 2 == 0 else runs[::-1]:
             start = time.perf_counter()
-            run(datas)
+            run()
             times[name].append(1e6 * (time.perf_counter() - start) / (steps * n))
         if not np.array_equal(env.sim.qpos, np.stack([d.qpos for d in datas])):
             raise RuntimeError("the batch and the loop went apart: they must step alike")

@@ -292,8 +292,9 @@ class LearnerService:
         if self.config.demonstrations or self.config.ppo.demo_coef > 0.0:
             self._load_demonstrations(self.config.demonstrations)
         if self.config.ppo.mirror_coef > 0.0:  # MirrorUnsupported where the setup has none
-            self.ppo.set_mirror(PolicyMirror(self.config.env))
-            _log.info("mirror-symmetry term at weight %g", self.config.ppo.mirror_coef)
+            mirror = PolicyMirror(self.config.env)
+            self.ppo.set_mirror(mirror)
+            _log.info("mirror-symmetry term at weight %g: %s", self.config.ppo.mirror_coef, mirror)
         _log.info("learner epoch %d", self.epoch)
         run = self.config.run
         run_config = {

@@ -25,12 +25,12 @@ the policy's answer to a deviation alone (`PolicyMirror.on_reference`).
 
 from __future__ import annotations
 
-import mujoco
+from functools import cache
+
 import numpy as np
 import torch
 from torch import Tensor
 
-from shared.env import reference as R
 from shared.env.config import EnvConfig
 from shared.env.observation import (
     COMMAND_DIM,
@@ -39,6 +39,7 @@ from shared.env.observation import (
     STATE_DIM,
     build_observation,
 )
+from shared.env.reference import references_for
 from shared.motion.retarget import Reference
 from shared.robot.model import joint_table, load_model
 
@@ -71,28 +72,33 @@ def mate(name: str) -> str:
     return name
 
 
-def mirror_shift(reference: Reference) -> tuple[float, float]:
-    """Return the phase shift (0, or 1/2 for a looping clip) that maps a clip's mirror closest
-    onto itself, and the mean distance (rad) left over its driven joints."""
+def clip_mismatch(reference: Reference, shift: float) -> np.ndarray:
+    """Return |M q(phi) - q(phi + shift)| [PHASE_BINS, 44] over one cycle of a clip: how far its
+    plain joint mirror lies from itself at the shifted phase, per joint (rad)."""
     index, sign = joint_mirror()
-    driven = joint_table().driven
     phases = np.arange(PHASE_BINS) / PHASE_BINS
     angles = reference.at(phases * reference.duration)[0][:, 7:]
     mirrored = np.empty_like(angles)
     mirrored[:, index] = angles * sign
-    distance = {}
-    for shift in (0.0, 0.5) if reference.loop == "wrap" else (0.0,):
-        later = reference.at((phases + shift) * reference.duration)[0][:, 7:]
-        distance[shift] = float(np.abs(mirrored - later)[:, driven].mean())
+    return np.abs(mirrored - reference.at((phases + shift) * reference.duration)[0][:, 7:])
+
+
+def mirror_shift(reference: Reference) -> tuple[float, float]:
+    """Return the phase shift (0, or 1/2 for a looping clip) that maps a clip's mirror closest
+    onto itself, and the mean distance (rad) left over its driven joints."""
+    driven = joint_table().driven
+    shifts = (0.0, 0.5) if reference.loop == "wrap" else (0.0,)
+    distance = {s: float(clip_mismatch(reference, s)[:, driven].mean()) for s in shifts}
     best = min(distance, key=distance.get)
     return best, distance[best]
 
 
-def joint_mirror(model: mujoco.MjModel | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Return (mate index, sign) of Bob's 44 hinges in MJCF order: the mirrored pose has
-    q'[mate[i]] = sign[i] q[i]. Raise ValueError if the model is not mirror symmetric (a mate
-    on another axis or at an unmirrored place)."""
-    model = load_model() if model is None else model
+@cache
+def joint_mirror() -> tuple[np.ndarray, np.ndarray]:
+    """Return (mate index, sign) of Bob's 44 hinges in MJCF order, read-only: the mirrored
+    pose has q'[mate[i]] = sign[i] q[i]. Raise ValueError if the model is not mirror symmetric
+    (a mate on another axis or at an unmirrored place)."""
+    model = load_model()
     names = list(joint_table().names)
     index = np.array([names.index(mate(name)) for name in names])
     axes = np.array([model.joint(name).axis for name in names])
@@ -106,6 +112,7 @@ def joint_mirror(model: mujoco.MjModel | None = None) -> tuple[np.ndarray, np.nd
             raise ValueError(f"{name} and {other} are not placed as mirror images")
         if not np.array_equal(axes[index[i]], axes[i]):
             raise ValueError(f"{name} and {other} turn about different axes")
+    index.flags.writeable = sign.flags.writeable = False
     return index, sign
 
 
@@ -121,10 +128,7 @@ class PolicyMirror:
             )
         if config.future_frames:
             raise MirrorUnsupported("the mirror does not map future_frames' inputs yet")
-        references = [
-            R.reference_for(m, config.control_dt, config.assets, m in config.limit_ik)
-            for m in config.motions
-        ]
+        references = references_for(config)
         shifts, distances = zip(*(mirror_shift(r) for r in references), strict=True)
         far = [
             f"{r.motion} ({d:.2f})"
@@ -137,11 +141,13 @@ class PolicyMirror:
                 f"{MAX_ASYMMETRY}): {', '.join(far)}"
             )
         self.shifts = torch.tensor(shifts)
+        self.asymmetry = dict(zip(config.motions, distances, strict=True))
+        """Each clip's mean distance (rad) from its mirror at its shift (`mirror_shift`)."""
         self._phase_sign = 1.0 - 4.0 * self.shifts  # (sin, cos) half a turn on: negated
         table = joint_table()
         index, sign = joint_mirror()
-        self.joint_index = torch.as_tensor(index)
-        self.joint_sign = torch.as_tensor(sign, dtype=torch.float32)
+        self.joint_index = torch.tensor(index)
+        self.joint_sign = torch.tensor(sign, dtype=torch.float32)
         driven = table.driven
         self.action_index = torch.as_tensor(np.searchsorted(driven, index[driven]))
         half = 0.5 * (table.upper - table.lower)[driven]
@@ -167,6 +173,15 @@ class PolicyMirror:
         self.motions = len(references)
         self.commands = config.commands.enabled
         self.history_steps = len(config.velocity_history)
+
+    def __str__(self) -> str:
+        """Each clip's shift and distance from its mirror, for the learner's log."""
+        return ", ".join(
+            f"{motion} at phase shift {shift:g}, {distance:.3f} rad off"
+            for (motion, distance), shift in zip(
+                self.asymmetry.items(), self.shifts.tolist(), strict=True
+            )
+        )
 
     def _motion(self, obs: Tensor) -> Tensor:
         """Return each row's motion index (from the skill one-hot; 0 for a single clip)."""

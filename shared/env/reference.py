@@ -9,6 +9,7 @@ sees (eq. 1), and `ReferenceBlocks` samples all of it ahead.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +18,9 @@ from shared.motion import quat
 from shared.motion.cache import cached_reference
 from shared.motion.clip import load_clip
 from shared.motion.retarget import Reference, build_reference
+
+if TYPE_CHECKING:
+    from shared.env.config import EnvConfig
 
 _REFERENCES: dict[tuple[str, float, str | None, bool], Reference] = {}
 
@@ -34,6 +38,14 @@ def reference_for(motion: str, dt: float, assets: str | None, limit_ik: bool = F
             lambda: build_reference(load_clip(motion, assets), dt, limit_ik=limit_ik),
         )
     return _REFERENCES[key]
+
+
+def references_for(config: EnvConfig) -> list[Reference]:
+    """Return the reference of each of a configuration's motions, in its order."""
+    return [
+        reference_for(m, config.control_dt, config.assets, m in config.limit_ik)
+        for m in config.motions
+    ]
 
 
 def sample_motions(

@@ -68,10 +68,7 @@ class BobVecEnv:
         self.obs_dim = config.obs_dim
         self.act_dim = len(self.table.driven)
         # the parts: reference, reward table (masses as loaded), terminations
-        self.references = [
-            reference.reference_for(m, config.control_dt, config.assets, m in config.limit_ik)
-            for m in config.motions
-        ]
+        self.references = reference.references_for(config)
         self._durations = np.array([r.duration for r in self.references])
         self._looping = np.array([r.loop == "wrap" for r in self.references])
         self.starts = StartSampler(self._looping, config.start_weighting)

@@ -231,7 +231,10 @@ class ActorCritic(nn.Module):
         action = mean + noise  # a = mu + sigma * N(0, I)
         return action, self.log_prob(mean, action), self.value(obs)
 
-    def evaluate(self, obs: Tensor, actions: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Return (log-prob of actions, entropy per sample, value), differentiably."""
-        logp = self.log_prob(self.mean_action(obs), actions)
+    def evaluate(
+        self, obs: Tensor, actions: Tensor, mean: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Return (log-prob of actions, entropy per sample, value), differentiably; ``mean``:
+        mean_action(obs), where the caller has it already."""
+        logp = self.log_prob(self.mean_action(obs) if mean is None else mean, actions)
         return logp, self.entropy().expand_as(logp), self.value(obs)

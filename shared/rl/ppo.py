@@ -119,9 +119,8 @@ class PPO:
 
     def _step(self, mb: Batch) -> dict[str, float]:
         cfg = self.config
-        mean = self.model.mean_action(mb["obs"])  # as model.evaluate, the mean kept for the mirror
-        logp = self.model.log_prob(mean, mb["actions"])
-        entropy, value = self.model.entropy().expand_as(logp), self.model.value(mb["obs"])
+        mean = self.model.mean_action(mb["obs"])  # kept for the mirror term
+        logp, entropy, value = self.model.evaluate(mb["obs"], mb["actions"], mean)
         ratio = torch.exp(logp - mb["logp_anchor"])  # r = pi_theta(a|s) / anchor(a|s)
         adv = mb["advantages"]
         clipped = ratio.clamp(1.0 - cfg.clip_ratio, 1.0 + cfg.clip_ratio)
