@@ -214,3 +214,100 @@ def test_the_path_term_joins_the_goal_term_under_commands_only():
         info = env.step(np.zeros((4, env.act_dim)))[4]
         lowest = np.minimum(lowest, info["reward_path"])
     assert np.all(lowest < 0.9)  # a limp Bob falls behind his path before his episode ends
+
+
+# ---- DeepMimic's joint weights (RewardConfig.joint_weights) ---------------------------------
+
+DIFF_WEIGHTS = {  # humanoid3d.txt's DiffWeight, written out so the test reads the file's values
+    "root": 1.0,
+    "chest": 0.5,
+    "neck": 0.3,
+    "hip": 0.5,
+    "knee": 0.3,
+    "ankle": 0.2,
+    "shoulder": 0.3,
+    "elbow": 0.2,
+}
+POSE_SUM = 1.0 + 0.5 + 0.3 + 2 * (0.5 + 0.3 + 0.2 + 0.3 + 0.2)  # every joint of r_p: 4.8
+
+
+def _diff_weight(hinge: str) -> float:
+    """Return the DiffWeight of the DeepMimic joint a hinge of Bob's reproduces."""
+    for part in ("Hip", "Knee", "Ankle", "Shoulder", "Elbow"):
+        if part in hinge:
+            return DIFF_WEIGHTS[part.lower()]
+    return DIFF_WEIGHTS["chest" if hinge.startswith("upperback") else "neck"]
+
+
+ONE_HINGE_EACH = ("lHip_2", "rKnee", "rAnkle_1", "lShoulder_torsion", "lElbow_flexion_extension")
+
+
+@pytest.mark.parametrize("hinge", (*ONE_HINGE_EACH, "upperback_y", "lowerneck_x"))
+def test_deepmimic_weights_give_each_joint_its_diff_weight_in_the_pose(groups, hinge):
+    """A rotation of one hinge costs r_p its joint's DiffWeight / 4.8 of the squared angle."""
+    pose_weights, _ = R.deepmimic_joint_weights(None, True, True)
+    assert pose_weights.sum() == pytest.approx(1.0)
+    names = joint_table().names
+    ref, bent = np.zeros((1, 44)), np.zeros((1, 44))
+    bent[0, names.index(hinge)] = 0.3
+    root = np.array([[1.0, 0.0, 0.0, 0.0]])
+    errors = R.joint_rotation_errors(groups, bent, ref, root, root)
+    uniform, weighted = R.pose_reward(errors, 2.0), R.pose_reward(errors, 2.0, pose_weights)
+    assert uniform[0] == pytest.approx(np.exp(-2.0 * 0.09))
+    assert weighted[0] == pytest.approx(np.exp(-2.0 * 0.09 * _diff_weight(hinge) / POSE_SUM))
+
+
+def test_deepmimic_weights_count_the_root_rotation_at_its_own_weight(groups):
+    pose_weights, _ = R.deepmimic_joint_weights(None, True, True)
+    hinges, upright = np.zeros((1, 44)), np.array([[1.0, 0.0, 0.0, 0.0]])
+    tilted = np.array([[np.cos(0.2), np.sin(0.2), 0.0, 0.0]])  # 0.4 rad about x
+    errors = R.joint_rotation_errors(groups, hinges, hinges, tilted, upright)
+    assert R.pose_reward(errors, 2.0, pose_weights)[0] == pytest.approx(
+        np.exp(-2.0 * 0.16 * DIFF_WEIGHTS["root"] / POSE_SUM)
+    )
+    without_root, _ = R.deepmimic_joint_weights(None, False, True)
+    assert len(without_root) == len(pose_weights) - 1
+    assert without_root.sum() == pytest.approx(1.0)
+
+
+def test_deepmimic_weights_give_each_joint_velocity_its_joints_weight():
+    """r_v's columns: the root's six velocities, then the driven hinges, each weighing its
+    DeepMimic joint's DiffWeight over the joints' sum (a chain's hinges share their joint's)."""
+    _, with_root = R.deepmimic_joint_weights(None, True, True)
+    _, without_root = R.deepmimic_joint_weights(None, True, False)
+    driven = joint_table().driven_names
+    assert len(with_root) == 6 + len(driven) and len(without_root) == len(driven)
+    assert np.allclose(with_root[:6], DIFF_WEIGHTS["root"] / POSE_SUM)
+    expected = np.array([_diff_weight(h) for h in driven])
+    assert np.allclose(with_root[6:], expected / POSE_SUM)
+    assert np.allclose(without_root, expected / (POSE_SUM - DIFF_WEIGHTS["root"]))
+    ref = np.zeros((1, 6 + len(driven)))
+    moved = ref.copy()
+    moved[0, 6 + driven.index("rKnee")] = 2.0
+    assert R.velocity_reward(moved, ref, 0.1, with_root)[0] == pytest.approx(
+        np.exp(-0.1 * 4.0 * DIFF_WEIGHTS["knee"] / POSE_SUM)
+    )
+
+
+def test_the_environment_weighs_its_pose_and_velocity_terms_as_configured():
+    """Bob at the same states under both weightings (the reward does not enter the physics):
+    each term's exponent is the same errors' squares, weighed by DiffWeights over 4.8 (0.2 /
+    4.8 to 1 / 4.8 of the plain sum) instead of summed."""
+    seen = {}
+    for weighting in ("uniform", "deepmimic"):
+        env = BobVecEnv(EnvConfig(reward=RewardConfig(joint_weights=weighting)), 4, seed=3)
+        env.reset()
+        for _ in range(5):
+            info = env.step(np.zeros((4, env.act_dim)))[-1]
+        seen[weighting] = env.sim.qpos.copy(), info["reward_pose"], info["reward_velocity"]
+    (q_u, pose_u, velocity_u), (q_dm, pose_dm, velocity_dm) = seen["uniform"], seen["deepmimic"]
+    assert np.array_equal(q_u, q_dm)
+    lightest, heaviest = 0.2 / POSE_SUM, 1.0 / POSE_SUM
+    for uniform, weighted in ((pose_u, pose_dm), (velocity_u, velocity_dm)):
+        ratio = np.log(weighted) / np.log(uniform)
+        assert np.all((ratio >= lightest - 1e-9) & (ratio <= heaviest + 1e-9)), ratio
+
+
+def test_an_unknown_joint_weighting_is_refused():
+    with pytest.raises(ValueError, match="joint_weights"):
+        RewardConfig(joint_weights="equal")

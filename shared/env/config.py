@@ -15,6 +15,10 @@ MAX_HISTORY_STEPS = 60
 """Farthest step back `velocity_history` keeps (1 s at 60 Hz)."""
 
 
+JOINT_WEIGHTINGS = ("uniform", "deepmimic")
+"""The pose and velocity terms' joint weightings (`RewardConfig.joint_weights`)."""
+
+
 @dataclass(frozen=True)
 class RewardConfig:
     """Weights and scales of the imitation reward (paper eq. 2-5) and its optional terms."""
@@ -58,6 +62,21 @@ class RewardConfig:
     """Compare Bob's true centre of mass instead of the pelvis (the paper's stand-in)."""
     include_root_rotation: bool = True
     """Count the root orientation as a joint of the pose term, as DeepMimic does."""
+    joint_weights: str = "uniform"
+    """How the pose and velocity terms weigh the joints. ``uniform``: every joint (every joint
+    velocity) alike, the sums of the paper's eq. 2-3. ``deepmimic``: as DeepMimic's code does,
+    each DeepMimic joint by its ``DiffWeight`` in the assets' humanoid3d.txt (root 1, chest and
+    hips 0.5, neck, knees and shoulders 0.3, ankles and elbows 0.2), normalised to sum 1 over
+    the term's joints, so each term's error is a weighted mean instead of a sum: at the same
+    scales, for errors alike on every joint, a thirteenth as sharp in the pose and about a
+    tenth in the velocity, and the arms count less than the trunk and hips."""
+
+    def __post_init__(self) -> None:
+        """Refuse an unknown joint weighting, naming the choices."""
+        if self.joint_weights not in JOINT_WEIGHTINGS:
+            raise ValueError(
+                f"joint_weights must be one of {JOINT_WEIGHTINGS}, got {self.joint_weights!r}"
+            )
 
 
 @dataclass(frozen=True)

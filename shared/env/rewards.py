@@ -157,14 +157,20 @@ def joint_rotation_errors(
     return np.concatenate([spherical, np.abs(revolute)], axis=1)
 
 
-def pose_reward(rotation_errors: np.ndarray, scale: float) -> np.ndarray:
-    """r_p = exp(-scale * sum_j |q_ref_j (-) q_j|^2) (eq. 2)."""
-    return np.exp(-scale * _sum_squares(rotation_errors))
+def pose_reward(
+    rotation_errors: np.ndarray, scale: float, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """r_p = exp(-scale * sum_j w_j |q_ref_j (-) q_j|^2) (eq. 2: every w_j 1, as without
+    ``weights``)."""
+    return np.exp(-scale * _weighted_squares(rotation_errors, weights))
 
 
-def velocity_reward(velocity: np.ndarray, ref_velocity: np.ndarray, scale: float) -> np.ndarray:
-    """r_v = exp(-scale * sum_j |qdot_ref_j - qdot_j|^2) (eq. 3)."""
-    return np.exp(-scale * _sum_squares(ref_velocity - velocity))
+def velocity_reward(
+    velocity: np.ndarray, ref_velocity: np.ndarray, scale: float, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """r_v = exp(-scale * sum_j w_j |qdot_ref_j - qdot_j|^2) (eq. 3: every w_j 1, as without
+    ``weights``)."""
+    return np.exp(-scale * _weighted_squares(ref_velocity - velocity, weights))
 
 
 def com_reward(com: np.ndarray, ref_com: np.ndarray, scale: float) -> np.ndarray:
@@ -223,6 +229,13 @@ def _sum_squares(rows: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", rows, rows)
 
 
+def _weighted_squares(rows: np.ndarray, weights: np.ndarray | None) -> np.ndarray:
+    """Return sum_k w_k rows[:, k]^2 of each row [N, K] (the plain sum without ``weights``)."""
+    if weights is None:
+        return _sum_squares(rows)
+    return np.einsum("ij,ij,j->i", rows, rows, weights)
+
+
 # ---- terms: the formulas fed from one step --------------------------------------------------
 
 
@@ -237,21 +250,57 @@ class RewardTables:
     gravity: float  # the model's |g| (m/s^2)
     mass_fractions: np.ndarray | None  # m_b / sum m (true_com; scaling keeps it); None: pelvis
     include_root_rotation: bool  # the root orientation counts as a joint of r_p
+    pose_weights: np.ndarray | None  # per joint of r_p (`joint_weights`); None: uniform
+    velocity_weights: np.ndarray | None  # per column of r_v; None: uniform
 
 
 def reward_tables(model: mujoco.MjModel, config: EnvConfig) -> RewardTables:
     """Build the terms' tables for a model and config (the masses as the model has them now)."""
     driven_qvel = 6 + joint_table().driven
     masses = model.body_mass[1:].copy()
+    with_root = not config.commands.enabled
+    weights = (None, None)
+    if config.reward.joint_weights == "deepmimic":
+        weights = deepmimic_joint_weights(
+            config.assets, config.reward.include_root_rotation, with_root
+        )
     return RewardTables(
         groups=joint_groups(model),
-        velocity_columns=driven_qvel if config.commands.enabled else np.r_[0:6, driven_qvel],
+        velocity_columns=np.r_[0:6, driven_qvel] if with_root else driven_qvel,
         effectors=np.array([model.body(n).id - 1 for n in EFFECTORS]),
         feet=np.array([model.body(n).id - 1 for n in FEET]),
         gravity=float(np.linalg.norm(model.opt.gravity)),
         mass_fractions=masses / masses.sum() if config.reward.true_com else None,
         include_root_rotation=config.reward.include_root_rotation,
+        pose_weights=weights[0],
+        velocity_weights=weights[1],
     )
+
+
+def deepmimic_joint_weights(
+    assets: str | None, root_in_pose: bool, root_in_velocity: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return DeepMimic's joint weights for r_p's joints (`joint_rotation_errors`' columns)
+    and for r_v's columns (the root's six velocities, when counted, then the driven hinges).
+
+    Each DeepMimic joint weighs its ``DiffWeight`` in the assets' humanoid3d.txt, normalised
+    to sum 1 over the joints the term counts, as DeepMimic's code does; in r_v every hinge of
+    a spherical joint's chain (every root velocity) weighs its joint's weight, so a joint's
+    squared error is the sum over its hinges, as the norm of its angular velocity error is.
+    """
+    from shared.motion.humanoid import load_character  # the assets' DeepMimic character
+
+    diff = {j["Name"]: float(j["DiffWeight"]) for j in load_character(assets)["Skeleton"]["Joints"]}
+    spherical = [diff[name] for name in SPHERICAL_CHAINS]
+    revolute = [diff[name] for name in REVOLUTE_JOINTS]
+    pose = np.array(spherical + [diff["root"]] * root_in_pose + revolute)
+    names = joint_table().names
+    of_hinge = {hinge: name for name, chain in SPHERICAL_CHAINS.items() for hinge in chain}
+    of_hinge |= {hinge: name for name, hinge in REVOLUTE_JOINTS.items()}
+    hinges = [diff[of_hinge[names[i]]] for i in joint_table().driven]
+    velocity = np.array([diff["root"]] * 6 * root_in_velocity + hinges)
+    joints = sum(spherical) + sum(revolute)
+    return pose / pose.sum(), velocity / (joints + diff["root"] * root_in_velocity)
 
 
 @dataclass(frozen=True)
@@ -277,13 +326,16 @@ def pose_term(inputs: RewardInputs, scale: float) -> np.ndarray:
         chains=body_chain_quaternions(tables.groups, sim.body_quat),
         ref_chains=ref.chains,
     )
-    return pose_reward(errors, scale)
+    return pose_reward(errors, scale, tables.pose_weights)
 
 
 def velocity_term(inputs: RewardInputs, scale: float) -> np.ndarray:
     """r_v of the driven joints' velocities (and the root's, world frame, without commands)."""
-    cols = inputs.tables.velocity_columns
-    return velocity_reward(inputs.sim.qvel[:, cols], inputs.ref.qvel[:, cols], scale)
+    tables = inputs.tables
+    cols = tables.velocity_columns
+    return velocity_reward(
+        inputs.sim.qvel[:, cols], inputs.ref.qvel[:, cols], scale, tables.velocity_weights
+    )
 
 
 def goal_term(inputs: RewardInputs, scale: float) -> np.ndarray:
