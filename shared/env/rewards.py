@@ -284,9 +284,12 @@ def deepmimic_joint_weights(
     and for r_v's columns (the root's six velocities, when counted, then the driven hinges).
 
     Each DeepMimic joint weighs its ``DiffWeight`` in the assets' humanoid3d.txt, normalised
-    to sum 1 over the joints the term counts, as DeepMimic's code does; in r_v every hinge of
-    a spherical joint's chain (every root velocity) weighs its joint's weight, so a joint's
-    squared error is the sum over its hinges, as the norm of its angular velocity error is.
+    to sum 1 over the joints the term counts, as DeepMimic's code does (its CalcJointWeights,
+    the root's rotation and angular velocity among them at the root's weight). In r_v every
+    hinge of a spherical joint's chain weighs its joint's weight, so a joint's squared error is
+    the sum over its hinges, as the norm of its angular velocity error is; the root's six
+    velocities weigh the root's (DeepMimic puts its linear velocity in a root term of its own,
+    which Bob's reward does not have).
     """
     from shared.motion.humanoid import load_character  # the assets' DeepMimic character
 
