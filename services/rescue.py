@@ -69,6 +69,9 @@ class Search:
     """Initial spread of each knot's offsets (actions span [-1, 1])."""
     min_sigma: float = 0.02
     """The spread never narrows below this."""
+    refine: int = 0
+    """Iterations after the first rescue that look for the smallest offsets that still rescue
+    the episode (0: the first rescue is the answer, random in every joint the search drew)."""
 
     def __post_init__(self) -> None:
         """Refuse a search that cannot run, naming the field."""
@@ -76,8 +79,10 @@ class Search:
             raise ValueError(
                 f"need samples >= 2 and 1 <= elites < samples, got {self.samples} / {self.elites}"
             )
-        if self.iterations < 1:
-            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if self.iterations < 1 or self.refine < 0:
+            raise ValueError(
+                f"need iterations >= 1 and refine >= 0, got {self.iterations} / {self.refine}"
+            )
         if not (self.window_s > 0 and self.knot_s > 0 and self.sigma > 0 and self.min_sigma > 0):
             raise ValueError("window_s, knot_s, sigma and min_sigma must be positive")
 
@@ -105,6 +110,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--knot", type=float, default=defaults.knot_s, help="seconds per knot")
     parser.add_argument("--sigma", type=float, default=defaults.sigma, help="initial spread")
+    parser.add_argument(
+        "--refine",
+        type=int,
+        default=defaults.refine,
+        help="iterations after the first rescue that look for the smallest offsets that still "
+        "rescue the episode; the smallest found is the one saved and learnt (default 0: the "
+        "first rescue)",
+    )
     parser.add_argument(
         "--save", type=Path, metavar="FILE.npz", help="keep the rescued episodes' steps"
     )
@@ -208,6 +221,11 @@ def rollout(
     return lasted, error / np.maximum(lasted, 1)
 
 
+SHRINK = (0.75, 0.5, 0.25)
+"""While refining, copies 1-3 of each iteration run the smallest rescue so far scaled by these
+(the rest are drawn around the elites as before)."""
+
+
 def search(
     model: ActorCritic,
     config: EnvConfig,
@@ -216,7 +234,8 @@ def search(
     plan: Search,
     rng: np.random.Generator,
 ) -> dict:
-    """Search offsets that carry ``episode`` to its end; return what the search found."""
+    """Search offsets that carry ``episode`` to its end, then (``plan.refine`` iterations) the
+    smallest offsets that still do; return what the search found."""
     dt = config.control_dt
     window = max(1, min(int(round(plan.window_s / dt)), episode.steps - episode.push_step))
     knot_steps = max(1, int(round(plan.knot_s / dt)))
@@ -225,30 +244,42 @@ def search(
     mean = np.zeros((basis.shape[1], act_dim))
     sigma = np.full_like(mean, plan.sigma)
     best, best_score, replayed, by_chance = mean.copy(), -np.inf, None, 0.0
-    steps = None  # the rescued copy's observations and actions
-    lasted_by_iteration = []
-    for iteration in range(plan.iterations):
+    steps = None  # the kept rescue's observations and actions
+    sizes: list[float] = []  # mean squared offset of each rescue kept, the first one first
+    lasted_by_iteration, found_at = [], None  # found_at: the iteration of the first rescue
+    for iteration in range(plan.iterations + plan.refine):
+        refining = found_at is not None
         knots = mean + sigma * rng.standard_normal((plan.samples, *mean.shape))
         knots[0] = best if iteration else 0.0  # copy 0: the policy alone, then the best so far
+        if refining:  # the smallest rescue so far, scaled down
+            shrunk = min(len(SHRINK), plan.samples - 1)
+            knots[1 : 1 + shrunk] = best * np.array(SHRINK[:shrunk])[:, None, None]
         log: list = []
-        lasted, error = rollout(model, config, index, episode, offsets(basis, knots), log)
+        added = offsets(basis, knots)
+        lasted, error = rollout(model, config, index, episode, added, log)
         if iteration == 0:  # copy 0 the policy alone, the rest random offsets around it
             replayed = int(lasted[0])
             by_chance = float(np.mean(lasted[1:] >= episode.steps))
-        score = lasted - error  # longest first, then nearest (error < 0.5 m: never a step)
-        order = np.argsort(-score)
-        if score[order[0]] > best_score:
-            best, best_score = knots[order[0]].copy(), float(score[order[0]])
         lasted_by_iteration.append(int(lasted.max()))
-        if lasted.max() >= episode.steps:  # rescued: the first such copy's steps as it took them
-            saved, t = int(np.argmax(lasted)), np.arange(len(log))
-            best = knots[saved].copy()
-            steps = {
-                "obs": np.stack([o[saved] for o, _ in log]),
-                "actions": np.stack([a[saved] for _, a in log]),
-                "window": (t >= episode.push_step) & (t < episode.push_step + window),
-            }
-            break
+        rescues, size = lasted >= episode.steps, (added**2).mean(axis=(1, 2))
+        if refining:  # the rescues first, the smallest first; then the longest lasting
+            order = np.lexsort((np.where(rescues, size, error - lasted), ~rescues))
+        else:
+            score = lasted - error  # longest first, then nearest (error < 0.5 m: never a step)
+            order = np.argsort(-score)
+            if score[order[0]] > best_score:
+                best, best_score = knots[order[0]].copy(), float(score[order[0]])
+        if rescues.any():
+            # the first rescue: its first copy, as it came; then only a smaller one replaces it
+            kept = int(order[0]) if refining else int(np.argmax(lasted))
+            if not refining or size[kept] < sizes[-1]:
+                best, steps = knots[kept].copy(), _rescue_steps(log, kept, episode, window)
+                sizes.append(float(size[kept]))
+            found_at = iteration if found_at is None else found_at
+        if found_at is None and iteration + 1 == plan.iterations:
+            break  # not rescued
+        if found_at is not None and iteration - found_at == plan.refine:
+            break  # refined for as many iterations as asked (none: the first rescue)
         elite = knots[order[: plan.elites]]
         mean, sigma = elite.mean(axis=0), np.maximum(elite.std(axis=0), plan.min_sigma)
     table = joint_table()
@@ -259,13 +290,17 @@ def search(
         "replayed_failed_after_s": (
             (replayed + 1 - episode.push_step) * dt if replayed < episode.steps else None
         ),
-        "rescued": lasted_by_iteration[-1] >= episode.steps,
+        "rescued": bool(sizes),
         # the share of the first iteration's random offsets (spread ``sigma``) that carried
         # the episode to its end: high, and the failure is a near thing, not a lost cause
         "saved_by_chance": by_chance,
         "iterations": len(lasted_by_iteration),
         "best_lasted_after_push_s": [(n - episode.push_step) * dt for n in lasted_by_iteration],
         "largest_offset": float(np.abs(best).max()),
+        # the kept rescue's root mean square offset (action units) as first found and as kept
+        # (smaller after refining; equal without)
+        "offset_rms_first": math.sqrt(sizes[0]) if sizes else None,
+        "offset_rms": math.sqrt(sizes[-1]) if sizes else None,
         # the joints the best offsets move most: root mean square over the window (rad, as
         # the actions span each joint's range; under residual actions, off the reference's)
         "moved_most_rad": {
@@ -275,6 +310,17 @@ def search(
         "window_steps": window,
         "knot_steps": knot_steps,
         "steps": steps,
+    }
+
+
+def _rescue_steps(log: list, copy: int, episode: Episode, window: int) -> dict[str, np.ndarray]:
+    """Return one copy's observations and actions at every step of a rollout's ``log``, and
+    which steps lie in the searched window."""
+    t = np.arange(len(log))
+    return {
+        "obs": np.stack([o[copy] for o, _ in log]),
+        "actions": np.stack([a[copy] for _, a in log]),
+        "window": (t >= episode.push_step) & (t < episode.push_step + window),
     }
 
 
@@ -402,8 +448,19 @@ def table(report: dict) -> str:
             f"{r['failed_after_s']:>10.2f} s  {replayed:>8}  {r['saved_by_chance']:>9.2f}  "
             f"{'yes' if r['rescued'] else 'no':>7}  {lasted}; "
             + ", ".join(f"{name} {rad:.2f}" for name, rad in r["moved_most_rad"].items())
+            + _sizes(r)
         )
     return "\n".join(lines)
+
+
+def _sizes(row: dict) -> str:
+    """Return a rescued row's offset size in words (first and kept, once refining shrank it)."""
+    if not row["rescued"]:
+        return ""
+    said = f"; offsets rms {row['offset_rms']:.3f}"
+    if row["offset_rms"] < row["offset_rms_first"]:
+        said += f" (first rescue {row['offset_rms_first']:.3f})"
+    return said
 
 
 def main(args: argparse.Namespace) -> int:
@@ -417,6 +474,7 @@ def main(args: argparse.Namespace) -> int:
             window_s=args.window,
             knot_s=args.knot,
             sigma=args.sigma,
+            refine=args.refine,
         )
         fitting = ImitateConfig(epochs=args.epochs, anchor_weight=args.anchor_weight)
         only = [int(e) for e in args.only.split(",")] if args.only else None

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from services.cli import main
 from services.evaluator.evaluate import Push, evaluation_config
@@ -59,9 +60,52 @@ def test_a_rescue_found_carries_the_episode_to_its_end_when_replayed(failures):
     assert error[1] < 0.5
 
 
+def test_refining_keeps_a_smaller_rescue_that_still_carries_the_episode(failures):
+    """After the first rescue (the same as without refining: the same draws), three more
+    iterations keep the smallest offsets that still rescue; a replay of them carries the
+    episode to its end, and the steps saved are the policy's own actions plus them."""
+    model, config, _, plans = failures
+    episode, plan = plans[10], Search(samples=16, iterations=4)
+    first = search(model, config, 0, episode, plan, np.random.default_rng(0))
+    refined = search(
+        model,
+        config,
+        0,
+        episode,
+        Search(samples=16, iterations=4, refine=3),
+        np.random.default_rng(0),
+    )
+    assert first["rescued"] and refined["rescued"]
+    assert first["offset_rms"] == first["offset_rms_first"] == refined["offset_rms_first"]
+    assert refined["offset_rms"] < 0.8 * first["offset_rms"]
+    assert refined["iterations"] == first["iterations"] + 3
+    added = kept_offsets(refined)
+    assert np.sqrt((added**2).mean()) == pytest.approx(refined["offset_rms"])
+    lasted, _ = rollout(model, config, 0, episode, added[None])
+    assert lasted[0] == episode.steps
+    steps = refined["steps"]  # in the window: the policy's own action plus the kept offsets
+    window = steps["window"]
+    own = model.act(torch.as_tensor(steps["obs"][window]), deterministic=True)[0].numpy()
+    assert np.allclose(steps["actions"][window], own + added, atol=1e-4)
+    assert not np.allclose(steps["actions"][window], own + kept_offsets(first), atol=1e-2)
+
+
+def kept_offsets(found: dict) -> np.ndarray:
+    """Return a search's kept offsets at every step of its window."""
+    basis = knot_basis(found["window_steps"], found["knot_steps"])
+    return offsets(basis, np.array(found["knots"]))
+
+
 @pytest.mark.parametrize(
     "fields",
-    [{"samples": 1}, {"elites": 0}, {"elites": 32}, {"iterations": 0}, {"window_s": 0.0}],
+    [
+        {"samples": 1},
+        {"elites": 0},
+        {"elites": 32},
+        {"iterations": 0},
+        {"window_s": 0.0},
+        {"refine": -1},
+    ],
 )
 def test_a_search_that_cannot_run_is_refused(fields):
     with pytest.raises(ValueError):
