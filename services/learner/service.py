@@ -55,7 +55,7 @@ from services.statusline import TRANSITION_DROPS
 from services.supervise import REFUSED
 from shared.chunk import TrajectoryChunk
 from shared.configs import replace_fields
-from shared.env.config import EnvConfig
+from shared.env.config import JOINT_WEIGHTINGS, EnvConfig
 from shared.env.mirror import MirrorUnsupported, PolicyMirror
 from shared.recipes import RECIPES
 from shared.rl import (
@@ -619,6 +619,7 @@ FLAGS = {
     "env.motions": Flag(("--motion",), note="Repeat --motion for the skill selector."),
     "env.action_mode": Flag(("--action-mode",), choices=("range", "residual")),
     "env.torque_limits": Flag(("--torque-limits",), choices=MODES),
+    "env.reward.joint_weights": Flag(choices=JOINT_WEIGHTINGS),
     "env.balance_motions": Flag(("--balance-motions",)),
     "env.velocity_feedforward": Flag(("--velocity-feedforward",)),
     "env.commands.enabled": Flag(("--commands",)),
