@@ -42,7 +42,7 @@ import numpy as np
 from shared.env.config import EnvConfig
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
-from shared.robot.constants import REVOLUTE_JOINTS, SPHERICAL_CHAINS
+from shared.robot.constants import DM_JOINT_OF, REVOLUTE_JOINTS, SPHERICAL_CHAINS
 from shared.robot.model import joint_table
 
 EFFECTORS = ("lHand", "rHand", "lFoot", "rFoot")
@@ -297,10 +297,7 @@ def deepmimic_joint_weights(
     spherical = [diff[name] for name in SPHERICAL_CHAINS]
     revolute = [diff[name] for name in REVOLUTE_JOINTS]
     pose = np.array(spherical + [diff["root"]] * root_in_pose + revolute)
-    names = joint_table().names
-    of_hinge = {hinge: name for name, chain in SPHERICAL_CHAINS.items() for hinge in chain}
-    of_hinge |= {hinge: name for name, hinge in REVOLUTE_JOINTS.items()}
-    hinges = [diff[of_hinge[names[i]]] for i in joint_table().driven]
+    hinges = [diff[DM_JOINT_OF[name]] for name in joint_table().driven_names]
     velocity = np.array([diff["root"]] * 6 * root_in_velocity + hinges)
     joints = sum(spherical) + sum(revolute)
     return pose / pose.sum(), velocity / (joints + diff["root"] * root_in_velocity)

@@ -15,11 +15,10 @@ import mujoco
 import numpy as np
 
 from shared.robot.constants import (
+    DM_JOINT_OF,
     HOLD_DAMPING,
     HOLD_STIFFNESS,
     MAPPED_JOINTS,
-    REVOLUTE_JOINTS,
-    SPHERICAL_CHAINS,
     TORQUE_LIMIT,
 )
 
@@ -38,12 +37,10 @@ def torque_limits(model: mujoco.MjModel, mode: str, assets: str | None = None) -
     dm_limits = {j["Name"]: j.get("TorqueLim") or 0.0 for j in character["Skeleton"]["Joints"]}
     dm_mass = sum(body["Mass"] for body in character["BodyDefs"])
     bob_mass = float(model.body_mass[1:].sum())
-    by_joint = {joint: dm_limits[dm] for dm, chain in SPHERICAL_CHAINS.items() for joint in chain}
-    by_joint |= {joint: dm_limits[dm] for dm, joint in REVOLUTE_JOINTS.items()}
     limits = np.empty(model.nu)
     for i in range(model.nu):
         joint = model.joint(model.actuator_trnid[i, 0]).name
-        limits[i] = by_joint[joint] * bob_mass / dm_mass
+        limits[i] = dm_limits[DM_JOINT_OF[joint]] * bob_mass / dm_mass
     return limits
 
 

@@ -35,6 +35,11 @@ REVOLUTE_JOINTS: dict[str, str] = {
 # DeepMimic revolute axis (local z) expressed in MuJoCo coordinates.
 DM_REVOLUTE_AXIS_MJ = DM_TO_MJ @ np.array([0.0, 0.0, 1.0])
 
+DM_JOINT_OF: dict[str, str] = {
+    hinge: joint for joint, chain in SPHERICAL_CHAINS.items() for hinge in chain
+} | {hinge: joint for joint, hinge in REVOLUTE_JOINTS.items()}
+"""The DeepMimic joint each mapped hinge of Bob's reproduces (Table 1)."""
+
 MAPPED_JOINTS: frozenset[str] = frozenset(
     [j for chain in SPHERICAL_CHAINS.values() for j in chain] + list(REVOLUTE_JOINTS.values())
 )
