@@ -21,6 +21,7 @@ report says whether it failed as the evaluator's episode did, so the replay is c
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
 import sys
@@ -38,6 +39,7 @@ from services.evaluator.evaluate import (
     evaluation_config,
     evaluation_episodes,
 )
+from shared.atomic import write_atomic
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
 from shared.policy import PolicyError, learner_config_file, load_policy
@@ -119,7 +121,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "first rescue)",
     )
     parser.add_argument(
-        "--save", type=Path, metavar="FILE.npz", help="keep the rescued episodes' steps"
+        "--save",
+        type=Path,
+        metavar="FILE.npz",
+        help="keep the rescued episodes' steps (written after each seed: a search stopped early "
+        "keeps every finished seed's)",
     )
     parser.add_argument(
         "--learn",
@@ -358,9 +364,12 @@ def rescue(
     only: list[int] | None,
     plan: Search,
     progress=None,
+    save: Path | None = None,
 ) -> tuple[dict, list[dict]]:
     """Search every failed pushed episode of ``policy`` at ``seeds``; return the report and
-    the steps of each rescued episode (obs, actions, window: `search`)."""
+    the steps of each rescued episode (obs, actions, window: `search`). ``save``: a file that
+    holds the rescues so far after each seed (written whole and renamed, so a search stopped
+    or killed at any moment keeps every finished seed's)."""
     torch.set_num_threads(1)
     model, version, config = load_policy(policy)
     motion = motion or config.motions[0]
@@ -395,6 +404,8 @@ def rescue(
                     **found,
                 }
             )
+        if save is not None and rescued:
+            save_rescues(save, rescued)
     report = {
         "policy": policy,
         "version": version,
@@ -408,6 +419,16 @@ def rescue(
         "rows": rows,
     }
     return report, rescued
+
+
+def save_rescues(path: Path, rescued: list[dict]) -> None:
+    """Write the rescued episodes' steps (`stack_rescues`) to ``path`` (``.npz`` added if it
+    lacks it, as numpy does) through a temporary file and a rename."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **stack_rescues(rescued))
+    write_atomic(
+        path if path.suffix == ".npz" else path.with_name(path.name + ".npz"), buffer.getvalue()
+    )
 
 
 def learn(policy: str, data: dict[str, np.ndarray], out: Path, config: ImitateConfig) -> dict:
@@ -493,17 +514,14 @@ def main(args: argparse.Namespace) -> int:
             only,
             plan,
             progress=lambda what: print(f"bobmimic rescue: searching {what}", file=sys.stderr),
+            save=args.save,
         )
-        if (args.save or args.learn) and rescued:
-            data = stack_rescues(rescued)
-            if args.save:
-                np.savez_compressed(args.save, **data)
-            if args.learn:
-                report["learnt"] = learn(args.policy, data, args.learn, fitting)
-        elif args.save or args.learn:
+        if not rescued and (args.save or args.learn):
             print(
                 "bobmimic rescue: no episode was rescued: nothing to save or learn", file=sys.stderr
             )
+        elif args.learn:
+            report["learnt"] = learn(args.policy, stack_rescues(rescued), args.learn, fitting)
     except (ValueError, PolicyError) as error:
         print(f"bobmimic rescue: {error}", file=sys.stderr)
         return 2

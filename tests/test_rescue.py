@@ -8,7 +8,15 @@ import torch
 
 from services.cli import main
 from services.evaluator.evaluate import Push, evaluation_config
-from services.rescue import Search, failed_episodes, knot_basis, offsets, rollout, search
+from services.rescue import (
+    Search,
+    failed_episodes,
+    knot_basis,
+    offsets,
+    rescue,
+    rollout,
+    search,
+)
 from shared.policy import load_policy
 from shared.robot.model import joint_table
 
@@ -154,3 +162,26 @@ def test_rescues_are_saved_and_learnt_into_a_policy_folder_that_evaluate_reads(t
     argv = ["rescue", POLICY, "--rescues", str(tmp_path / "torn.npz"), "--learn", str(again)]
     assert main(argv) == 2
     assert "cannot read the rescues" in capsys.readouterr().err
+
+
+class Stopped(Exception):
+    """A search stopped from outside (a kill, a Ctrl-C) in the middle of a seed."""
+
+
+def test_a_search_stopped_midway_keeps_every_finished_seeds_rescues(tmp_path):
+    """The rescues are written after each seed, whole and renamed: stopped in the middle of
+    the second seed, the file holds the first seed's."""
+    saved, calls = tmp_path / "kept", []
+
+    def progress(what: str) -> None:
+        calls.append(what)
+        if len(calls) == 2:  # the second seed's first search: stop here
+            raise Stopped
+
+    plan = Search(samples=16, iterations=4)
+    with pytest.raises(Stopped):
+        rescue(POLICY, None, 300.0, [SEED, SEED], 20, [10], plan, progress, save=saved)
+    with np.load(tmp_path / "kept.npz") as data:  # numpy's suffix, as np.savez would add it
+        assert data["obs"].shape[0] == 600 and data["window"].sum() == 60  # episode 10's
+        assert set(data["episode"]) == {0}
+    assert list(tmp_path.iterdir()) == [tmp_path / "kept.npz"]  # no temporary file left
