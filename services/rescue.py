@@ -10,7 +10,9 @@ knot every ``knot_s``): each iteration runs every copy to the end of the episode
 around them. Before the push nothing is changed, so nothing anticipates it; after the window the
 policy acts alone, so a rescue must leave Bob where the policy can carry on. An episode is
 rescued when one copy meets the evaluator's rule (no fall, the mean body distance to the
-reference never above 0.5 m) to its end.
+reference never above 0.5 m) to its end. With ``refine`` the search goes on after the first
+rescue and keeps the smallest offsets that still rescue: the least correction that saves the
+episode, for a policy to learn, rather than the first random one, which moves every joint.
 
 A rescue shows the push can be caught by this body from that state: what is missing is the
 policy's. An episode the search cannot rescue is evidence, not proof, that it cannot be caught
