@@ -23,7 +23,6 @@ report says whether it failed as the evaluator's episode did, so the replay is c
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import math
 import sys
@@ -41,7 +40,7 @@ from services.evaluator.evaluate import (
     evaluation_config,
     evaluation_episodes,
 )
-from shared.atomic import write_atomic
+from shared.atomic import write_npz_atomic
 from shared.env.config import EnvConfig
 from shared.env.vec_env import BobVecEnv
 from shared.policy import PolicyError, learner_config_file, load_policy
@@ -426,11 +425,8 @@ def rescue(
 def save_rescues(path: Path, rescued: list[dict]) -> None:
     """Write the rescued episodes' steps (`stack_rescues`) to ``path`` (``.npz`` added if it
     lacks it, as numpy does) through a temporary file and a rename."""
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **stack_rescues(rescued))
-    write_atomic(
-        path if path.suffix == ".npz" else path.with_name(path.name + ".npz"), buffer.getvalue()
-    )
+    named = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+    write_npz_atomic(named, stack_rescues(rescued), compress=True)
 
 
 def learn(policy: str, data: dict[str, np.ndarray], out: Path, config: ImitateConfig) -> dict:

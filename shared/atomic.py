@@ -8,9 +8,12 @@ temporary file left by a kill is the writer's to clean up (checkpoints do, `shar
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 
 def write_atomic(path: Path, data: bytes) -> None:
@@ -30,3 +33,11 @@ def write_atomic(path: Path, data: bytes) -> None:
         os.fsync(directory)
     finally:
         os.close(directory)
+
+
+def write_npz_atomic(path: Path, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
+    """Write ``arrays`` as a numpy ``.npz`` archive to ``path`` (named as given) through a
+    temporary file and a rename."""
+    buffer = io.BytesIO()
+    (np.savez_compressed if compress else np.savez)(buffer, **arrays)
+    write_atomic(path, buffer.getvalue())

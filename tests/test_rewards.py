@@ -218,7 +218,7 @@ def test_the_path_term_joins_the_goal_term_under_commands_only():
 
 # ---- DeepMimic's joint weights (RewardConfig.joint_weights) ---------------------------------
 
-DIFF_WEIGHTS = {  # humanoid3d.txt's DiffWeight, written out so the test reads the file's values
+DIFF_WEIGHTS = {  # humanoid3d.txt's DiffWeight written out: the code's reading is checked
     "root": 1.0,
     "chest": 0.5,
     "neck": 0.3,

@@ -19,7 +19,6 @@ any moment leave either no file or a whole one.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import logging
 import os
@@ -30,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.assets import REPO_ROOT, asset_path, motion_file
-from shared.atomic import write_atomic
+from shared.atomic import write_npz_atomic
 from shared.motion.humanoid import CHARACTER_ASSET
 from shared.motion.retarget import Reference
 from shared.robot.mjcf import MODEL_PATH
@@ -117,14 +116,9 @@ def write_reference(path: Path, reference: Reference) -> None:
         "joint_names": list(reference.joint_names),
         "stats": reference.stats,
     }
-    buffer = io.BytesIO()
-    np.savez(
-        buffer,
-        meta=np.array(json.dumps(meta)),
-        **{name: getattr(reference, name) for name in ARRAYS},
-    )
+    arrays = {name: getattr(reference, name) for name in ARRAYS}
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, buffer.getvalue())
+    write_npz_atomic(path, {"meta": np.array(json.dumps(meta)), **arrays})
 
 
 def read_reference(path: Path, motion: str, dt: float) -> Reference:
