@@ -21,7 +21,12 @@ class PPOConfig:
     activation: str = "relu"
     """Hidden-layer nonlinearity: one of "relu", "tanh", "elu"."""
     init_log_std: float = -1.0
-    """Initial log standard deviation of the Gaussian policy (state independent)."""
+    """Initial log standard deviation of the Gaussian policy (with state_std: of every state)."""
+    state_std: bool = False
+    """Let the policy's log std depend on the state: the learnt vector plus a linear head on the
+    policy's last hidden layer, zero at the start (`shared.rl.model.ActorCritic`); off: one
+    vector for every state, PPO's own. A warm start from a policy without the head starts it at
+    zero, so the copy acts as its source."""
     obs_clip: float = 10.0
     """Normalised observations are clipped to [-obs_clip, obs_clip]."""
     learning_rate: float = 3e-4

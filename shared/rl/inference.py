@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from shared.rl.model import ActorCritic
+from shared.rl.model import LOG_STD_BOUNDS, ActorCritic
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 _ACTIVATIONS = {
@@ -51,24 +51,27 @@ class NumpyPolicy:
         self.std = (norm.var[:width] + norm.eps).sqrt().to(torch.float32).numpy().copy()
         self.clip = float(norm.clip)
         linears = [layer for layer in model.actor if isinstance(layer, nn.Linear)]
-        self.layers = [
-            (layer.weight.T.to(torch.float32).numpy().copy(), layer.bias.float().numpy().copy())
-            for layer in linears
-        ]
+        self.layers = [_transposed(layer) for layer in linears]
         self.activation = _ACTIVATIONS[model.activation]
         self.log_std = model.log_std.float().numpy().copy()
         self.std_action = np.exp(self.log_std)
         self._logp_constant = float(self.log_std.sum() + len(self.log_std) * _LOG_SQRT_2PI)
+        head = model.std_head
+        self.std_head = None if head is None else _transposed(head)
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         """Return the Gaussian mean mu(obs) [N, act_dim] of raw observations [N, obs_dim] (or
         of their policy inputs alone)."""
+        return self._forward(obs)[0]
+
+    def _forward(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the mean [N, act_dim] and the last hidden layer [N, width] of ``obs``."""
         x = np.asarray(obs, dtype=np.float32)[:, : self.width]
         x = np.clip((x - self.mean) / self.std, -self.clip, self.clip)
         for weight, bias in self.layers[:-1]:
             x = self.activation(x @ weight + bias)
         weight, bias = self.layers[-1]
-        return x @ weight + bias
+        return x @ weight + bias, x
 
     def act(
         self, obs: np.ndarray, deterministic: bool = False, fresh: np.ndarray | None = None
@@ -77,10 +80,17 @@ class NumpyPolicy:
 
         ``fresh`` [N] bool: rows whose episode starts with this observation (their correlated
         noise starts anew; nothing to do without correlation)."""
-        mean = self.mean_action(obs)
-        action = mean if deterministic else mean + self.std_action * self._draw(mean.shape, fresh)
-        z = (action - mean) / self.std_action
-        return action, -0.5 * np.einsum("ij,ij->i", z, z) - self._logp_constant
+        mean, hidden = self._forward(obs)
+        if self.std_head is None:
+            std, constant = self.std_action, self._logp_constant
+        else:  # each state's own log std (`ActorCritic.policy`)
+            weight, bias = self.std_head
+            log_std = np.clip(self.log_std + hidden @ weight + bias, *LOG_STD_BOUNDS)
+            std = np.exp(log_std)
+            constant = log_std.sum(-1) + log_std.shape[-1] * _LOG_SQRT_2PI
+        action = mean if deterministic else mean + std * self._draw(mean.shape, fresh)
+        z = (action - mean) / std
+        return action, -0.5 * np.einsum("ij,ij->i", z, z) - constant
 
     def _draw(self, shape: tuple[int, ...], fresh: np.ndarray | None) -> np.ndarray:
         """Return this step's standard-normal noise [N, act_dim]: independent draws, or the
@@ -97,3 +107,8 @@ class NumpyPolicy:
             noise[fresh] = xi[fresh]
         self._noise = noise
         return noise
+
+
+def _transposed(layer: nn.Linear) -> tuple[np.ndarray, np.ndarray]:
+    """Return a linear layer's (weight.T, bias) as float32 numpy arrays, for x @ W + b."""
+    return layer.weight.T.to(torch.float32).numpy().copy(), layer.bias.float().numpy().copy()

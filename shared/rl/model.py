@@ -11,6 +11,8 @@ from shared.rl.config import PPOConfig
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+LOG_STD_BOUNDS = (-5.0, 0.0)
+"""Where a state-dependent log std is clamped (std 0.007 to 1, in units of the actions' [-1, 1])."""
 
 
 class RunningNormalizer(nn.Module):
@@ -114,6 +116,12 @@ def mlp(
     return nn.Sequential(*layers)
 
 
+def _zeroed(layer: nn.Linear) -> nn.Linear:
+    nn.init.zeros_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
 def _orthogonal(layer: nn.Linear, gain: float) -> nn.Linear:
     nn.init.orthogonal_(layer.weight, gain)
     nn.init.zeros_(layer.bias)
@@ -121,7 +129,14 @@ def _orthogonal(layer: nn.Linear, gain: float) -> nn.Linear:
 
 
 class ActorCritic(nn.Module):
-    """Gaussian MLP policy with a state-independent log std and a separate MLP critic.
+    """Gaussian MLP policy with a learnt log std and a separate MLP critic.
+
+    The log std is one learnt vector (state independent, PPO's own), or with ``state_std`` that
+    vector plus a linear head on the policy's last hidden layer, clamped to LOG_STD_BOUNDS: the
+    policy can explore more where it pays (the steps after a push) and less where it does not
+    (the calm walk, whose tracking noise costs). The head starts at zero weights, so a fresh or
+    warm-started model acts as one without it; its input is detached, so the std's gradient
+    leaves the features of the mean alone.
 
     Every method takes raw observations and normalises them with `normalizer`; the normaliser is
     only changed by an explicit `normalizer.update(raw_obs)`. Actions are unbounded Gaussian
@@ -146,6 +161,7 @@ class ActorCritic(nn.Module):
         critic_hidden_sizes: tuple[int, ...] = (),
         critic_inputs: int = 0,
         value_scale: bool = False,
+        state_std: bool = False,
     ) -> None:
         super().__init__()
         if activation not in _ACTIVATIONS:
@@ -163,6 +179,7 @@ class ActorCritic(nn.Module):
         self.actor = mlp(self.policy_dim, self.hidden_sizes, act_dim, activation, out_gain=0.01)
         self.critic = mlp(obs_dim, self.critic_hidden_sizes, 1, activation, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
+        self.std_head = _zeroed(nn.Linear(self.hidden_sizes[-1], act_dim)) if state_std else None
         self.value_scale = ValueScale() if value_scale else None
 
     @classmethod
@@ -180,6 +197,7 @@ class ActorCritic(nn.Module):
             config.critic_hidden_sizes,
             critic_inputs,
             value_scale=config.value_norm_rate > 0.0,
+            state_std=config.state_std,
         )
 
     @property
@@ -214,27 +232,44 @@ class ActorCritic(nn.Module):
         of their policy inputs alone [..., policy_dim]."""
         return self.actor(self.normalizer(obs[..., : self.policy_dim]))
 
-    def log_prob(self, mean: Tensor, actions: Tensor) -> Tensor:
-        """Return sum_i log N(a_i; mu_i, sigma_i) over the action dimension."""
-        z = (actions - mean) * torch.exp(-self.log_std)
-        return (-0.5 * z.square() - self.log_std - _LOG_SQRT_2PI).sum(-1)
+    def policy(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """Return the Gaussian's mean [..., act_dim] and log std: the learnt vector [act_dim],
+        or with a state std head each state's own [..., act_dim]."""
+        if self.std_head is None:
+            return self.mean_action(obs), self.log_std
+        hidden = self.actor[:-1](self.normalizer(obs[..., : self.policy_dim]))
+        log_std = self.log_std + self.std_head(hidden.detach())
+        return self.actor[-1](hidden), log_std.clamp(*LOG_STD_BOUNDS)
 
-    def entropy(self) -> Tensor:
-        """Return the Gaussian entropy sum_i (1/2 + log sqrt(2 pi) + log sigma_i)."""
-        return (0.5 + _LOG_SQRT_2PI + self.log_std).sum()
+    def log_prob(self, mean: Tensor, actions: Tensor, log_std: Tensor | None = None) -> Tensor:
+        """Return sum_i log N(a_i; mu_i, sigma_i) over the action dimension (``log_std``: from
+        `policy`; None: the learnt vector)."""
+        log_std = self.log_std if log_std is None else log_std
+        z = (actions - mean) * torch.exp(-log_std)
+        return (-0.5 * z.square() - log_std - _LOG_SQRT_2PI).sum(-1)
+
+    def entropy(self, log_std: Tensor | None = None) -> Tensor:
+        """Return the Gaussian entropy sum_i (1/2 + log sqrt(2 pi) + log sigma_i): a scalar for
+        the learnt vector, one per state for a state's own log std."""
+        log_std = self.log_std if log_std is None else log_std
+        return (0.5 + _LOG_SQRT_2PI + log_std).sum(-1)
 
     @torch.no_grad()
     def act(self, obs: Tensor, deterministic: bool = False) -> tuple[Tensor, Tensor, Tensor]:
         """Sample an action and return (action, log-prob of that action, value)."""
-        mean = self.mean_action(obs)
-        noise = 0.0 if deterministic else torch.exp(self.log_std) * torch.randn_like(mean)
+        mean, log_std = self.policy(obs)
+        noise = 0.0 if deterministic else torch.exp(log_std) * torch.randn_like(mean)
         action = mean + noise  # a = mu + sigma * N(0, I)
-        return action, self.log_prob(mean, action), self.value(obs)
+        return action, self.log_prob(mean, action, log_std), self.value(obs)
 
     def evaluate(
-        self, obs: Tensor, actions: Tensor, mean: Tensor | None = None
+        self,
+        obs: Tensor,
+        actions: Tensor,
+        policy: tuple[Tensor, Tensor] | None = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """Return (log-prob of actions, entropy per sample, value), differentiably; ``mean``:
-        mean_action(obs), where the caller has it already."""
-        logp = self.log_prob(self.mean_action(obs) if mean is None else mean, actions)
-        return logp, self.entropy().expand_as(logp), self.value(obs)
+        """Return (log-prob of actions, entropy per sample, value), differentiably; ``policy``:
+        `policy(obs)`, where the caller has it already."""
+        mean, log_std = self.policy(obs) if policy is None else policy
+        logp = self.log_prob(mean, actions, log_std)
+        return logp, self.entropy(log_std).expand_as(logp), self.value(obs)

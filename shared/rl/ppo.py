@@ -119,8 +119,8 @@ class PPO:
 
     def _step(self, mb: Batch) -> dict[str, float]:
         cfg = self.config
-        mean = self.model.mean_action(mb["obs"])  # kept for the mirror term
-        logp, entropy, value = self.model.evaluate(mb["obs"], mb["actions"], mean)
+        mean, log_std = self.model.policy(mb["obs"])  # the mean kept for the mirror term
+        logp, entropy, value = self.model.evaluate(mb["obs"], mb["actions"], (mean, log_std))
         ratio = torch.exp(logp - mb["logp_anchor"])  # r = pi_theta(a|s) / anchor(a|s)
         adv = mb["advantages"]
         clipped = ratio.clamp(1.0 - cfg.clip_ratio, 1.0 + cfg.clip_ratio)
@@ -138,6 +138,9 @@ class PPO:
             mirror_error = self._mirror_error(mb["obs"], mean)
             loss = loss + cfg.mirror_coef * mirror_error
             terms["mirror_error"] = mirror_error.item()
+        if self.model.std_head is not None:  # how far the states' noise has spread apart
+            stds = torch.exp(log_std.detach()).mean(-1)
+            terms.update(state_std_min=stds.min().item(), state_std_max=stds.max().item())
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norms = self._clip_gradients()

@@ -34,12 +34,14 @@ def model_metadata(model: ActorCritic) -> dict[str, Any]:
         "obs_clip": model.obs_clip,
         "critic_inputs": model.critic_inputs,
         "value_scale": model.value_scale is not None,
+        "state_std": model.std_head is not None,
     }
 
 
 def read_model_metadata(meta: Any) -> dict[str, Any]:
     """Validate a model description and return it with what older files lack filled in
-    (`critic_hidden_sizes`: the policy's widths; `critic_inputs`: none; `value_scale`: off);
+    (`critic_hidden_sizes`: the policy's widths; `critic_inputs`: none; `value_scale` and
+    `state_std`: off);
     raise WeightsError naming a bad field."""
     if not isinstance(meta, dict):
         raise WeightsError("metadata must be a JSON object")
@@ -47,6 +49,7 @@ def read_model_metadata(meta: Any) -> dict[str, Any]:
         "critic_hidden_sizes": meta.get("hidden_sizes"),
         "critic_inputs": 0,
         "value_scale": False,
+        "state_std": False,
     }
     meta = {**older, **meta}
     _check_metadata(meta)
@@ -69,6 +72,7 @@ def _build(meta: dict[str, Any]) -> ActorCritic:
         critic_hidden_sizes=tuple(meta["critic_hidden_sizes"]),
         critic_inputs=meta["critic_inputs"],
         value_scale=meta["value_scale"],
+        state_std=meta["state_std"],
     )
 
 
@@ -173,8 +177,9 @@ def _check_metadata(meta: dict[str, Any]) -> None:
         raise WeightsError(
             f"critic_inputs must be an integer in [0, obs_dim = {meta['obs_dim']}), got {critic!r}"
         )
-    if not isinstance(meta.get("value_scale"), bool):
-        raise WeightsError(f"value_scale must be true or false, got {meta.get('value_scale')!r}")
+    for key in ("value_scale", "state_std"):
+        if not isinstance(meta.get(key), bool):
+            raise WeightsError(f"{key} must be true or false, got {meta.get(key)!r}")
     if meta.get("activation") not in ACTIVATIONS:
         raise WeightsError(f"activation must be in {ACTIVATIONS}, got {meta.get('activation')!r}")
     clip = meta.get("obs_clip")

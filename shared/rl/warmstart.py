@@ -16,6 +16,10 @@ start with zero weights out of them, so again the copy acts exactly as its sourc
 A value scale (`ValueScale`, PopArt) may be on in either and off in the other: a target with
 one the source lacks starts it at mean 0 and std 1 (its V is the copied network's, exactly);
 a source's scale that the target lacks is folded into the target's last critic layer.
+
+A state std head (`ActorCritic.state_std`) the target has and the source lacks starts at zero:
+the copy's log std is the source's vector in every state. A source's head cannot be dropped
+without changing the policy, so a target without one is refused.
 """
 
 from __future__ import annotations
@@ -60,11 +64,18 @@ def warm_start(target: ActorCritic, source: ActorCritic) -> None:
             f"the source's policy reads {source.obs_dim} inputs, the target's only "
             f"{target.policy_dim} (its last {target.critic_inputs} are its critic's alone)"
         )
+    if source.std_head is not None and target.std_head is None:
+        raise WarmStartError(
+            "the source's log std depends on the state (ppo.state_std): it seeds only a "
+            "target with a state std head"
+        )
     shared = source.obs_dim
     theirs = source.state_dict()
     for name, mine in target.state_dict().items():
         if name.startswith("value_scale.") and source.value_scale is None:
             continue  # the target's own value scale: it starts at the identity
+        if name.startswith("std_head.") and source.std_head is None:
+            continue  # the target's own head: zero, the source's vector in every state
         value = theirs[name]
         if mine.shape == value.shape:
             mine.copy_(value)
