@@ -1,10 +1,12 @@
 """A policy whose exploration noise depends on the state (`ppo.state_std`)."""
 
 import gc
+import json
 from dataclasses import replace
 
 import numpy as np
 import pytest
+import safetensors.torch
 import torch
 
 from services.learner.service import LearnerConfig, LearnerService
@@ -14,7 +16,13 @@ from shared.rl.config import PPOConfig
 from shared.rl.inference import NumpyPolicy
 from shared.rl.model import LOG_STD_BOUNDS, ActorCritic
 from shared.rl.ppo import PPO
-from shared.rl.serialize import model_from_bytes, weights_to_bytes
+from shared.rl.serialize import (
+    WeightsError,
+    load_weights,
+    model_from_bytes,
+    read_safetensors,
+    weights_to_bytes,
+)
 from shared.rl.warmstart import WarmStartError, warm_start
 from shared.wire.bus import InProcBus
 
@@ -144,6 +152,29 @@ def test_the_head_travels_with_the_weights():
     assert torch.equal(rebuilt.policy(obs)[1], model.policy(obs)[1])
     plain, _ = model_from_bytes(weights_to_bytes(_model(state_std=False), 1))
     assert plain.std_head is None
+    with pytest.raises(WeightsError, match="state_std"):  # into an actor's plain model
+        load_weights(plain, weights_to_bytes(model, 2))
+
+
+def _claiming(blob: bytes, state_std) -> bytes:
+    """Return blob with its metadata's state_std replaced."""
+    metadata, tensors = read_safetensors(blob)
+    meta = {**json.loads(metadata["bobmimic"]), "state_std": state_std}
+    return safetensors.torch.save(tensors, metadata={"bobmimic": json.dumps(meta)})
+
+
+@pytest.mark.parametrize(
+    ("headed", "claimed", "message"),
+    [
+        (True, "yes", "state_std must be true or false"),
+        (True, False, "unknown"),  # a head's tensors in a blob that says it has none
+        (False, True, "missing"),  # a head said, its tensors absent
+    ],
+)
+def test_a_blob_whose_head_and_word_disagree_is_refused(headed, claimed, message):
+    blob = weights_to_bytes(_spread(_model()) if headed else _model(state_std=False), 1)
+    with pytest.raises(WeightsError, match=message):
+        model_from_bytes(_claiming(blob, claimed))
 
 
 def test_a_plain_policy_seeds_a_state_std_one_and_not_the_other_way():
