@@ -361,3 +361,35 @@ def test_a_run_resumes_only_the_problem_its_checkpoints_learnt(tmp_path):
     with pytest.raises(RunMismatch, match=r"ppo.critic_hidden_sizes \(\) -> \(512, 512\)"):
         wider.start()  # its checkpoints hold another value network
     wider.close()
+
+
+def test_a_resumed_run_learns_at_the_rates_its_flags_give(tmp_path):
+    """The optimiser's state in a checkpoint carries the rates it was saved with; `--lr` and
+    the critic's own rate on a resume are the ones it trains at (a lower rate for a line's last
+    stage), while the rate that kl_mode adaptive_lr adapted goes on from where it got to."""
+    from services.learner.service import LearnerService
+    from shared.wire.bus import InProcBus
+
+    def started(*flags: str) -> LearnerService:
+        parser = argparse.ArgumentParser()
+        add_arguments(parser)
+        args = parser.parse_args(["--run", "walk", "--run-dir", str(tmp_path), *flags])
+        learner = LearnerService(InProcBus(), config_from_args(args), "l1")
+        learner.start()
+        return learner
+
+    def rates(learner: LearnerService) -> list[float]:
+        return [group["lr"] for group in learner.ppo.optimizer.param_groups]
+
+    first = started("--recipe", "strong")
+    assert rates(first) == [3e-4, 1e-3]
+    assert first.checkpoint()
+    first.close()
+    lower = started("--recipe", "strong", "--lr", "1e-4", "--set", "ppo.critic_learning_rate=5e-4")
+    assert lower.version == first.version and rates(lower) == [1e-4, 5e-4]
+    lower.ppo.optimizer.param_groups[0]["lr"] = 2e-5  # as adaptive_lr would have left it
+    assert lower.checkpoint()
+    lower.close()
+    adaptive = started("--recipe", "strong", "--set", "ppo.kl_mode=adaptive_lr")
+    assert rates(adaptive) == [2e-5, 1e-3]
+    adaptive.close()

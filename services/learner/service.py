@@ -287,6 +287,8 @@ class LearnerService:
                 self.version = checkpoint.version
                 self.counters.update(checkpoint.counters)
                 _log.info("resumed from %s: version %d", checkpoint.path.name, self.version)
+                for was, now in self.ppo.take_configured_rates():
+                    _log.info("learning rate %g -> %g (the config's)", was, now)
         if checkpoint is None and self.config.init_from:
             self._warm_start(self.config.init_from)
         if self.config.demonstrations or self.config.ppo.demo_coef > 0.0:

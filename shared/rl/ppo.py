@@ -72,6 +72,24 @@ class PPO:
         (`PPOConfig.mirror_coef`; `shared.env.mirror.PolicyMirror`)."""
         self.mirror = mirror
 
+    def take_configured_rates(self) -> list[tuple[float, float]]:
+        """Set each parameter group's rate to the config's and return (was, now) for each one
+        that changed. An optimiser state loaded from a checkpoint carries the rates it was
+        saved with: a resume with another `learning_rate` or `critic_learning_rate` takes the
+        new ones, except the rate that kl_mode "adaptive_lr" adapts (the policy's), which goes
+        on from where it had got to."""
+        cfg = self.config
+        rates = [cfg.learning_rate]
+        if cfg.critic_learning_rate is not None:
+            rates.append(cfg.critic_learning_rate)
+        changed = []
+        for index, (group, rate) in enumerate(zip(self.optimizer.param_groups, rates, strict=True)):
+            if (index == 0 and cfg.kl_mode == "adaptive_lr") or group["lr"] == rate:
+                continue
+            changed.append((float(group["lr"]), rate))
+            group["lr"] = rate
+        return changed
+
     @property
     def learning_rate(self) -> float:
         """Return the optimiser's current learning rate (the policy's, under a critic's own)."""
