@@ -30,14 +30,6 @@ OBS, ACT = 5, 3
 CONFIG = PPOConfig(hidden_sizes=(16, 16), minibatch_size=64, epochs=2, device="cpu", state_std=True)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def _model(seed: int = 0, state_std: bool = True) -> ActorCritic:
     torch.manual_seed(seed)
     return ActorCritic.from_config(OBS, ACT, replace(CONFIG, state_std=state_std))
