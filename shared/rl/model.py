@@ -132,11 +132,11 @@ class ActorCritic(nn.Module):
     """Gaussian MLP policy with a learnt log std and a separate MLP critic.
 
     The log std is one learnt vector (state independent, PPO's own), or with ``state_std`` that
-    vector plus a linear head on the policy's last hidden layer, clamped to LOG_STD_BOUNDS: the
-    policy can explore more where it pays (the steps after a push) and less where it does not
-    (the calm walk, whose tracking noise costs). The head starts at zero weights, so a fresh or
-    warm-started model acts as one without it; its input is detached, so the std's gradient
-    leaves the features of the mean alone.
+    vector plus a linear head on the policy's last hidden layer, clamped to LOG_STD_BOUNDS: PPO
+    can then widen the noise where wide actions pay and narrow it where they cost (the calm
+    walk's tracking). The head starts at zero weights, so a fresh or warm-started model acts as
+    one without it; its input is detached, so the std's gradient leaves the mean's features
+    alone.
 
     Every method takes raw observations and normalises them with `normalizer`; the normaliser is
     only changed by an explicit `normalizer.update(raw_obs)`. Actions are unbounded Gaussian

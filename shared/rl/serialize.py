@@ -41,8 +41,7 @@ def model_metadata(model: ActorCritic) -> dict[str, Any]:
 def read_model_metadata(meta: Any) -> dict[str, Any]:
     """Validate a model description and return it with what older files lack filled in
     (`critic_hidden_sizes`: the policy's widths; `critic_inputs`: none; `value_scale` and
-    `state_std`: off);
-    raise WeightsError naming a bad field."""
+    `state_std`: off); raise WeightsError naming a bad field."""
     if not isinstance(meta, dict):
         raise WeightsError("metadata must be a JSON object")
     older = {

@@ -17,7 +17,7 @@ A value scale (`ValueScale`, PopArt) may be on in either and off in the other: a
 one the source lacks starts it at mean 0 and std 1 (its V is the copied network's, exactly);
 a source's scale that the target lacks is folded into the target's last critic layer.
 
-A state std head (`ActorCritic.state_std`) the target has and the source lacks starts at zero:
+A state std head (`ppo.state_std`) the target has and the source lacks starts at zero:
 the copy's log std is the source's vector in every state. A source's head cannot be dropped
 without changing the policy, so a target without one is refused.
 """
