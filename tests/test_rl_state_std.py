@@ -2,6 +2,7 @@
 
 import gc
 import json
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -81,12 +82,12 @@ def test_the_std_learns_apart_from_the_mean_features():
 
 def _stds(model: ActorCritic, obs: torch.Tensor) -> torch.Tensor:
     with torch.no_grad():
-        return model.policy(obs)[1].expand(len(obs), ACT).exp().mean(-1)
+        return model.policy(obs)[1].exp().mean(-1)
 
 
 def test_ppo_widens_the_noise_where_wide_actions_pay_and_narrows_it_where_they_do_not():
     """States with x0 > 0 reward actions far from the mean, the others punish them: PPO with
-    a state std widens the first's noise and narrows the second's; with one vector it cannot."""
+    a state std widens the first's noise and narrows the second's."""
 
     def batch(model):
         obs = torch.randn(512, OBS)
@@ -105,17 +106,14 @@ def test_ppo_widens_the_noise_where_wide_actions_pay_and_narrows_it_where_they_d
 
     probe = torch.randn(400, OBS)
     wide = probe[:, 0] > 0
-    for state_std in (True, False):
-        ppo = PPO(_model(seed=2, state_std=state_std), replace(CONFIG, state_std=state_std), seed=3)
-        for _ in range(60):
-            stats = ppo.update(batch(ppo.model))
-        stds = _stds(ppo.model, probe)
-        ratio = stds[wide].mean() / stds[~wide].mean()
-        if state_std:
-            assert ratio > 1.3, ratio
-            assert stats["state_std_max"] > stats["state_std_min"]
-        else:
-            assert abs(ratio - 1.0) < 1e-6
+    ppo = PPO(_model(seed=2), CONFIG, seed=3)
+    for _ in range(60):
+        stats = ppo.update(batch(ppo.model))
+    stds = _stds(ppo.model, probe)
+    start = math.exp(CONFIG.init_log_std)
+    assert stds[wide].mean() > start > stds[~wide].mean()  # wider, and narrower
+    assert stds[wide].mean() > 1.3 * stds[~wide].mean()
+    assert stats["state_std_max"] > stats["state_std_min"]
 
 
 def test_the_actors_numpy_sampler_has_the_same_stds_and_log_probs():

@@ -230,14 +230,18 @@ class ActorCritic(nn.Module):
     def mean_action(self, obs: Tensor) -> Tensor:
         """Return the Gaussian mean mu(obs) [..., act_dim] of observations [..., obs_dim] or
         of their policy inputs alone [..., policy_dim]."""
-        return self.actor(self.normalizer(obs[..., : self.policy_dim]))
+        return self.actor(self._policy_inputs(obs))
+
+    def _policy_inputs(self, obs: Tensor) -> Tensor:
+        """Return the normalised inputs the policy reads (the first ``policy_dim``)."""
+        return self.normalizer(obs[..., : self.policy_dim])
 
     def policy(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Return the Gaussian's mean [..., act_dim] and log std: the learnt vector [act_dim],
         or with a state std head each state's own [..., act_dim]."""
         if self.std_head is None:
             return self.mean_action(obs), self.log_std
-        hidden = self.actor[:-1](self.normalizer(obs[..., : self.policy_dim]))
+        hidden = self.actor[:-1](self._policy_inputs(obs))
         log_std = self.log_std + self.std_head(hidden.detach())
         return self.actor[-1](hidden), log_std.clamp(*LOG_STD_BOUNDS)
 
