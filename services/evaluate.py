@@ -22,8 +22,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from services.evaluator.evaluate import Push, evaluate_policy
+from services.evaluator.evaluate import FAIL_BODY_ERROR_M, Push, evaluate_policy
 from shared.policy import PolicyError, load_policy
+
+CLOSE_CALL_M = 0.1
+"""A pushed episode that succeeded with its largest mean body distance within this of the
+0.5 m rule is a close call (`margin`)."""
 
 _COLUMNS = (
     ("success_rate", "success", "{:.2f}"),
@@ -156,7 +160,22 @@ def _total(reports: list[dict]) -> dict[str, dict]:
             "successes": successes,
             "success_rate": successes / episodes,
         }
+        if all("pushes" in f and not f.get("falls_only") for f in runs):
+            total[motion]["margin"] = margin([f["pushes"] for f in runs])
     return total
+
+
+def margin(pushes: list[dict]) -> dict:
+    """Return how near the 0.5 m rule the pushed episodes that succeeded came, over one seed's
+    ``pushes`` or several: how many succeeded, the median of their largest mean body distance
+    to the reference (m) and how many came within CLOSE_CALL_M of the rule (close calls)."""
+    succeeded = np.concatenate([p["succeeded"] for p in pushes]).astype(bool)
+    peaks = np.concatenate([p["peak_m"] for p in pushes])[succeeded]
+    return {
+        "succeeded": int(succeeded.sum()),
+        "peak_median_m": float(np.median(peaks)) if len(peaks) else None,
+        "close_calls": int((peaks > FAIL_BODY_ERROR_M - CLOSE_CALL_M).sum()),
+    }
 
 
 def evaluate_seed(args: argparse.Namespace, seed: int, bars: bool = True) -> dict:
@@ -211,10 +230,11 @@ def text(report: dict) -> str:
         f"{motion} {t['successes']} of {t['episodes']} ({t['success_rate']:.2f})"
         for motion, t in report["total"].items()
     ]
+    margins = [_margin_line(m, t["margin"]) for m, t in report["total"].items() if "margin" in t]
     return "\n\n".join(
         [
             *(table(r) for r in report["reports"]),
-            f"successes over seeds {seeds}: " + ", ".join(cells),
+            "\n".join([f"successes over seeds {seeds}: " + ", ".join(cells), *margins]),
         ]
     )
 
@@ -245,7 +265,23 @@ def table(report: dict) -> str:
     ]
     where = [_where_line(m, f["failed_at"]) for m, f in rows.items() if f.get("failures")]
     starts = [_start_line(m, f["by_start_phase"]) for m, f in rows.items() if "by_start_phase" in f]
-    return "\n".join([title, *body, *failures, *where, *starts])
+    margins = [
+        _margin_line(m, margin([f["pushes"]]))
+        for m, f in rows.items()
+        if "pushes" in f and not f.get("falls_only")
+    ]
+    return "\n".join([title, *body, *failures, *where, *starts, *margins])
+
+
+def _margin_line(motion: str, near: dict) -> str:
+    """Say how near the 0.5 m rule the pushed episodes that succeeded came."""
+    if not near["succeeded"]:
+        return f"{motion}: no pushed episode succeeded"
+    return (
+        f"{motion} pushed episodes that succeeded: {near['succeeded']}, their largest mean body "
+        f"distance median {near['peak_median_m']:.2f} m, {near['close_calls']} within "
+        f"{CLOSE_CALL_M:.1f} m of the {FAIL_BODY_ERROR_M:.1f} m rule"
+    )
 
 
 def _where_line(motion: str, at: dict) -> str:

@@ -90,6 +90,31 @@ def test_every_pushed_episode_is_drawn_where_its_push_came(tmp_path, capsys):
     assert "add --push" in capsys.readouterr().err
 
 
+def test_each_pushed_episode_says_how_near_the_rule_it_came(capsys):
+    """Every pushed episode's largest mean body distance: past 0.5 m where it failed, within
+    it where it succeeded; the totals count the close calls (within 0.1 m) over the seeds, as
+    the text says."""
+    argv = ["evaluate", "policies/walk-push", "--episodes", "6", "--push", "300"]
+    assert main([*argv, "--seed", "3", "--seed", "4", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    succeeded, peaks = [], []
+    for seed in report["reports"]:
+        pushes = seed["eval"]["walk"]["pushes"]
+        succeeded += pushes["succeeded"]
+        peaks += pushes["peak_m"]
+    succeeded, peaks = np.array(succeeded), np.array(peaks)
+    assert (peaks > 0.05).all() and (peaks[~succeeded] > 0.5).all()
+    assert (peaks[succeeded] <= 0.5).all() and 0 < succeeded.sum() < len(succeeded)
+    near = report["total"]["walk"]["margin"]
+    assert near["succeeded"] == succeeded.sum()
+    assert near["close_calls"] == int((peaks[succeeded] > 0.4).sum())
+    assert near["peak_median_m"] == pytest.approx(np.median(peaks[succeeded]))
+    assert main([*argv, "--seed", "3", "--seed", "4"]) == 0
+    last = capsys.readouterr().out.splitlines()[-1]
+    assert last.startswith(f"walk pushed episodes that succeeded: {succeeded.sum()}, ")
+    assert last.endswith(f", {near['close_calls']} within 0.1 m of the 0.5 m rule")
+
+
 def test_the_table_names_the_policy_and_its_motion(capsys):
     assert main(["evaluate", WALK, "--episodes", "2", "--motion", "walk"]) == 0
     out = capsys.readouterr().out
@@ -158,9 +183,9 @@ def test_several_seeds_give_each_seeds_figures_and_the_successes_over_all(capsys
     assert main([*argv[:-1], "--seed", "4", "--seed", "5"]) == 0
     out = capsys.readouterr().out
     assert out.count("episodes per motion") == 2 and ", seed 5\n" in out
-    assert out.rstrip().endswith(
-        f"successes over seeds 4 / 5: walk {total['successes']} of 6 ({total['success_rate']:.2f})"
-    )
+    rate = f"{total['success_rate']:.2f}"
+    totals = f"successes over seeds 4 / 5: walk {total['successes']} of 6 ({rate})"
+    assert out.rstrip().splitlines()[-2] == totals  # then how near the rule they came
 
 
 def test_a_seed_range_in_two_processes_gives_the_figures_of_the_seeds_one_by_one(capsys):

@@ -64,6 +64,7 @@ class _Tally:
         self.windows = np.zeros(self.n, dtype=int)  # travel windows counted (commands)
         self.offset = np.full((self.n, 2), np.nan)  # pelvis ahead, left at the failure (m)
         self.failed_step = np.zeros(self.n, dtype=int)  # the step an episode failed on
+        self.peak = np.zeros(self.n)  # each episode's largest mean body distance (m)
         self.push_phase = np.full(self.n, np.nan)  # clip phase at each push's start
         self.push_toward = np.full(self.n, np.nan)  # push direction from Bob's heading (rad)
 
@@ -149,6 +150,7 @@ def _record(tally: _Tally, reward: np.ndarray, info: dict, fail_body_error_m: fl
         held[FALL_CAUSES.index("far_from_reference")] |= far
         tally.cause[failing] = np.argmax(held[:, failing], axis=0)  # the first cause in order
     tally.failed |= failing
+    tally.peak = np.where(tally.running, np.maximum(tally.peak, info["body_error_m"]), tally.peak)
     tally.add("return", reward)
     tally.add("body", info["body_error_m"])
     tally.add("relative", info["body_error_relative_m"])
@@ -313,14 +315,16 @@ def _failed_at(env: BobVecEnv, tally: _Tally, start_phase: np.ndarray, pushes) -
 
 def _pushes(tally: _Tally) -> dict[str, list]:
     """Return every episode's push: its direction from Bob's heading (degrees, 90 his left),
-    the clip phase it started at (None: the episode failed before it) and whether the episode
-    succeeded."""
+    the clip phase it started at (None: the episode failed before it), whether the episode
+    succeeded and its largest mean body distance to the reference (m; how near the 0.5 m rule
+    a pushed episode that succeeded came)."""
     pushed = np.isfinite(tally.push_phase)
     toward, phase = np.degrees(tally.push_toward), tally.push_phase
     return {
         "toward_deg": [float(a) if p else None for a, p in zip(toward, pushed, strict=True)],
         "phase": [float(x) if p else None for x, p in zip(phase, pushed, strict=True)],
         "succeeded": (~tally.failed).tolist(),
+        "peak_m": tally.peak.tolist(),
     }
 
 
