@@ -160,9 +160,15 @@ def _total(reports: list[dict]) -> dict[str, dict]:
             "successes": successes,
             "success_rate": successes / episodes,
         }
-        if all("pushes" in f and not f.get("falls_only") for f in runs):
+        if all(map(_judged_pushes, runs)):
             total[motion]["margin"] = margin([f["pushes"] for f in runs])
     return total
+
+
+def _judged_pushes(figures: dict) -> bool:
+    """Whether a motion's figures have pushed episodes judged by the 0.5 m rule (not falls
+    only), so that how near the rule they came means something."""
+    return "pushes" in figures and not figures.get("falls_only")
 
 
 def margin(pushes: list[dict]) -> dict:
@@ -230,13 +236,21 @@ def text(report: dict) -> str:
         f"{motion} {t['successes']} of {t['episodes']} ({t['success_rate']:.2f})"
         for motion, t in report["total"].items()
     ]
-    margins = [_margin_line(m, t["margin"]) for m, t in report["total"].items() if "margin" in t]
-    return "\n\n".join(
-        [
-            *(table(r) for r in report["reports"]),
-            "\n".join([f"successes over seeds {seeds}: " + ", ".join(cells), *margins]),
-        ]
-    )
+    reports, motions = report["reports"], report["total"]
+    where = [
+        _where_line(m, _failed_over(reports, m))
+        for m in motions
+        if any(r["eval"][m].get("failures") for r in reports)
+    ]
+    margins = [_margin_line(m, t["margin"]) for m, t in motions.items() if "margin" in t]
+    totals = [f"successes over seeds {seeds}: " + ", ".join(cells), *where, *margins]
+    return "\n\n".join([*(table(r) for r in reports), "\n".join(totals)])
+
+
+def _failed_over(reports: list[dict], motion: str) -> dict:
+    """Return one motion's ``failed_at`` over several seeds' reports, its lists joined."""
+    parts = [r["eval"][motion]["failed_at"] for r in reports if r["eval"][motion].get("failures")]
+    return {key: [x for part in parts for x in part[key]] for key in parts[0]}
 
 
 def table(report: dict) -> str:
@@ -265,18 +279,14 @@ def table(report: dict) -> str:
     ]
     where = [_where_line(m, f["failed_at"]) for m, f in rows.items() if f.get("failures")]
     starts = [_start_line(m, f["by_start_phase"]) for m, f in rows.items() if "by_start_phase" in f]
-    margins = [
-        _margin_line(m, margin([f["pushes"]]))
-        for m, f in rows.items()
-        if "pushes" in f and not f.get("falls_only")
-    ]
+    margins = [_margin_line(m, margin([f["pushes"]])) for m, f in rows.items() if _judged_pushes(f)]
     return "\n".join([title, *body, *failures, *where, *starts, *margins])
 
 
 def _margin_line(motion: str, near: dict) -> str:
     """Say how near the 0.5 m rule the pushed episodes that succeeded came."""
     if not near["succeeded"]:
-        return f"{motion}: no pushed episode succeeded"
+        return f"{motion} pushed episodes that succeeded: none"
     return (
         f"{motion} pushed episodes that succeeded: {near['succeeded']}, their largest mean body "
         f"distance median {near['peak_median_m']:.2f} m, {near['close_calls']} within "

@@ -1,6 +1,7 @@
 """`bobmimic evaluate`: offline figures of a committed policy, with and without pushes."""
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -64,10 +65,12 @@ def test_failed_episodes_say_where_the_push_took_the_pelvis(capsys):
     # 2000 N for 0.2 s: 5.6 m/s, past 0.5 m within a fraction of a second of the push's start
     assert len(at["after_push_s"]) == 4 and all(0.0 < t < 0.6 for t in at["after_push_s"])
     assert main(["evaluate", WALK, "--episodes", "4", "--push", "2000"]) == 0
-    line = next(x for x in capsys.readouterr().out.splitlines() if "failed with" in x)
+    lines = capsys.readouterr().out.splitlines()
+    line = next(x for x in lines if "failed with" in x)
     assert line.startswith("walk failed with the pelvis ahead in 1 (median 0.")
     assert ", behind in 1 (median 0." in line and ", beside in 2 (median 0." in line
     assert line.endswith(")") and " s after the push's start (median 0." in line
+    assert lines[-1] == "walk pushed episodes that succeeded: none"
 
 
 def test_every_pushed_episode_is_drawn_where_its_push_came(tmp_path, capsys):
@@ -110,9 +113,14 @@ def test_each_pushed_episode_says_how_near_the_rule_it_came(capsys):
     assert near["close_calls"] == int((peaks[succeeded] > 0.4).sum())
     assert near["peak_median_m"] == pytest.approx(np.median(peaks[succeeded]))
     assert main([*argv, "--seed", "3", "--seed", "4"]) == 0
-    last = capsys.readouterr().out.splitlines()[-1]
-    assert last.startswith(f"walk pushed episodes that succeeded: {succeeded.sum()}, ")
-    assert last.endswith(f", {near['close_calls']} within 0.1 m of the 0.5 m rule")
+    totals = capsys.readouterr().out.rstrip().split("\n\n")[-1].splitlines()
+    assert totals[0].startswith("successes over seeds 3 / 4: ")
+    # where the failures of both seeds were, counted together
+    counts = re.findall(r"(?:ahead|behind|beside) in (\d+) ", totals[1])
+    assert totals[1].startswith("walk failed with the pelvis ")
+    assert sum(map(int, counts)) == (~succeeded).sum()
+    assert totals[2].startswith(f"walk pushed episodes that succeeded: {succeeded.sum()}, ")
+    assert totals[2].endswith(f", {near['close_calls']} within 0.1 m of the 0.5 m rule")
 
 
 def test_the_table_names_the_policy_and_its_motion(capsys):
@@ -185,7 +193,7 @@ def test_several_seeds_give_each_seeds_figures_and_the_successes_over_all(capsys
     assert out.count("episodes per motion") == 2 and ", seed 5\n" in out
     rate = f"{total['success_rate']:.2f}"
     totals = f"successes over seeds 4 / 5: walk {total['successes']} of 6 ({rate})"
-    assert out.rstrip().splitlines()[-2] == totals  # then how near the rule they came
+    assert out.rstrip().split("\n\n")[-1].splitlines()[0] == totals  # then where they failed
 
 
 def test_a_seed_range_in_two_processes_gives_the_figures_of_the_seeds_one_by_one(capsys):
