@@ -28,6 +28,9 @@ from shared.policy import PolicyError, load_policy
 CLOSE_CALL_M = 0.1
 """A pushed episode that succeeded with its largest mean body distance within this of the
 0.5 m rule is a close call (`margin`)."""
+SIDES = ("ahead", "left", "behind", "right")
+"""The push directions of `by_push`, from Bob's heading: quarters of the circle, each centred
+on its name (ahead: -45 to 45 degrees; left, 90, his left)."""
 
 _COLUMNS = (
     ("success_rate", "success", "{:.2f}"),
@@ -85,6 +88,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also count episodes and successes per start phase, in BINS equal bins of the clip",
     )
     parser.add_argument(
+        "--by-push",
+        type=int,
+        default=0,
+        metavar="BINS",
+        help="with --push: also count pushed episodes and successes by the push's direction "
+        "from Bob's heading (ahead, left, behind, right) and the clip phase it came at, in "
+        "BINS equal bins of the clip (over several seeds: over all of them)",
+    )
+    parser.add_argument(
         "--plot",
         metavar="FILE.png",
         help="with --push: draw each episode's push, direction from Bob's heading against the "
@@ -113,8 +125,12 @@ def evaluate(args: argparse.Namespace) -> dict:
     jobs = getattr(args, "jobs", 1)
     if jobs < 1:
         raise PolicyError("--jobs must be at least 1")
+    bins = getattr(args, "by_push", 0)
     if len(seeds) == 1:
-        return evaluate_seed(args, seeds[0])
+        report = evaluate_seed(args, seeds[0])
+        for figures in report["eval"].values() if bins else ():
+            figures["by_push"] = by_push([figures["pushes"]], bins)
+        return report
     if jobs == 1:
         reports = [evaluate_seed(args, seed) for seed in seeds]
     else:
@@ -124,7 +140,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         "version": reports[0]["version"],
         "seeds": seeds,
         "reports": reports,
-        "total": _total(reports),
+        "total": _total(reports, bins),
     }
 
 
@@ -148,8 +164,9 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def _total(reports: list[dict]) -> dict[str, dict]:
-    """Return per motion the episodes and successes summed over the seeds' reports."""
+def _total(reports: list[dict], by_push_bins: int = 0) -> dict[str, dict]:
+    """Return per motion the episodes and successes summed over the seeds' reports (with
+    ``by_push_bins``, the pushed ones also by direction and phase: `by_push`)."""
     total = {}
     for motion in reports[0]["eval"]:
         runs = [r["eval"][motion] for r in reports]
@@ -162,6 +179,8 @@ def _total(reports: list[dict]) -> dict[str, dict]:
         }
         if all(map(_judged_pushes, runs)):
             total[motion]["margin"] = margin([f["pushes"] for f in runs])
+        if by_push_bins:
+            total[motion]["by_push"] = by_push([f["pushes"] for f in runs], by_push_bins)
     return total
 
 
@@ -184,6 +203,30 @@ def margin(pushes: list[dict]) -> dict:
     }
 
 
+def by_push(pushes: list[dict], bins: int) -> dict:
+    """Return the pushed episodes and their successes, over one seed's ``pushes`` or several,
+    by the push's direction from Bob's heading (rows: SIDES) and the clip phase it came at
+    (columns: ``bins`` equal bins). Episodes that failed before their push are not counted."""
+    episodes = np.zeros((len(SIDES), bins), dtype=int)
+    successes = np.zeros_like(episodes)
+    for push in pushes:
+        for toward, phase, ok in zip(
+            push["toward_deg"], push["phase"], push["succeeded"], strict=True
+        ):
+            if toward is None:
+                continue
+            side = int(((toward + 45.0) % 360.0) // 90.0)
+            column = min(int(phase * bins), bins - 1)
+            episodes[side, column] += 1
+            successes[side, column] += bool(ok)
+    return {
+        "bins": bins,
+        "sides": list(SIDES),
+        "episodes": episodes.tolist(),
+        "successes": successes.tolist(),
+    }
+
+
 def evaluate_seed(args: argparse.Namespace, seed: int, bars: bool = True) -> dict:
     """Evaluate the policy on each asked motion at one seed; return {motion: figures} with its
     version (``bars``: a progress bar per motion)."""
@@ -198,6 +241,10 @@ def evaluate_seed(args: argparse.Namespace, seed: int, bars: bool = True) -> dic
         raise PolicyError("--by-start must be 0 (off) or a number of bins")
     if args.plot and args.push <= 0:
         raise PolicyError("--plot draws where pushes fail: add --push NEWTONS")
+    if args.by_push < 0:
+        raise PolicyError("--by-push must be 0 (off) or a number of bins")
+    if args.by_push and args.push <= 0:
+        raise PolicyError("--by-push counts pushed episodes: add --push NEWTONS")
     push = Push(args.push) if args.push > 0 else None
     results = {}
     for motion in motions:
@@ -243,7 +290,8 @@ def text(report: dict) -> str:
         if any(r["eval"][m].get("failures") for r in reports)
     ]
     margins = [_margin_line(m, t["margin"]) for m, t in motions.items() if "margin" in t]
-    totals = [f"successes over seeds {seeds}: " + ", ".join(cells), *where, *margins]
+    grids = [_push_grid(m, t["by_push"]) for m, t in motions.items() if "by_push" in t]
+    totals = [f"successes over seeds {seeds}: " + ", ".join(cells), *where, *margins, *grids]
     return "\n\n".join([*(table(r) for r in reports), "\n".join(totals)])
 
 
@@ -280,7 +328,8 @@ def table(report: dict) -> str:
     where = [_where_line(m, f["failed_at"]) for m, f in rows.items() if f.get("failures")]
     starts = [_start_line(m, f["by_start_phase"]) for m, f in rows.items() if "by_start_phase" in f]
     margins = [_margin_line(m, margin([f["pushes"]])) for m, f in rows.items() if _judged_pushes(f)]
-    return "\n".join([title, *body, *failures, *where, *starts, *margins])
+    grids = [_push_grid(m, f["by_push"]) for m, f in rows.items() if "by_push" in f]
+    return "\n".join([title, *body, *failures, *where, *starts, *margins, *grids])
 
 
 def _margin_line(motion: str, near: dict) -> str:
@@ -329,6 +378,21 @@ def _start_line(motion: str, by_start: dict) -> str:
         if n
     ]
     return f"{motion} successes by start phase: " + ", ".join(cells)
+
+
+def _push_grid(motion: str, grid: dict) -> str:
+    """Format one motion's `by_push` counts as a table of successes/episodes: a row per push
+    direction, a column per clip-phase bin."""
+    width = 1.0 / grid["bins"]
+    header = ["", *(f"{i * width:.2f}-{(i + 1) * width:.2f}" for i in range(grid["bins"]))]
+    rows = [header] + [
+        [side, *(f"{k}/{n}" for k, n in zip(wins, runs, strict=True))]
+        for side, wins, runs in zip(grid["sides"], grid["successes"], grid["episodes"], strict=True)
+    ]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    lines = ["  " + "  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
+    title = f"{motion} pushed successes by the push's direction (rows) and clip phase (columns):"
+    return "\n".join([title, *lines])
 
 
 def plot_pushes(report: dict, out_path: str) -> str:

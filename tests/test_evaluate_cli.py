@@ -123,6 +123,55 @@ def test_each_pushed_episode_says_how_near_the_rule_it_came(capsys):
     assert totals[2].endswith(f", {near['close_calls']} within 0.1 m of the 0.5 m rule")
 
 
+def _side(toward_deg: float) -> int:
+    """Return the quarter of the circle a push direction is nearest: 0 ahead, 1 left, 2 behind,
+    3 right (an independent reading of `by_push`'s rows)."""
+    gaps = [abs((toward_deg - centre + 180.0) % 360.0 - 180.0) for centre in (0, 90, 180, 270)]
+    return int(np.argmin(gaps))
+
+
+def _recount(pushes: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Count one seed's pushed episodes and successes by side and half of the clip."""
+    runs, wins = np.zeros((4, 2), int), np.zeros((4, 2), int)
+    for toward, phase, ok in zip(
+        pushes["toward_deg"], pushes["phase"], pushes["succeeded"], strict=True
+    ):
+        if toward is not None:
+            runs[_side(toward), int(phase >= 0.5)] += 1
+            wins[_side(toward), int(phase >= 0.5)] += ok
+    return runs, wins
+
+
+def test_pushed_successes_by_direction_and_phase_count_every_pushed_episode(capsys):
+    """Each pushed episode counts once, in the row of its push's direction from Bob's heading
+    (quarters centred on ahead, left, behind, right) and the column of the clip phase it came
+    at; over several seeds the grid is theirs added up; the text prints it."""
+    argv = ["evaluate", "policies/walk-push", "--episodes", "6", "--push", "300", "--by-push", "2"]
+    assert main([*argv, "--seed", "3", "--json"]) == 0
+    walk = json.loads(capsys.readouterr().out)["eval"]["walk"]
+    runs, wins = _recount(walk["pushes"])
+    grid = walk["by_push"]
+    assert grid["sides"] == ["ahead", "left", "behind", "right"] and grid["bins"] == 2
+    assert grid["episodes"] == runs.tolist() and grid["successes"] == wins.tolist()
+    assert runs.sum() == sum(t is not None for t in walk["pushes"]["toward_deg"])
+    assert main([*argv, "--seed", "3", "--seed", "4", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    counts = [_recount(seed["eval"]["walk"]["pushes"]) for seed in report["reports"]]
+    runs, wins = sum(c[0] for c in counts), sum(c[1] for c in counts)
+    total = report["total"]["walk"]["by_push"]
+    assert total["episodes"] == runs.tolist() and total["successes"] == wins.tolist()
+    assert 0 < wins.sum() < runs.sum()  # some of both, or the grid says little
+    assert main([*argv, "--seed", "3"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    title = "walk pushed successes by the push's direction (rows) and clip phase (columns):"
+    first = lines.index(title) + 1
+    assert lines[first].split() == ["0.00-0.50", "0.50-1.00"]
+    sides = [line.split()[0] for line in lines[first + 1 : first + 5]]
+    assert sides == ["ahead", "left", "behind", "right"]
+    assert main(["evaluate", WALK, "--episodes", "2", "--by-push", "2"]) == 2
+    assert "add --push" in capsys.readouterr().err
+
+
 def test_the_table_names_the_policy_and_its_motion(capsys):
     assert main(["evaluate", WALK, "--episodes", "2", "--motion", "walk"]) == 0
     out = capsys.readouterr().out
