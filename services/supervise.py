@@ -5,7 +5,9 @@ and exec), so a ``kill -9`` of `up` stops every service instead of orphaning it.
 dies is restarted after a back-off that doubles with each consecutive fast failure and resets
 once a run lasted `RestartPolicy.healthy_s`; after `max_fast_failures` fast failures in a row,
 or at once when a child exits with REFUSED, `check` raises `GaveUp`, and `up` stops everything
-and exits non-zero.
+and exits non-zero. Each child also counts the CPU its processes used (`Child.sample_cpu`, from
+/proc: it, every process under it, and what it reaped), over its restarts, for `up` to say
+where the cores went.
 """
 
 from __future__ import annotations
@@ -80,6 +82,28 @@ class Child:
     fast_failures: int = 0
     next_start: float = 0.0
     started: list[float] = field(default_factory=list)
+    cpu_banked: float = 0.0
+    """CPU seconds of the earlier processes of this child (before its restarts)."""
+    cpu_last: float = 0.0
+    """CPU seconds of the current process (and those under it) when last sampled."""
+    cpu_pid: int | None = None
+
+    @property
+    def cpu_seconds(self) -> float:
+        """CPU seconds this child's processes used, as last sampled (`sample_cpu`)."""
+        return self.cpu_banked + self.cpu_last
+
+    def sample_cpu(self) -> None:
+        """Read the CPU seconds of the running process and those under it (a process that has
+        gone keeps its last reading; a new one, after a restart, starts its own)."""
+        if self.process is None:
+            return
+        if self.process.pid != self.cpu_pid:
+            self.cpu_banked, self.cpu_last = self.cpu_banked + self.cpu_last, 0.0
+            self.cpu_pid = self.process.pid
+        seconds = tree_cpu_seconds(self.process.pid)
+        if seconds is not None:
+            self.cpu_last = max(self.cpu_last, seconds)
 
     def start(self) -> None:
         """Start (or restart) the process, appending to its log; it dies with this process."""
@@ -141,6 +165,61 @@ class Child:
         except subprocess.TimeoutExpired:
             self.process.kill()
             self.process.wait()
+
+
+def tree_cpu_seconds(pid: int) -> float | None:
+    """Return the user + system CPU seconds of process ``pid``, of every live process under it
+    and of those it has reaped, from /proc (Linux); None where ``pid`` cannot be read."""
+    own = _cpu_of(pid, reaped=True)
+    if own is None:
+        return None
+    return own + sum(_cpu_of(child, reaped=True) or 0.0 for child in _descendants(pid))
+
+
+def _cpu_of(pid: int, reaped: bool) -> float | None:
+    """Return a process' utime + stime (and, with ``reaped``, cutime + cstime) in seconds."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) ": field 3 onwards
+    ticks = int(fields[11]) + int(fields[12])  # utime, stime: fields 14 and 15
+    if reaped:
+        ticks += int(fields[13]) + int(fields[14])  # cutime, cstime
+    return ticks / os.sysconf("SC_CLK_TCK")
+
+
+def _descendants(pid: int) -> list[int]:
+    """Return every live process under ``pid`` (its children's children too)."""
+    found, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        try:
+            tasks = list(Path(f"/proc/{parent}/task").iterdir())
+        except OSError:
+            continue
+        for task in tasks:
+            try:
+                children = [int(c) for c in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            found += children
+            todo += children
+    return found
+
+
+def cpu_summary(procs: list[Child], own_seconds: float, wall_s: float) -> str:
+    """Return one line: each child's CPU over the run and this process', in cores on average
+    (CPU seconds over ``wall_s``), with their sum beside the machine's cores."""
+    wall = max(wall_s, 1e-9)
+    cells = [f"{c.name} {c.cpu_seconds / wall:.2f}" for c in procs]
+    cells.append(f"router and status line (this process) {own_seconds / wall:.2f}")
+    total = (sum(c.cpu_seconds for c in procs) + own_seconds) / wall
+    return (
+        f"CPU over the run's {wall_s:.0f} s, in cores on average: "
+        + ", ".join(cells)
+        + f"; {total:.2f} in all of the machine's {os.cpu_count()}"
+    )
 
 
 def last_line(log: Path) -> str:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from services.common import ENVS_PER_ACTOR, port_in_use, stop_on_signals
 from services.statusline import StatusLine
-from services.supervise import Child, GaveUp, RestartPolicy
+from services.supervise import Child, GaveUp, RestartPolicy, cpu_summary
 from shared.env.config import EnvConfig
 from shared.recipes import RECIPES
 from shared.rundir import RunDir
@@ -263,6 +263,7 @@ def main(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     router = None if args.connect else start_router([endpoint])
     print(banner(args, endpoint, run_dir), file=sys.stderr)
+    started, own = time.monotonic(), _own_cpu_seconds()
     for child in procs:
         child.start()
     try:
@@ -273,12 +274,22 @@ def main(args: argparse.Namespace) -> int:
         print(f"\nbobmimic up: {err}", file=sys.stderr)
         return 1
     finally:
-        print("\nbobmimic up: stopping (the learner writes a checkpoint)", file=sys.stderr)
+        for child in procs:
+            child.sample_cpu()
+        own, wall = _own_cpu_seconds() - own, time.monotonic() - started
+        print(f"\nbobmimic up: {cpu_summary(procs, own, wall)}", file=sys.stderr)
+        print("bobmimic up: stopping (the learner writes a checkpoint)", file=sys.stderr)
         for child in reversed(procs):  # actors first, the learner last
             child.stop()
         if router is not None:
             router.close()
     return 0
+
+
+def _own_cpu_seconds() -> float:
+    """Return this process' user + system CPU seconds (the router and the status line)."""
+    times = os.times()
+    return times.user + times.system
 
 
 def supervise(
@@ -291,6 +302,7 @@ def supervise(
     while not stop.wait(1.0):
         elapsed = time.monotonic() - started
         for child in procs:
+            child.sample_cpu()  # before check: a process that died keeps its last reading
             note = child.check()  # raises GaveUp
             if note:
                 print(("\n" if tty else "") + f"bobmimic up: {note}", file=sys.stderr)

@@ -438,3 +438,65 @@ def test_a_child_killed_from_outside_is_restarted_and_never_given_up(tmp_path):
         supervise_until(child, 10, lambda killed=killed: child.process is not killed)
     assert child.restarts == 4 and child.fast_failures == 0
     child.stop()
+
+
+BURN = "import time\nwhile time.process_time() < {seconds}: pass\n"
+"""A program that uses ``seconds`` of CPU, however busy the machine, then exits."""
+
+
+def test_a_childs_cpu_counts_the_processes_under_it_and_its_earlier_runs(tmp_path):
+    """The CPU of a child is its own, that of every process under it (the evaluator's worker)
+    and, after a restart, that of its earlier processes too; a process that idles adds none."""
+    import os
+    import subprocess
+    import sys
+
+    from services.supervise import tree_cpu_seconds
+
+    burn = [sys.executable, "-c", BURN.format(seconds=0.6)]
+    parent = (
+        "import subprocess, sys, time\n"
+        f"subprocess.Popen({burn!r})\n"  # a grandchild that burns; the parent idles
+        "time.sleep(30)\n"
+    )
+    idle = subprocess.Popen([sys.executable, "-c", parent])
+    try:
+        deadline = time.monotonic() + 30
+        while (tree_cpu_seconds(idle.pid) or 0.0) < 0.6 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        tree = tree_cpu_seconds(idle.pid)
+        own = Path(f"/proc/{idle.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        assert tree >= 0.6  # the grandchild's CPU, live or reaped, is the child's
+        assert (int(own[11]) + int(own[12])) / os.sysconf("SC_CLK_TCK") < 0.5  # not its own
+    finally:
+        idle.kill()
+        idle.wait()
+    assert tree_cpu_seconds(idle.pid) is None  # gone: nothing to read
+
+    policy = RestartPolicy(backoff_s=0.05, healthy_s=0.1, max_fast_failures=5)
+    child = Child("burner", [sys.executable, "-c", BURN.format(seconds=0.3)], tmp_path / "b.log")
+    child.policy = policy
+    child.start()
+    deadline = time.monotonic() + 60
+    while child.restarts < 2 and time.monotonic() < deadline:
+        child.sample_cpu()
+        child.check()
+        time.sleep(0.02)
+    child.process.wait()
+    child.sample_cpu()
+    # two runs ended, about 0.3 s each and the interpreter's start (the last sample before
+    # each death may be up to one poll short of it), and a third may have begun
+    assert 0.5 <= child.cpu_seconds <= 1.2
+    child.stop()
+
+
+def test_the_cpu_line_gives_each_child_and_the_total_in_cores(tmp_path):
+    from services.supervise import cpu_summary
+
+    a, b = Child("learner", [], tmp_path / "l.log"), Child("actor-0", [], tmp_path / "a.log")
+    a.cpu_banked, a.cpu_last, b.cpu_last = 10.0, 20.0, 45.0
+    line = cpu_summary([a, b], own_seconds=3.0, wall_s=60.0)
+    assert line.startswith(
+        "CPU over the run's 60 s, in cores on average: learner 0.50, actor-0 0.75"
+    )
+    assert ", router and status line (this process) 0.05; 1.30 in all of the machine's " in line

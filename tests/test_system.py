@@ -1,6 +1,8 @@
 """The distributed system for real: Zenoh on loopback, every service its own process."""
 
 import json
+import os
+import re
 import subprocess
 import sys
 
@@ -162,5 +164,16 @@ def test_bobmimic_up_runs_everything_and_stops_cleanly(tmp_path):
     assert "stopping" in result.stderr
     for service in ("learner", "curriculum", "evaluator", "actor-0"):
         assert RunDir(run_dir).log(service).stat().st_size > 0, service
+    # where the cores went: each service's share, the actor's well above nothing (it stepped
+    # its environments most of the minute), and no more in all than the machine has
+    (line,) = [x for x in result.stderr.splitlines() if "CPU over the run's " in x]
+    cores = {
+        name: float(value)
+        for name, value in re.findall(r"(learner|curriculum|evaluator|actor-0) (\d+\.\d+)", line)
+    }
+    assert set(cores) == {"learner", "curriculum", "evaluator", "actor-0"}
+    assert cores["actor-0"] > 0.1
+    total = float(re.search(r"; (\d+\.\d+) in all of the machine's", line).group(1))
+    assert sum(cores.values()) <= total <= os.cpu_count() + 0.1
     assert list(RunDir(run_dir).checkpoints.glob("ckpt-*.json")), "no checkpoint left behind"
     assert RunDir(run_dir).curriculum_state.exists()
