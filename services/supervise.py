@@ -222,6 +222,21 @@ def cpu_summary(procs: list[Child], own_seconds: float, wall_s: float) -> str:
     )
 
 
+def read_cpu_summary(text: str) -> dict[str, float]:
+    """Return the cores of each child named in the last `cpu_summary` line of ``text`` (an
+    `up` log), and ``total``; empty when there is none."""
+    lines = [line for line in text.splitlines() if "CPU over the run's " in line]
+    if not lines:
+        return {}
+    body = lines[-1].split("in cores on average: ", 1)[1]
+    cells, total = body.rsplit("; ", 1)
+    cores = {}
+    for cell in cells.split(", "):
+        name, _, value = cell.rpartition(" ")
+        cores["router" if name.startswith("router") else name] = float(value)
+    return {**cores, "total": float(total.split(" ", 1)[0])}
+
+
 def last_line(log: Path) -> str:
     """Return the last non-empty line of a log (its last 4 kB), or a note that there is none."""
     try:

@@ -357,3 +357,20 @@ def test_the_actor_envs_option_reaches_the_actor_part(monkeypatch):
     with pytest.raises(SystemExit, match="at least 1"):
         args.handler(args)
     assert len(calls) == 2
+
+
+def test_a_time_to_walk_run_is_said_with_where_its_cores_went():
+    from services.bench.walk import _said
+
+    run = {
+        "reached": 1.0,
+        "time_to_walk_min": 5.25,
+        "time_to_walk_env_steps": 2.9e6,
+        "time_to_walk_cpu_cores_learner": 0.55,
+        "time_to_walk_cpu_cores_actor-0": 0.6,
+        "time_to_walk_cpu_cores_total": 1.97,
+    }
+    assert _said(run) == (
+        "walked after 5.25 min, 2.90 M env steps; cores: learner 0.55, actor-0 0.60, total 1.97"
+    )
+    assert _said({**run, "reached": 0.0}).startswith("did not walk in 5.25 min")

@@ -491,7 +491,7 @@ def test_a_childs_cpu_counts_the_processes_under_it_and_its_earlier_runs(tmp_pat
 
 
 def test_the_cpu_line_gives_each_child_and_the_total_in_cores(tmp_path):
-    from services.supervise import cpu_summary
+    from services.supervise import cpu_summary, read_cpu_summary
 
     a, b = Child("learner", [], tmp_path / "l.log"), Child("actor-0", [], tmp_path / "a.log")
     a.cpu_banked, a.cpu_last, b.cpu_last = 10.0, 20.0, 45.0
@@ -500,3 +500,7 @@ def test_the_cpu_line_gives_each_child_and_the_total_in_cores(tmp_path):
         "CPU over the run's 60 s, in cores on average: learner 0.50, actor-0 0.75"
     )
     assert ", router and status line (this process) 0.05; 1.30 in all of the machine's " in line
+    log = f"bobmimic up: started\n[ 60 s] v9 | ...\nbobmimic up: {line}\nbobmimic up: stopping\n"
+    cores = read_cpu_summary(log)  # what `bench time-to-walk` keeps of a run
+    assert cores == {"learner": 0.5, "actor-0": 0.75, "router": 0.05, "total": 1.3}
+    assert read_cpu_summary("bobmimic up: stopping\n") == {}

@@ -30,6 +30,7 @@ from services.bench.system import up_command
 from services.common import free_port
 from services.evaluator.evaluate import evaluate_policy
 from services.evaluator.history import load_history
+from services.supervise import read_cpu_summary
 from shared.policy import PolicyError, load_policy
 from shared.rundir import RunDir
 
@@ -90,6 +91,10 @@ def _said(run: dict[str, float]) -> str:
             f" (v{run['time_to_walk_check_version']:.0f} on {CHECK_EPISODES} episodes at seed"
             f" {CHECK_SEED}: {run['time_to_walk_check_success']:.2f})"
         )
+    prefix = "time_to_walk_cpu_cores_"
+    cores = [f"{k.removeprefix(prefix)} {v:.2f}" for k, v in run.items() if k.startswith(prefix)]
+    if cores:
+        said += "; cores: " + ", ".join(cores)
     return said
 
 
@@ -142,13 +147,17 @@ def _time_to_walk(
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = RunDir(keep if keep is not None else Path(tmp) / "walk")
         argv = up_command(run_dir.root, free_port(), limit_s + 30, *walk_flags(candidate))
+        log = Path(tmp) / "up.log"
         started = time.time()
-        up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            figures = _follow(run_dir.eval_history, started, target, limit_s, up)
-        finally:
-            up.terminate()
-            up.wait(120)
+        with open(log, "w") as out:
+            up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=out)
+            try:
+                figures = _follow(run_dir.eval_history, started, target, limit_s, up)
+            finally:
+                up.terminate()
+                up.wait(120)
+        cpu = read_cpu_summary(log.read_text())
+        figures.update({f"time_to_walk_cpu_cores_{name}": v for name, v in cpu.items()})
         return {**figures, **check(run_dir)} if figures["reached"] else figures
 
 
