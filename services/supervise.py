@@ -170,22 +170,21 @@ class Child:
 def tree_cpu_seconds(pid: int) -> float | None:
     """Return the user + system CPU seconds of process ``pid``, of every live process under it
     and of those it has reaped, from /proc (Linux); None where ``pid`` cannot be read."""
-    own = _cpu_of(pid, reaped=True)
+    own = _cpu_of(pid)
     if own is None:
         return None
-    return own + sum(_cpu_of(child, reaped=True) or 0.0 for child in _descendants(pid))
+    return own + sum(_cpu_of(child) or 0.0 for child in _descendants(pid))
 
 
-def _cpu_of(pid: int, reaped: bool) -> float | None:
-    """Return a process' utime + stime (and, with ``reaped``, cutime + cstime) in seconds."""
+def _cpu_of(pid: int) -> float | None:
+    """Return a process' utime + stime + cutime + cstime (its own and its reaped children's
+    CPU) in seconds, or None where it cannot be read."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
     fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) ": field 3 onwards
-    ticks = int(fields[11]) + int(fields[12])  # utime, stime: fields 14 and 15
-    if reaped:
-        ticks += int(fields[13]) + int(fields[14])  # cutime, cstime
+    ticks = sum(int(f) for f in fields[11:15])  # utime, stime, cutime, cstime: fields 14-17
     return ticks / os.sysconf("SC_CLK_TCK")
 
 
@@ -209,11 +208,12 @@ def _descendants(pid: int) -> list[int]:
 
 
 def cpu_summary(procs: list[Child], own_seconds: float, wall_s: float) -> str:
-    """Return one line: each child's CPU over the run and this process', in cores on average
-    (CPU seconds over ``wall_s``), with their sum beside the machine's cores."""
+    """Return one line: each child's CPU over the run and `up`'s own (``own_seconds``: the
+    router, where it runs one, and the status line), in cores on average (CPU seconds over
+    ``wall_s``), with their sum beside the machine's cores."""
     wall = max(wall_s, 1e-9)
     cells = [f"{c.name} {c.cpu_seconds / wall:.2f}" for c in procs]
-    cells.append(f"router and status line (this process) {own_seconds / wall:.2f}")
+    cells.append(f"up itself {own_seconds / wall:.2f}")
     total = (sum(c.cpu_seconds for c in procs) + own_seconds) / wall
     return (
         f"CPU over the run's {wall_s:.0f} s, in cores on average: "
@@ -224,7 +224,7 @@ def cpu_summary(procs: list[Child], own_seconds: float, wall_s: float) -> str:
 
 def read_cpu_summary(text: str) -> dict[str, float]:
     """Return the cores of each child named in the last `cpu_summary` line of ``text`` (an
-    `up` log), and ``total``; empty when there is none."""
+    `up` log), `up`'s own as ``up`` and their sum as ``total``; empty when there is none."""
     lines = [line for line in text.splitlines() if "CPU over the run's " in line]
     if not lines:
         return {}
@@ -233,7 +233,7 @@ def read_cpu_summary(text: str) -> dict[str, float]:
     cores = {}
     for cell in cells.split(", "):
         name, _, value = cell.rpartition(" ")
-        cores["router" if name.startswith("router") else name] = float(value)
+        cores["up" if name == "up itself" else name] = float(value)
     return {**cores, "total": float(total.split(" ", 1)[0])}
 
 

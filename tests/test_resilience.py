@@ -499,8 +499,8 @@ def test_the_cpu_line_gives_each_child_and_the_total_in_cores(tmp_path):
     assert line.startswith(
         "CPU over the run's 60 s, in cores on average: learner 0.50, actor-0 0.75"
     )
-    assert ", router and status line (this process) 0.05; 1.30 in all of the machine's " in line
+    assert ", up itself 0.05; 1.30 in all of the machine's " in line
     log = f"bobmimic up: started\n[ 60 s] v9 | ...\nbobmimic up: {line}\nbobmimic up: stopping\n"
     cores = read_cpu_summary(log)  # what `bench time-to-walk` keeps of a run
-    assert cores == {"learner": 0.5, "actor-0": 0.75, "router": 0.05, "total": 1.3}
+    assert cores == {"learner": 0.5, "actor-0": 0.75, "up": 0.05, "total": 1.3}
     assert read_cpu_summary("bobmimic up: stopping\n") == {}
