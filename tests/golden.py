@@ -4,10 +4,17 @@
 its commit); `tests/test_golden.py` replays them. Each case is an environment configuration, a
 seed and a fixed action sequence; what is kept is every step's observation, reward, termination
 and reward terms, so a refactor that moves a single float shows.
+
+The environment cases are recorded and replayed in a process whose numpy leaves its AVX-512
+code paths off (NUMPY_BASELINE): those round some float64 results apart from
+the AVX2 paths in the last bit, which a start near a contact turns into another trajectory, so
+without it the record would hold on one CPU and not on the next (the run case did, session 33).
 """
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +31,9 @@ from shared.rl.ppo import PPO
 from shared.rl.storage import RolloutStorage
 
 FILE = Path(__file__).parent / "data" / "golden_trajectories.npz"
+NUMPY_BASELINE = {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}
+"""The environment numpy reads as it loads: its dispatch above AVX2 off (features a CPU lacks
+are ignored), so that the cases' floats are the same on every x86-64 CPU with AVX2."""
 STEPS = 90  # 1.5 s: long enough for falls, resets, pushes and a look-ahead refill
 NUM_ENVS = 4
 
@@ -112,9 +122,14 @@ def run_learning(name: str = "strong-walk", chunks: int = 3, steps: int = 32) ->
     }
 
 
+def case_arrays() -> dict[str, np.ndarray]:
+    """Return every environment case's arrays, keyed CASE/KEY (as FILE holds them)."""
+    return {f"{name}/{key}": value for name in CASES for key, value in run_case(name).items()}
+
+
 def record() -> None:
     """Write every case's trajectory, and the learning case, to FILE."""
-    flat = {f"{name}/{key}": value for name in CASES for key, value in run_case(name).items()}
+    flat = case_arrays()
     flat.update({f"learning/{key}": value for key, value in run_learning().items()})
     FILE.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(FILE, **flat)
@@ -122,4 +137,7 @@ def record() -> None:
 
 
 if __name__ == "__main__":
+    if os.environ.get("NPY_DISABLE_CPU_FEATURES") != NUMPY_BASELINE["NPY_DISABLE_CPU_FEATURES"]:
+        env = {**os.environ, **NUMPY_BASELINE}  # numpy reads it as it loads: start again
+        os.execve(sys.executable, [sys.executable, "-m", "tests.golden"], env)
     record()

@@ -1,5 +1,8 @@
 """Refactors keep behaviour: every recorded case steps to the same numbers (tests/golden.py)."""
 
+import os
+import subprocess
+import sys
 from importlib import metadata
 from pathlib import Path
 
@@ -7,7 +10,15 @@ import numpy as np
 import pytest
 
 from shared.env.vec_env import BobVecEnv
-from tests.golden import CASES, FILE, NUM_ENVS, STEPS, case_config, run_case, run_learning
+from tests.golden import (
+    CASES,
+    FILE,
+    NUM_ENVS,
+    NUMPY_BASELINE,
+    STEPS,
+    case_config,
+    run_learning,
+)
 
 
 @pytest.fixture(scope="module")
@@ -15,6 +26,26 @@ def recorded():
     """Return the recorded arrays, by case name and key."""
     with np.load(FILE) as data:
         return {key: data[key] for key in data.files}
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory) -> dict[str, dict[str, np.ndarray]]:
+    """Return every environment case stepped now, by case and key, in a process with numpy's
+    code paths as the record's (NUMPY_BASELINE, tests/golden.py)."""
+    out = tmp_path_factory.mktemp("golden") / "now.npz"
+    code = (
+        "import sys, numpy; from tests.golden import case_arrays; "
+        "numpy.savez(sys.argv[1], **case_arrays())"
+    )
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, **NUMPY_BASELINE}
+    subprocess.run([sys.executable, "-c", code, str(out)], check=True, cwd=root, env=env)
+    cases: dict[str, dict[str, np.ndarray]] = {name: {} for name in CASES}
+    with np.load(out) as data:
+        for key in data.files:
+            name, field = key.split("/", 1)
+            cases[name][field] = data[key]
+    return cases
 
 
 CONSTRAINTS = Path(__file__).parent.parent / "constraints.txt"
@@ -53,8 +84,8 @@ def test_the_record_names_the_versions_it_was_made_with():
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_the_same_seed_gives_the_recorded_trajectory(name, recorded):
-    now = run_case(name)
+def test_the_same_seed_gives_the_recorded_trajectory(name, recorded, replayed):
+    now = replayed[name]
     kept = {key.split("/", 1)[1]: v for key, v in recorded.items() if key.startswith(name + "/")}
     assert sorted(now) == sorted(kept), "the info keys the environment reports changed"
     note = versions_note()

@@ -147,7 +147,7 @@ def _time_to_walk(
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = RunDir(keep if keep is not None else Path(tmp) / "walk")
         argv = up_command(run_dir.root, free_port(), limit_s + 30, *walk_flags(candidate))
-        log = Path(tmp) / "up.log"
+        log = Path(tmp) / "up_stderr.txt"  # up's status and its CPU line as it stops
         started = time.time()
         with open(log, "w") as out:
             up = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=out)
