@@ -6,9 +6,10 @@ seed and a fixed action sequence; what is kept is every step's observation, rewa
 and reward terms, so a refactor that moves a single float shows.
 
 The environment cases are recorded and replayed in a process whose numpy leaves its AVX-512
-code paths off (NUMPY_BASELINE): those round some float64 results apart from
-the AVX2 paths in the last bit, which a start near a contact turns into another trajectory, so
-without it the record would hold on one CPU and not on the next (the run case did, session 33).
+code paths off and which retargets its clips itself (NUMPY_BASELINE): those paths round some
+float64 results apart from the AVX2 ones in the last bit, which a start near a contact turns
+into another trajectory, so without it the record would hold on one CPU and not on the next
+(the run case did, session 33).
 """
 
 from __future__ import annotations
@@ -31,9 +32,14 @@ from shared.rl.ppo import PPO
 from shared.rl.storage import RolloutStorage
 
 FILE = Path(__file__).parent / "data" / "golden_trajectories.npz"
-NUMPY_BASELINE = {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}
-"""The environment numpy reads as it loads: its dispatch above AVX2 off (features a CPU lacks
-are ignored), so that the cases' floats are the same on every x86-64 CPU with AVX2."""
+NUMPY_BASELINE = {
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
+    "BOBMIMIC_CACHE": "off",
+}
+"""The environment of a process that records or replays the cases: numpy's dispatch above AVX2
+off (numpy reads it as it loads; features a CPU lacks are ignored), so that the cases' floats
+are the same on every x86-64 CPU with AVX2, and no cached retargeted clip (one cached by another
+process, with the AVX-512 paths on, differs in its last bits too)."""
 STEPS = 90  # 1.5 s: long enough for falls, resets, pushes and a look-ahead refill
 NUM_ENVS = 4
 
@@ -137,7 +143,7 @@ def record() -> None:
 
 
 if __name__ == "__main__":
-    if os.environ.get("NPY_DISABLE_CPU_FEATURES") != NUMPY_BASELINE["NPY_DISABLE_CPU_FEATURES"]:
+    if any(os.environ.get(k) != v for k, v in NUMPY_BASELINE.items()):
         env = {**os.environ, **NUMPY_BASELINE}  # numpy reads it as it loads: start again
         os.execve(sys.executable, [sys.executable, "-m", "tests.golden"], env)
     record()
