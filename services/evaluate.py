@@ -128,8 +128,9 @@ def evaluate(args: argparse.Namespace) -> dict:
     bins = getattr(args, "by_push", 0)
     if len(seeds) == 1:
         report = evaluate_seed(args, seeds[0])
-        for figures in report["eval"].values() if bins else ():
-            figures["by_push"] = by_push([figures["pushes"]], bins)
+        if bins:
+            for figures in report["eval"].values():
+                figures["by_push"] = by_push([figures["pushes"]], bins)
         return report
     if jobs == 1:
         reports = [evaluate_seed(args, seed) for seed in seeds]

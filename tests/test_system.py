@@ -174,6 +174,7 @@ def test_bobmimic_up_runs_everything_and_stops_cleanly(tmp_path):
     assert set(cores) == {"learner", "curriculum", "evaluator", "actor-0"}
     assert cores["actor-0"] > 0.1
     total = float(re.search(r"; (\d+\.\d+) in all of the machine's", line).group(1))
-    assert sum(cores.values()) <= total <= os.cpu_count() + 0.1
+    # each figure rounded to 0.01: the four services' sum may pass the rounded total by 0.02
+    assert sum(cores.values()) <= total + 0.02 and total <= os.cpu_count() + 0.1
     assert list(RunDir(run_dir).checkpoints.glob("ckpt-*.json")), "no checkpoint left behind"
     assert RunDir(run_dir).curriculum_state.exists()
