@@ -36,6 +36,7 @@ _SAME = (
     "servo_gain_scale",
     "future_frames",
     "velocity_history",
+    "foot_heights",
     "control_dt",
     "sim_dt",
 )

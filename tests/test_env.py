@@ -683,6 +683,59 @@ def test_velocity_history_appends_the_pelvis_velocities_of_past_steps_in_the_hea
     assert EnvConfig.from_dict(past_config.to_dict()) == past_config
 
 
+def test_foot_heights_append_each_foot_bodys_lowest_sphere_above_the_floor():
+    """With foot_heights the observation is the usual one plus, per foot and toes, the bottom
+    of its lowest collision sphere above the floor, read here from each simulation's own
+    MjData; on the walk's reference both feet take turns in the air and on the floor, and a
+    policy without the block seeds one with it."""
+    import mujoco
+
+    from shared.env.observation import FOOT_DIM, FOOT_PARTS
+    from shared.rl.model import ActorCritic
+    from shared.rl.warmstart import warm_start
+
+    plain_config = EnvConfig(action_mode="residual")
+    feet_config = dataclasses.replace(plain_config, foot_heights=True)
+    n = 3
+    plain, feet = BobVecEnv(plain_config, n, seed=8), BobVecEnv(feet_config, n, seed=8)
+    assert feet.obs_dim == plain.obs_dim + FOOT_DIM
+    model = feet.model
+    spheres = np.flatnonzero(model.geom_group == 3)
+    obs_plain, obs_feet = plain.reset(), feet.reset()
+    heights = []
+    for _ in range(80):  # on the reference (residual actions 0): steps, then a fall or two
+        np.testing.assert_array_equal(obs_feet[:, : plain.obs_dim], obs_plain)
+        for i in range(n):
+            data = feet.snapshot(i)
+            mujoco.mj_kinematics(model, data)
+            expected = [
+                min(
+                    data.geom_xpos[g, 2] - model.geom_size[g, 0]
+                    for g in spheres
+                    if model.geom_bodyid[g] == model.body(name).id
+                )
+                for name in FOOT_PARTS
+            ]
+            np.testing.assert_allclose(obs_feet[i, plain.obs_dim :], expected, atol=1e-6)
+        heights.append(obs_feet[:, plain.obs_dim :])
+        actions = np.zeros((n, 26))
+        obs_plain = plain.step(actions)[0]
+        obs_feet = feet.step(actions)[0]
+    heights = np.array(heights)  # [step, env, part]
+    left, right = heights[..., 0], heights[..., 2]
+    assert ((left > 0.03) & (right < 0.01)).any() and ((right > 0.03) & (left < 0.01)).any()
+
+    source = ActorCritic(plain.obs_dim, 26, (64, 64))
+    target = ActorCritic(feet.obs_dim, 26, (64, 64))
+    warm_start(target, source)
+    batch = torch.as_tensor(obs_feet)
+    with torch.no_grad():
+        np.testing.assert_allclose(
+            target.mean_action(batch), source.mean_action(batch[:, : plain.obs_dim]), atol=1e-6
+        )
+    assert EnvConfig.from_dict(feet_config.to_dict()) == feet_config
+
+
 def test_future_frames_append_the_reference_ahead_and_leave_the_rest_as_it_was():
     """With future frames the observation is the usual one plus, per frame, the reference k
     steps ahead against Bob; with none, the same trajectory as before (a prefix, so a trained

@@ -24,7 +24,12 @@ from shared.env.mirror import (
     mate,
     mirror_shift,
 )
-from shared.env.observation import build_observation, pelvis_velocities
+from shared.env.observation import (
+    build_observation,
+    foot_heights,
+    foot_spheres,
+    pelvis_velocities,
+)
 from shared.env.reference import reference_for
 from shared.env.vec_env import BobVecEnv
 from shared.motion import quat
@@ -51,6 +56,19 @@ def _mirrored_velocity(qvel: np.ndarray) -> np.ndarray:
     out[:, 3:6] = qvel[:, 3:6] * FLIP_AXIAL  # body-frame angular velocity, an axial vector
     out[:, 6 + index] = qvel[:, 6:] * sign
     return out
+
+
+def _foot_heights(qpos: np.ndarray) -> np.ndarray:
+    """Return the foot block (`foot_heights`) of each pose [N, 51], by forward kinematics."""
+    model = load_model()
+    data = mujoco.MjData(model)
+    spheres = foot_spheres(model)
+    heights = []
+    for pose in qpos:
+        data.qpos[:] = pose
+        mujoco.mj_kinematics(model, data)
+        heights.append(foot_heights(data.geom_xpos[None, :, 2], spheres)[0])
+    return np.array(heights)
 
 
 def _simulated_states(config=WALK, steps=12, n=6):
@@ -86,8 +104,11 @@ def test_the_joint_map_puts_every_body_at_its_mates_mirror_image():
 
 def test_the_observation_map_is_the_observation_of_the_mirrored_state():
     """With a reference that is its own mirror (a still pose at zero), mirroring the inputs
-    equals observing the mirrored Bob half a cycle on: every block, commands and history too."""
-    config = replace(WALK, commands=CommandConfig(enabled=True), velocity_history=(1, 3))
+    equals observing the mirrored Bob half a cycle on: every block, commands, history and
+    foot heights too (those from forward kinematics of each pose)."""
+    config = replace(
+        WALK, commands=CommandConfig(enabled=True), velocity_history=(1, 3), foot_heights=True
+    )
     mirror = PolicyMirror(config)
     mirror.angles.zero_()
     mirror.velocities.zero_()
@@ -98,7 +119,8 @@ def test_the_observation_map_is_the_observation_of_the_mirrored_state():
     command = np.stack([np.linspace(0.5, 2.0, len(qpos)), np.linspace(-3, 3, len(qpos))], 1)
     rotation = quat.to_matrix(qpos[:, 3:7])
     history = np.stack([pelvis_velocities(qvel * s, rotation) for s in (0.5, 2.0)])
-    obs = build_observation(qpos, qvel, reference, phase, command, None, history=history)
+    feet = _foot_heights(qpos)
+    obs = build_observation(qpos, qvel, reference, phase, command, None, history=history, feet=feet)
     mirrored_history = history * np.stack([FLIP_HEADING, FLIP_AXIAL])
     expected = build_observation(
         _mirrored_pose(qpos),
@@ -108,7 +130,9 @@ def test_the_observation_map_is_the_observation_of_the_mirrored_state():
         command * [1.0, -1.0],
         None,
         history=mirrored_history,
+        feet=_foot_heights(_mirrored_pose(qpos)),
     )
+    assert not np.allclose(feet, feet[:, [2, 3, 0, 1]])  # the swap is seen
     got = mirror.observations(torch.as_tensor(obs)).numpy()
     np.testing.assert_allclose(got, expected, atol=1e-5)
 

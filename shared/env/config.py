@@ -238,6 +238,11 @@ class EnvConfig:
     onset among it, which one step's state does not show (shared/env/observation.py). At an
     episode's start every past step holds the start's velocities. Empty: the state of the step
     alone, as in the paper."""
+    foot_heights: bool = False
+    """Also observe how high each foot and each foot's toes are above the floor (the lowest of
+    their collision spheres; 0 while down: shared/env/observation.py), after the past
+    velocities: which foot is down and when it lands, read directly instead of through the
+    legs' joint angles. Off: the paper's state."""
     critic_sees_push: bool = False
     """End the observation in inputs that only the value network reads: the push under way
     (force in Bob's heading frame and seconds left; shared/env/observation.py). The policy
@@ -293,6 +298,7 @@ class EnvConfig:
             self.critic_sees_push,
             len(self.velocity_history),
             self.critic_sees_next_push,
+            feet=self.foot_heights,
         )
 
     @property

@@ -34,6 +34,8 @@ from torch import Tensor
 from shared.env.config import EnvConfig
 from shared.env.observation import (
     COMMAND_DIM,
+    FOOT_DIM,
+    FOOT_PARTS,
     HISTORY_DIM,
     PHASE_DIM,
     STATE_DIM,
@@ -70,6 +72,10 @@ def mate(name: str) -> str:
     if side in ("l", "r") and rest[:1].isupper():
         return ("r" if side == "l" else "l") + rest
     return name
+
+
+FOOT_MATES = np.array([FOOT_PARTS.index(mate(name)) for name in FOOT_PARTS])
+"""Where each foot-height input's mirror reads: the left foot's is the right foot's."""
 
 
 def clip_mismatch(reference: Reference, shift: float) -> np.ndarray:
@@ -173,6 +179,7 @@ class PolicyMirror:
         self.motions = len(references)
         self.commands = config.commands.enabled
         self.history_steps = len(config.velocity_history)
+        self.feet = config.foot_heights
 
     def __str__(self) -> str:
         """Each clip's shift and distance from its mirror, for the learner's log."""
@@ -226,6 +233,9 @@ class PolicyMirror:
             out[:, dim : dim + 3] = obs[:, dim : dim + 3] * flip_heading
             out[:, dim + 3 : dim + 6] = obs[:, dim + 3 : dim + 6] * flip_axial
             dim += HISTORY_DIM
+        if self.feet:  # the left foot's and toes' heights are the mirror's right ones
+            out[:, dim : dim + FOOT_DIM] = obs[:, dim + FOOT_MATES]
+            dim += FOOT_DIM
         shift = self.shifts.to(obs.device)[motion]
         later = torch.remainder(phi + shift, 1.0)
         for columns, table in ((JOINTS, self.angles), (JOINT_VELOCITIES, self.velocities)):

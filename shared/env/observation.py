@@ -15,6 +15,7 @@ Layout, in order (all in SI units; the learner's running normaliser standardises
 | +M | M | with the skill selector: one-hot of the episode's motion |
 | +32 F | 32 F | with F future frames (`future_frames`): 32 per frame, below |
 | +6 H | 6 H | with H past steps (`velocity_history`): pelvis velocities then, heading frame now |
+| +4 | 4 | with `foot_heights`: how high each foot and its toes are above the floor (m), below |
 | +3 | 3 | with `critic_sees_push`, the critic's alone: push force (x, y, heading frame), s left |
 | +3 | 3 | with `critic_sees_next_push`, the critic's alone: the next push's force, s until it |
 
@@ -24,6 +25,12 @@ the reference's 26 driven joint angles (actuator order).
 
 The past velocities show what changed them from one step to the next (a push's onset, a foot's
 landing), which one step's state does not.
+
+The foot heights are, for the left foot, the left toes, the right foot and the right toes in
+that order (`FOOT_PARTS`), the bottom of each body's lowest collision sphere above the floor:
+0 while it stands on it (a little below while the contact gives), positive in the air. Joint
+angles and the pelvis' height hold them too, through the legs' kinematics; here they are read
+off directly, as a sole's contact switch would tell a robot which foot is down.
 
 The critic-only inputs come last, so the policy reads a prefix of the observation (the first
 `policy_dim`, `shared.rl.model.ActorCritic`): training knows of a push that Bob's senses would
@@ -35,6 +42,7 @@ and which way he faces.
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 from shared.motion import quat
@@ -47,6 +55,9 @@ FUTURE_DIM = 6 + len(MAPPED_JOINTS)
 """Per future frame: pelvis offset and height (3), relative rotation (3), driven angles (26)."""
 HISTORY_DIM = 6
 """Per past step: the pelvis' linear (3) and angular (3) velocity then, in the heading frame now."""
+FOOT_PARTS = ("lFoot", "lToes", "rFoot", "rToes")
+"""The bodies of the foot-height block, in its order: each the lowest of its collision spheres."""
+FOOT_DIM = len(FOOT_PARTS)
 CRITIC_PUSH_DIM = 3
 """The critic's own inputs under `critic_sees_push`: the push's force (2) and seconds left."""
 
@@ -58,6 +69,7 @@ def observation_dim(
     critic_push: bool = False,
     history_steps: int = 0,
     critic_next_push: bool = False,
+    feet: bool = False,
 ) -> int:
     """Return the observation size for a configuration."""
     return (
@@ -67,9 +79,29 @@ def observation_dim(
         + (motions if motions > 1 else 0)
         + FUTURE_DIM * future_frames
         + HISTORY_DIM * history_steps
+        + (FOOT_DIM if feet else 0)
         + (CRITIC_PUSH_DIM if critic_push else 0)
         + (CRITIC_PUSH_DIM if critic_next_push else 0)
     )
+
+
+def foot_spheres(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """Return the foot block's collision spheres, [FOOT_DIM, K] geom ids (a body with fewer
+    than K repeats its first) and their radii, for `foot_heights`."""
+    parts = [
+        [g for g in np.flatnonzero(model.geom_group == 3) if model.geom_bodyid[g] == body]
+        for body in (model.body(name).id for name in FOOT_PARTS)
+    ]
+    width = max(len(part) for part in parts)
+    geoms = np.array([part + part[:1] * (width - len(part)) for part in parts])
+    return geoms, model.geom_size[geoms, 0]
+
+
+def foot_heights(geom_height: np.ndarray, spheres: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Return each foot body's lowest sphere bottom above the floor [N, FOOT_DIM] (m), from the
+    geoms' centre heights [N, ngeom] and `foot_spheres`."""
+    geoms, radii = spheres
+    return (geom_height[:, geoms] - radii).min(axis=2)
 
 
 def pelvis_velocities(qvel: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -92,6 +124,7 @@ def build_observation(
     push: tuple[np.ndarray, np.ndarray] | None = None,
     history: np.ndarray | None = None,
     next_push: tuple[np.ndarray, np.ndarray] | None = None,
+    feet: np.ndarray | None = None,
 ) -> np.ndarray:
     """Assemble observations [N, dim] from simulated and reference states.
 
@@ -99,7 +132,8 @@ def build_observation(
     xmat), and ``relative_rotation``, the pelvis quaternion relative to the reference's.
     ``future``: the reference's qpos at the future frames [F, N, nq] and the driven joints'
     qpos columns, for the future-frame block. ``history``: the pelvis' linear and angular
-    velocity in the world at each past step [H, N, 2, 3], for the history block. ``push``: the
+    velocity in the world at each past step [H, N, 2, 3], for the history block. ``feet``: the
+    foot parts' heights above the floor [N, FOOT_DIM], for the foot block. ``push``: the
     push under way, its horizontal force in the world [N, 2] (N) and seconds left [N], for the
     critic's block; ``next_push``, the next random push's force [N, 2] (N) and seconds until it
     starts [N], for the block after it.
@@ -120,6 +154,7 @@ def build_observation(
     extra = (0 if command is None else COMMAND_DIM) + (0 if skill is None else skill.shape[1])
     extra += 0 if future is None else FUTURE_DIM * len(future[0])
     extra += 0 if history is None else HISTORY_DIM * len(history)
+    extra += 0 if feet is None else FOOT_DIM
     extra += (0 if push is None else CRITIC_PUSH_DIM) + (
         0 if next_push is None else CRITIC_PUSH_DIM
     )
@@ -154,6 +189,9 @@ def build_observation(
         for past in history:  # [N, 2, 3]: linear and angular velocity, world
             obs[:, dim : dim + HISTORY_DIM] = (past @ to_heading).reshape(n, HISTORY_DIM)
             dim += HISTORY_DIM
+    if feet is not None:
+        obs[:, dim : dim + FOOT_DIM] = feet
+        dim += FOOT_DIM
     for block in (push, next_push):
         if block is not None:
             (fx, fy), seconds = block[0].T, block[1]

@@ -22,7 +22,12 @@ import numpy as np
 from shared.env import events, reference, termination
 from shared.env import rewards as R
 from shared.env.config import EnvConfig
-from shared.env.observation import build_observation, pelvis_velocities
+from shared.env.observation import (
+    build_observation,
+    foot_heights,
+    foot_spheres,
+    pelvis_velocities,
+)
 from shared.env.starts import FootLeveller, StartSampler
 from shared.env.state import EpisodeState, ReferenceSample, SimState
 from shared.motion import quat
@@ -101,6 +106,7 @@ class BobVecEnv:
         self.mass_factors = np.ones((num_envs, self.model.nbody))  # each body's, per environment
         # physics
         self._spheres = termination.collision_spheres(self.model)
+        self._foot_spheres = foot_spheres(self.model) if config.foot_heights else None
         self._allocate_buffers()
         self.physics_seconds = 0.0  # time spent inside mj_step, for the benchmark's ratio
         self._mass_scale = 1.0
@@ -458,12 +464,14 @@ class BobVecEnv:
             command = np.stack([self.state.speed[rows], self.state.heading[rows]], axis=1)
         if self.config.skill_selector:
             skill = np.eye(len(self.references))[self.state.motion[rows]]
-        future = push = history = None
+        future = push = history = feet = None
         if self.config.future_frames:
             future = (self._future_frames(rows), self._driven_qpos)
         if self.config.velocity_history:
             back = np.asarray(self.config.velocity_history) - 1
             history = self._history[back][:, rows]
+        if self._foot_spheres is not None:
+            feet = foot_heights(sim.geom_height[rows], self._foot_spheres)
         if self.config.critic_sees_push:
             left = self.state.push_left[rows]
             force = self.state.push_force[rows] * (left > 0)[:, None]
@@ -485,6 +493,7 @@ class BobVecEnv:
             push=push,
             history=history,
             next_push=next_push,
+            feet=feet,
         )
         senses = obs[:, : self.obs_dim - self.config.critic_inputs]  # the critic's own: exact
         events.add_observation_noise(self.rng, senses, self.config.perturbations.observation_noise)
