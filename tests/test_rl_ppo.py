@@ -67,7 +67,7 @@ def test_normalizer_merges_batches_like_one_pass():
     norm = RunningNormalizer(4, clip=100.0)
     for part in data.split([1, 10, 300, 689]):
         norm.update(part)
-    assert norm.count.item() == 1000
+    assert norm.count.tolist() == [1000.0] * 4
     assert torch.allclose(norm.mean, data.mean(0), atol=1e-10)
     assert torch.allclose(norm.var, data.var(0, unbiased=False), atol=1e-10)
     z = norm(data.float())
@@ -373,7 +373,7 @@ def test_learn_updates_normalizer_then_clears_storage():
     raw = storage.observations()
     stats = PPO(model, SMALL).learn(storage)
     assert len(storage) == 0 and stats["samples"] == 96.0
-    assert model.normalizer.count.item() == 96
+    assert set(model.normalizer.count.tolist()) == {96.0}
     assert torch.allclose(model.normalizer.mean, raw.double().mean(0))
 
 

@@ -41,6 +41,46 @@ def test_the_seeded_policy_acts_as_its_source_whatever_the_new_inputs():
     assert target.actor[0].weight.grad[:, 6:].abs().sum() > 0
 
 
+def test_the_new_inputs_take_their_statistics_from_the_first_batch_and_the_old_keep_theirs():
+    """Each input counts its own samples: after one batch the appended inputs' mean and variance
+    are that batch's (a foot height of a few centimetres is standardised at once), while the
+    source's inputs move by the batch's weight against its 256 samples. Under one shared count
+    the new inputs would still sit near mean 0, variance 1."""
+    source = _trained(6)
+    target = ActorCritic(9, 4, (16, 16))
+    warm_start(target, source)
+    assert target.normalizer.count.tolist() == [256.0] * 6 + [0.0] * 3
+    torch.manual_seed(1)
+    batch = torch.cat([3.0 + 2.0 * torch.randn(64, 6), 0.05 + 0.01 * torch.randn(64, 3)], 1)
+    target.normalizer.update(batch)
+    new = batch[:, 6:].double()
+    assert torch.allclose(target.normalizer.mean[6:], new.mean(0), atol=1e-12)
+    assert torch.allclose(target.normalizer.var[6:], new.var(0, unbiased=False), atol=1e-12)
+    merged = _trained(6).normalizer  # the source's own, merged with the batch's old inputs
+    merged.update(batch[:, :6])
+    assert torch.allclose(target.normalizer.mean[:6], merged.mean, atol=1e-12)
+    assert torch.allclose(target.normalizer.var[:6], merged.var, atol=1e-12)
+    assert target.normalizer.count.tolist() == [320.0] * 6 + [64.0] * 3
+
+
+def test_a_blob_with_one_count_for_all_inputs_loads_as_that_count_on_each():
+    """Checkpoints before per-input counts hold a single count; they load, and a negative one is
+    still refused."""
+    from shared.rl.serialize import WeightsError, check_state
+
+    model = _trained(6)
+    state = model.state_dict()
+    state["normalizer.count"] = torch.tensor(256.0, dtype=torch.float64)
+    again = ActorCritic(6, 4, (16, 16), init_log_std=-2.0)
+    check_state(again, state)
+    again.load_state_dict(state)
+    assert again.normalizer.count.tolist() == [256.0] * 6
+    assert torch.equal(again.normalizer.mean, model.normalizer.mean)
+    state["normalizer.count"] = torch.tensor(-1.0, dtype=torch.float64)
+    with pytest.raises(WeightsError, match="negative"):
+        check_state(again, state)
+
+
 def test_wider_hidden_layers_start_as_the_source_and_their_new_units_learn():
     source = _trained(6)
     target = ActorCritic(9, 4, (24, 16), critic_hidden_sizes=(64, 48))

@@ -16,7 +16,15 @@ LOG_STD_BOUNDS = (-5.0, 0.0)
 
 
 class RunningNormalizer(nn.Module):
-    """Per-feature running mean and variance; its statistics are buffers saved with the weights."""
+    """Per-feature running mean, variance and count; its statistics are buffers saved with the
+    weights.
+
+    Each feature counts its own samples, so that an input appended to a trained policy's
+    observation (`shared.rl.warmstart`) starts at count 0 and takes its statistics from the
+    first batch, while the others keep theirs: under one shared count it would move at the
+    rate of the source's tens of millions of samples. A blob with one count for all features
+    (every checkpoint before session 34) loads as that count on each.
+    """
 
     def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8) -> None:
         super().__init__()
@@ -24,7 +32,14 @@ class RunningNormalizer(nn.Module):
         self.eps = eps
         self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("count", torch.zeros(dim, dtype=torch.float64))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        """Load a single count (older blobs) as every feature's."""
+        key = prefix + "count"
+        if key in state_dict and state_dict[key].ndim == 0:
+            state_dict[key] = state_dict[key].expand(self.count.shape).clone()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @torch.no_grad()
     def update(self, x: Tensor) -> None:

@@ -117,13 +117,15 @@ def check_state(model: ActorCritic, tensors: dict[str, Tensor]) -> None:
         raise WeightsError(f"tensor names: missing {sorted(missing)}, unknown {sorted(unknown)}")
     for name, ref in expected.items():
         t = tensors[name]
+        if name == "normalizer.count" and t.ndim == 0:  # one count for all (older blobs)
+            ref = ref[0]
         if t.shape != ref.shape or t.dtype != ref.dtype:
             raise WeightsError(
                 f"{name}: {t.dtype} {list(t.shape)}, expected {ref.dtype} {list(ref.shape)}"
             )
         if not torch.isfinite(t).all():
             raise WeightsError(f"{name}: contains NaN or infinite values")
-    if (tensors["normalizer.var"] < 0).any() or tensors["normalizer.count"] < 0:
+    if (tensors["normalizer.var"] < 0).any() or (tensors["normalizer.count"] < 0).any():
         raise WeightsError("normalizer: negative variance or count")
 
 

@@ -4,7 +4,8 @@ Adding velocity commands or a skill one-hot appends inputs to the observation (t
 `shared.env.observation`), so a walking policy can seed a commanded walker or a skill selector:
 every weight is copied, the first layers' columns of the new inputs start at zero (the copy acts
 exactly as its source until learning moves them), and the normaliser keeps the source's
-statistics for the shared inputs and starts the new ones at mean 0, variance 1.
+statistics for the shared inputs and starts the new ones at mean 0, variance 1 and count 0,
+so that the first batch sets theirs (their weights are zero: the policy does not change).
 
 The target may also end its observation in inputs that only its critic reads (a push under way,
 `ActorCritic.critic_inputs`): they are appended inputs like any other, into the critic alone.
@@ -81,7 +82,7 @@ def warm_start(target: ActorCritic, source: ActorCritic) -> None:
             mine.copy_(value)
         elif name.startswith("normalizer."):  # per-input statistics
             mine[:shared] = value
-            mine[shared:] = 0.0 if name.endswith("mean") else 1.0
+            mine[shared:] = 1.0 if name.endswith("var") else 0.0  # count 0: the first batch's
         elif mine.ndim == 2:  # a layer's weights [out, in]: new inputs into old units at zero
             rows, cols = value.shape
             mine[:rows, :cols] = value
