@@ -625,14 +625,27 @@ def test_servo_gain_scale_multiplies_each_servos_torque_for_the_same_error(veloc
             EnvConfig(servo_gain_scale=bad)
 
 
+def _assert_seeds_its_wider_self(dim: int, obs: np.ndarray) -> None:
+    """A policy of the first ``dim`` inputs, warm-started into all of ``obs``'s, acts as before."""
+    from shared.rl.model import ActorCritic
+    from shared.rl.warmstart import warm_start
+
+    source = ActorCritic(dim, 26, (64, 64))
+    target = ActorCritic(obs.shape[1], 26, (64, 64))
+    warm_start(target, source)
+    batch = torch.as_tensor(obs)
+    with torch.no_grad():
+        np.testing.assert_allclose(
+            target.mean_action(batch), source.mean_action(batch[:, :dim]), atol=1e-6
+        )
+
+
 def test_velocity_history_appends_the_pelvis_velocities_of_past_steps_in_the_heading_frame_now():
     """With velocity_history (1, 3) the observation is the usual one plus the pelvis' linear
     and angular velocity one and three steps back, turned into Bob's heading frame of this
     step; at an episode's start (the first, and each one after a fall) every slot holds the
     start's velocities. The usual part stays a prefix, so a trained policy seeds one with it."""
     from shared.env.observation import HISTORY_DIM
-    from shared.rl.model import ActorCritic
-    from shared.rl.warmstart import warm_start
 
     plain_config = EnvConfig()
     past_config = dataclasses.replace(plain_config, velocity_history=(1, 3))
@@ -669,14 +682,7 @@ def test_velocity_history_appends_the_pelvis_velocities_of_past_steps_in_the_hea
         restarts += int((done | trunc).sum())
     assert restarts >= 2  # the restarts' history was checked too
 
-    source = ActorCritic(plain.obs_dim, 26, (64, 64))
-    target = ActorCritic(past.obs_dim, 26, (64, 64))
-    warm_start(target, source)
-    batch = torch.as_tensor(obs_past)
-    with torch.no_grad():
-        np.testing.assert_allclose(
-            target.mean_action(batch), source.mean_action(batch[:, : plain.obs_dim]), atol=1e-6
-        )
+    _assert_seeds_its_wider_self(plain.obs_dim, obs_past)
     for bad in ((0,), (1.5,), (61,)):
         with pytest.raises(ValueError, match="velocity_history"):
             EnvConfig(velocity_history=bad)
@@ -691,8 +697,6 @@ def test_foot_heights_append_each_foot_bodys_lowest_sphere_above_the_floor():
     import mujoco
 
     from shared.env.observation import FOOT_DIM, FOOT_PARTS
-    from shared.rl.model import ActorCritic
-    from shared.rl.warmstart import warm_start
 
     plain_config = EnvConfig(action_mode="residual")
     feet_config = dataclasses.replace(plain_config, foot_heights=True)
@@ -725,14 +729,7 @@ def test_foot_heights_append_each_foot_bodys_lowest_sphere_above_the_floor():
     left, right = heights[..., 0], heights[..., 2]
     assert ((left > 0.03) & (right < 0.01)).any() and ((right > 0.03) & (left < 0.01)).any()
 
-    source = ActorCritic(plain.obs_dim, 26, (64, 64))
-    target = ActorCritic(feet.obs_dim, 26, (64, 64))
-    warm_start(target, source)
-    batch = torch.as_tensor(obs_feet)
-    with torch.no_grad():
-        np.testing.assert_allclose(
-            target.mean_action(batch), source.mean_action(batch[:, : plain.obs_dim]), atol=1e-6
-        )
+    _assert_seeds_its_wider_self(plain.obs_dim, obs_feet)
     assert EnvConfig.from_dict(feet_config.to_dict()) == feet_config
 
 
