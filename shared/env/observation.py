@@ -47,6 +47,7 @@ import numpy as np
 
 from shared.motion import quat
 from shared.robot.constants import MAPPED_JOINTS
+from shared.robot.model import foot_sphere_geoms
 
 STATE_DIM = 100
 PHASE_DIM = 2
@@ -88,9 +89,9 @@ def observation_dim(
 def foot_spheres(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
     """Return the foot block's collision spheres, [FOOT_DIM, K] geom ids (a body with fewer
     than K repeats its first) and their radii, for `foot_heights`."""
+    spheres = foot_sphere_geoms(model)
     parts = [
-        [g for g in np.flatnonzero(model.geom_group == 3) if model.geom_bodyid[g] == body]
-        for body in (model.body(name).id for name in FOOT_PARTS)
+        [g for g in spheres if model.geom_bodyid[g] == model.body(name).id] for name in FOOT_PARTS
     ]
     width = max(len(part) for part in parts)
     geoms = np.array([part + part[:1] * (width - len(part)) for part in parts])
