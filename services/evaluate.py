@@ -177,12 +177,25 @@ def _total(reports: list[dict], by_push_bins: int = 0) -> dict[str, dict]:
             "episodes": episodes,
             "successes": successes,
             "success_rate": successes / episodes,
+            "success_interval": success_interval(successes, episodes),
         }
         if all(map(_judged_pushes, runs)):
             total[motion]["margin"] = margin([f["pushes"] for f in runs])
         if by_push_bins:
             total[motion]["by_push"] = by_push([f["pushes"] for f in runs], by_push_bins)
     return total
+
+
+def success_interval(successes: int, episodes: int, z: float = 1.96) -> list[float]:
+    """Return Wilson's score interval [low, high] for a success rate from ``successes`` of
+    ``episodes`` (z 1.96: 95 %): where the rate itself may lie, so that a figure near a goal
+    says whether the goal is inside it. Unlike the plain rate +- z standard errors it stays
+    inside [0, 1] and is not zero-wide at 0 or all successes."""
+    n, z2 = episodes, z * z
+    rate = successes / n
+    centre = (rate + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(rate * (1 - rate) / n + z2 / (4 * n * n))
+    return [max(centre - half, 0.0), min(centre + half, 1.0)]
 
 
 def _judged_pushes(figures: dict) -> bool:
@@ -280,10 +293,7 @@ def text(report: dict) -> str:
     if "reports" not in report:
         return table(report)
     seeds = " / ".join(str(seed) for seed in report["seeds"])
-    cells = [
-        f"{motion} {t['successes']} of {t['episodes']} ({t['success_rate']:.2f})"
-        for motion, t in report["total"].items()
-    ]
+    cells = [_total_cell(motion, t) for motion, t in report["total"].items()]
     reports, motions = report["reports"], report["total"]
     where = [
         _where_line(m, _failed_over(reports, m))
@@ -294,6 +304,15 @@ def text(report: dict) -> str:
     grids = [_push_grid(m, t["by_push"]) for m, t in motions.items() if "by_push" in t]
     totals = [f"successes over seeds {seeds}: " + ", ".join(cells), *where, *margins, *grids]
     return "\n\n".join([*(table(r) for r in reports), "\n".join(totals)])
+
+
+def _total_cell(motion: str, total: dict) -> str:
+    """Format one motion's successes over the seeds with their rate and its 95 % interval."""
+    low, high = total["success_interval"]
+    return (
+        f"{motion} {total['successes']} of {total['episodes']} ({total['success_rate']:.2f}, "
+        f"95 % interval {low:.2f}-{high:.2f})"
+    )
 
 
 def _failed_over(reports: list[dict], motion: str) -> dict:

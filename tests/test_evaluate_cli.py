@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from services.cli import main
+from services.evaluate import success_interval
 from services.evaluator.evaluate import Push
 
 WALK = "policies/walk"
@@ -240,9 +241,28 @@ def test_several_seeds_give_each_seeds_figures_and_the_successes_over_all(capsys
     assert main([*argv[:-1], "--seed", "4", "--seed", "5"]) == 0
     out = capsys.readouterr().out
     assert out.count("episodes per motion") == 2 and ", seed 5\n" in out
-    rate = f"{total['success_rate']:.2f}"
+    low, high = success_interval(total["successes"], 6)
+    assert total["success_interval"] == [low, high]
+    rate = f"{total['success_rate']:.2f}, 95 % interval {low:.2f}-{high:.2f}"
     totals = f"successes over seeds 4 / 5: walk {total['successes']} of 6 ({rate})"
     assert out.rstrip().split("\n\n")[-1].splitlines()[0] == totals  # then where they failed
+
+
+@pytest.mark.parametrize(
+    ("successes", "episodes", "low", "high"),
+    [
+        (5, 10, 0.2366, 0.7634),
+        (0, 10, 0.0, 0.2775),
+        (10, 10, 0.7225, 1.0),
+        (371, 400, 0.8978, 0.9490),
+    ],
+)
+def test_the_success_interval_is_wilsons(successes, episodes, low, high):
+    """Wilson's 95 % score interval, against values worked by hand from its formula: it holds
+    the rate and is not zero-wide at none or all."""
+    interval = success_interval(successes, episodes)
+    assert interval == pytest.approx([low, high], abs=1e-4)
+    assert interval[0] <= successes / episodes <= interval[1]
 
 
 def test_a_seed_range_in_two_processes_gives_the_figures_of_the_seeds_one_by_one(capsys):
