@@ -18,6 +18,10 @@ A rescue shows the push can be caught by this body from that state: what is miss
 policy's. An episode the search cannot rescue is evidence, not proof, that it cannot be caught
 (the search is local and open-loop). Copy 0 of the first iteration is the policy alone: the
 report says whether it failed as the evaluator's episode did, so the replay is checked.
+
+With ``--push 0`` the same question for the episodes that fail without a push (the run's, which
+fail soon after starting at a few clip phases): the window then opens at the episode's start,
+so the search asks whether any actions carry Bob from that start state to the episode's end.
 """
 
 from __future__ import annotations
@@ -94,7 +98,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of `bobmimic rescue`."""
     parser.add_argument("policy", help="policy folder (policies/*), run directory or ckpt-*.json")
     parser.add_argument("--motion", help="motion to look at (default: the policy's first)")
-    parser.add_argument("--push", type=float, default=300.0, help="push force, N (default 300)")
+    parser.add_argument(
+        "--push",
+        type=float,
+        default=300.0,
+        help="push force, N (default 300; 0: the episodes failed without a push, each searched "
+        "from its start)",
+    )
     parser.add_argument(
         "--seed", type=int, action="append", help="evaluation seed (repeatable; default 123)"
     )
@@ -165,6 +175,7 @@ class Episode:
     heading: float
     speed: float
     speed_ratio: float
+    start_phase: float
 
 
 def knot_basis(steps: int, knot_steps: int) -> np.ndarray:
@@ -190,9 +201,10 @@ def rollout(
     log: list | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run copies of ``episode``, copy j adding ``added[j]`` [W, A] to the policy's actions
-    from the push's start; return each copy's steps before it failed (``episode.steps`` where
-    it never did) and its mean body distance to the reference over them (m). ``log``, when
-    given, receives (observations, actions sent) [copies, D] and [copies, A] of every step."""
+    from the push's start (the episode's, without one); return each copy's steps before it
+    failed (``episode.steps`` where it never did) and its mean body distance to the reference
+    over them (m). ``log``, when given, receives (observations, actions sent) [copies, D] and
+    [copies, A] of every step."""
     copies = len(added)
     env = BobVecEnv(config, copies, seed=0)
     env.pinned_motion = index
@@ -210,7 +222,7 @@ def rollout(
     running = np.ones(copies, dtype=bool)
     window = added.shape[1]
     for t in range(episode.steps):
-        if t == episode.push_step:
+        if t == episode.push_step and episode.push_steps:
             env.push(rows, np.tile(episode.force, (copies, 1)), episode.push_steps)
         action = model.act(torch.as_tensor(obs, dtype=torch.float32), deterministic=True)[0]
         action = action.numpy()
@@ -332,14 +344,22 @@ def _rescue_steps(log: list, copy: int, episode: Episode, window: int) -> dict[s
 
 
 def failed_episodes(
-    model: ActorCritic, config: EnvConfig, motion: str, push: Push, seed: int, episodes: int
+    model: ActorCritic,
+    config: EnvConfig,
+    motion: str,
+    push: Push | None,
+    seed: int,
+    episodes: int,
 ) -> tuple[dict, list[Episode]]:
-    """Evaluate as `bobmimic evaluate --push` does; return its figures and every episode."""
+    """Evaluate as `bobmimic evaluate --push` does (``push`` None: as without it); return its
+    figures and every episode, an unpushed one with its window at its start."""
     figures = evaluate_policy(model, config, motion, 1.0, episodes, seed, push=push, causes=True)
-    env, _, full_steps, (start, end, force) = evaluation_episodes(
-        config, motion, 1.0, episodes, seed, push
-    )
-    st = env.state
+    env, _, full_steps, pushes = evaluation_episodes(config, motion, 1.0, episodes, seed, push)
+    if pushes is None:  # no push: each window opens at step 0, and nothing is pushed
+        none = np.zeros(episodes, dtype=int)
+        pushes = (none, none, np.zeros((episodes, 2)))
+    start, end, force = pushes
+    st, start_phase = env.state, env.phase()
     plans = [
         Episode(
             float(st.start_time[i]),
@@ -350,6 +370,7 @@ def failed_episodes(
             float(st.heading[i]),
             float(st.speed[i]),
             float(st.speed_ratio[i]),
+            float(start_phase[i]),
         )
         for i in range(episodes)
     ]
@@ -367,10 +388,13 @@ def rescue(
     progress=None,
     save: Path | None = None,
 ) -> tuple[dict, list[dict]]:
-    """Search every failed pushed episode of ``policy`` at ``seeds``; return the report and
+    """Search every failed pushed episode of ``policy`` at ``seeds`` (``force`` 0: every failed
+    episode without a push, from its start); return the report and
     the steps of each rescued episode (obs, actions, window: `search`). ``save``: a file that
     holds the rescues so far after each seed (written whole and renamed, so a search stopped
     or killed at any moment keeps every finished seed's)."""
+    if not force >= 0:  # NaN included
+        raise ValueError(f"--push must be a force >= 0 N (0: no push), got {force}")
     torch.set_num_threads(1)
     model, version, config = load_policy(policy)
     motion = motion or config.motions[0]
@@ -378,14 +402,15 @@ def rescue(
         raise PolicyError(f"the policy was trained on {list(config.motions)}, not {motion!r}")
     index = config.motions.index(motion)
     replay = evaluation_config(config)
-    push = Push(force)
+    push = Push(force) if force > 0 else None
     rows, rescued = [], []
     for seed in seeds:
         figures, plans = failed_episodes(model, config, motion, push, seed, episodes)
-        at = figures["failed_at"]
+        at, start_phases = figures["failed_at"], [p.start_phase for p in plans]
+        after_window = at["after_start_s"] if push is None else at["after_push_s"]
         chosen = [
             (e, after)
-            for e, after in zip(at["episode"], at["after_push_s"], strict=True)
+            for e, after in zip(at["episode"], after_window, strict=True)
             if after >= 0 and (only is None or e in only)  # failed after its push
         ]
         for e, after in chosen:
@@ -399,8 +424,9 @@ def rescue(
                 {
                     "seed": seed,
                     "episode": e,
-                    "toward_deg": figures["pushes"]["toward_deg"][e],
-                    "phase": figures["pushes"]["phase"][e],
+                    # without a push: no direction, and the phase the episode started at
+                    "toward_deg": None if push is None else figures["pushes"]["toward_deg"][e],
+                    "phase": start_phases[e] if push is None else figures["pushes"]["phase"][e],
                     "failed_after_s": after,
                     **found,
                 }
@@ -446,24 +472,28 @@ def learn(policy: str, data: dict[str, np.ndarray], out: Path, config: ImitateCo
 
 
 def table(report: dict) -> str:
-    """Format a report: one row per searched episode."""
-    plan = report["search"]
+    """Format a report: one row per searched episode (without a push: the phase it started at,
+    the seconds counted from its start)."""
+    plan, pushed = report["search"], report["push_n"] > 0
+    under = f"under {report['push_n']:g} N" if pushed else "without a push"
+    kind, since = ("pushed ", "push") if pushed else ("", "start")
+    origin = "push" if pushed else "episode's start"
     lines = [
-        f"{report['policy']} v{report['version']}, {report['motion']} under {report['push_n']:g} N "
+        f"{report['policy']} v{report['version']}, {report['motion']} {under} "
         f"(seeds {', '.join(map(str, report['seeds']))}): rescued {report['rescued']} of "
-        f"{report['searched']} failed pushed episodes, searching {plan['window_s']:g} s of "
-        f"action offsets from each push ({plan['samples']} copies x up to "
-        f"{plan['iterations']} iterations)",
-        "seed  episode  toward  phase  failed after  replayed  by chance  rescued  lasted after "
-        "push, per "
-        "iteration (s); joints moved most (rms rad)",
+        f"{report['searched']} failed {kind}episodes, searching {plan['window_s']:g} s of "
+        f"action offsets from each {origin} "
+        f"({plan['samples']} copies x up to {plan['iterations']} iterations)",
+        f"seed  episode  toward  phase  failed after  replayed  by chance  rescued  lasted after "
+        f"{since}, per iteration (s); joints moved most (rms rad)",
     ]
     for r in report["rows"]:
         lasted = " ".join(f"{s:.2f}" for s in r["best_lasted_after_push_s"])
         replayed = r["replayed_failed_after_s"]
         replayed = "never" if replayed is None else f"{replayed:.2f} s"
+        toward = "-" if r["toward_deg"] is None else f"{r['toward_deg']:.0f}d"
         lines.append(
-            f"{r['seed']:>4}  {r['episode']:>7}  {r['toward_deg']:>5.0f}d  {r['phase']:>5.2f}  "
+            f"{r['seed']:>4}  {r['episode']:>7}  {toward:>6}  {r['phase']:>5.2f}  "
             f"{r['failed_after_s']:>10.2f} s  {replayed:>8}  {r['saved_by_chance']:>9.2f}  "
             f"{'yes' if r['rescued'] else 'no':>7}  {lasted}; "
             + ", ".join(f"{name} {rad:.2f}" for name, rad in r["moved_most_rad"].items())

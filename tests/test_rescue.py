@@ -138,6 +138,26 @@ def test_the_command_reports_every_failed_episode_it_searched(capsys):
     assert main(["rescue", "no/such/policy"]) == 2
 
 
+def test_without_a_push_each_failed_episode_is_searched_from_its_start(capsys):
+    """`--push 0`: the run's one failure at seed 1000 (episode 2, 0.3 s after starting at
+    phase 0.47, the clip's seam), searched from its start; the replay fails on the
+    evaluator's step, and the table says there was no push."""
+    argv = ["rescue", "policies/run-stiff", "--motion", "run", "--push", "0", "--seed", "1000"]
+    argv += ["--samples", "8", "--iterations", "1"]
+    assert main([*argv, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    (row,) = report["rows"]
+    assert report["push_n"] == 0 and row["episode"] == 2 and row["toward_deg"] is None
+    assert row["failed_after_s"] == pytest.approx(0.3)
+    assert row["replayed_failed_after_s"] == pytest.approx(row["failed_after_s"])
+    assert 0.4 < row["phase"] < 0.5  # where it started
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "run without a push" in text and "from each episode's start" in text
+    assert main([*argv[:6], "--push", "-1"]) == 2
+    assert "--push must be a force >= 0" in capsys.readouterr().err
+
+
 def test_rescues_are_saved_and_learnt_into_a_policy_folder_that_evaluate_reads(tmp_path, capsys):
     saved, learnt = tmp_path / "rescues.npz", tmp_path / "learnt"
     argv = ["rescue", POLICY, "--seed", str(SEED), "--only", "10", "--samples", "16"]

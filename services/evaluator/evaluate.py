@@ -246,9 +246,10 @@ def evaluate_policy(
     ``causes`` adds ``failures``: failed episodes per cause (FALL_CAUSES, the first that held;
     an episode the evaluator fails beyond the training's own distance limit counts as
     far_from_reference), and ``failed_at``: for each failed episode (its index), where Bob's
-    pelvis was against the reference's (ahead_m, left_m: in his heading frame) and the phase;
-    under a push also the seconds from the push's start to the failure (after_push_s, negative
-    where the episode failed before its push), and ``pushes``: every episode's push (`_pushes`).
+    pelvis was against the reference's (ahead_m, left_m: in his heading frame), the phase and
+    the seconds from the episode's start to the failure (after_start_s); under a push also the
+    seconds from the push's start (after_push_s, negative where the episode failed before its
+    push), and ``pushes``: every episode's push (`_pushes`).
     ``falls_only``: only a fall fails an episode, however far Bob strays from the reference
     (DeepMimic's push test; the figures say ``falls_only``).
     """
@@ -296,8 +297,8 @@ def evaluate_policy(
 
 def _failed_at(env: BobVecEnv, tally: _Tally, start_phase: np.ndarray, pushes) -> dict:
     """Return each failed episode's index (under a push: its direction), its pelvis offset from
-    the reference's, the clip phase it failed at and, with ``pushes`` (their schedule), the
-    seconds from its push's start."""
+    the reference's, the clip phase it failed at, the seconds from its start and, with
+    ``pushes`` (their schedule), from its push's start."""
     rows = np.flatnonzero(tally.failed)
     dt = env.config.control_dt
     durations = np.array([env.references[m].duration for m in env.state.motion[rows]])
@@ -307,6 +308,7 @@ def _failed_at(env: BobVecEnv, tally: _Tally, start_phase: np.ndarray, pushes) -
         "ahead_m": tally.offset[rows, 0].tolist(),
         "left_m": tally.offset[rows, 1].tolist(),
         "phase": ((start_phase[rows] + elapsed) % 1.0).tolist(),
+        "after_start_s": (tally.failed_step[rows] * dt).tolist(),
     }
     if pushes is not None:
         at["after_push_s"] = ((tally.failed_step[rows] - pushes[0][rows]) * dt).tolist()
