@@ -36,8 +36,12 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     """Retarget a clip onto Bob; render it beside the humanoid, save it, print its figures."""
     from shared.motion.clip import load_clip
     from shared.motion.retarget import build_reference
+    from shared.motion.seams import mend_seam
 
     clip = load_clip(args.motion, args.assets)
+    seam = None
+    if args.mend_seam:
+        clip, seam = mend_seam(clip)
     reference = build_reference(clip, limit_ik=args.limit_ik)
     if args.save:
         reference.save(args.save)
@@ -66,7 +70,9 @@ def cmd_retarget(args: argparse.Namespace) -> int:
             f"{100 * stats['limit_violation_fraction']:.1f} % of angles clamped, "
             f"feet: penetration {1000 * stats['foot_penetration_m']:.1f} mm, "
             f"float {1000 * stats['foot_float_m']:.1f} mm; FK vs MuJoCo "
-            f"{stats['fk_agreement_m']:.1e} m" + (f"; wrote {args.out}" if args.out else "")
+            f"{stats['fk_agreement_m']:.1e} m"
+            + (f"; seam mended between frames {seam} and {seam + 1}" if seam is not None else "")
+            + (f"; wrote {args.out}" if args.out else "")
         )
     return 0
 
@@ -314,6 +320,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="solve the frames past Bob's joint limits by whole-body IK instead of clamping them "
         "(what env.limit_ik does for the motions it names)",
+    )
+    retarget.add_argument(
+        "--mend-seam",
+        action="store_true",
+        help="spread the clip's largest frame-to-frame jump, where its halves were stitched, over "
+        "0.2 s on each side first (what env.mend_seams does for the motions it names)",
     )
     retarget.add_argument("--cycles", type=int, default=1, help="loops of a wrap clip to render")
     retarget.add_argument("--stride", type=int, default=2, help="render every Nth control step")

@@ -74,13 +74,16 @@ def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
     motions = tuple(env.motions[0] for _model, env in teachers)
     if len(set(motions)) != len(motions):
         raise DistillError(f"one teacher per motion, got {motions}")
-    # each motion's reference as its teacher learnt it: solved by IK where the teacher's was
+    # each motion's reference as its teacher learnt it: solved by IK, its seam mended, where
+    # the teacher's was
     limit_ik = tuple(env.motions[0] for _model, env in teachers if env.motions[0] in env.limit_ik)
+    mended = tuple(env.motions[0] for _model, env in teachers if env.motions[0] in env.mend_seams)
     # no pushes or noise: the teachers label the states of their own, unperturbed clips
     return dataclasses.replace(
         first,
         motions=motions,
         limit_ik=limit_ik,
+        mend_seams=mended,
         balance_motions=True,
         perturbations=PerturbationConfig(),
     )

@@ -217,6 +217,12 @@ class EnvConfig:
     with no foot in the floor. The jump's crouch clamps ankles by up to 0.58 rad, which leaves
     its feet 15-20 cm from the clip's and its toes 5 cm in the floor. Empty: clamped, as in the
     paper."""
+    mend_seams: tuple[str, ...] = ()
+    """Motions whose clip is mended where its two halves were stitched together before it is
+    retargeted (shared/motion/seams.py): the frame step that departs most from its neighbours
+    is spread over 0.2 s on each side. The run's mirrored halves meet with the pelvis turning
+    0.19 rad in one frame, so a start there has Bob's pelvis rolling at 4.7 rad/s, and no
+    action saves it. Empty: every clip as DeepMimic ships it."""
     held_stiffness: float = HOLD_STIFFNESS
     """Stiffness (N m/rad) of the springs that hold the 18 unmapped hinges at their default
     angles (the paper holds them still; damping is a tenth of it). At 300 a run or jump bends
@@ -341,7 +347,7 @@ class EnvConfig:
                 kwargs[key] = sub(
                     **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
                 )
-            elif key in ("motions", "limit_ik", "future_frames", "velocity_history"):
+            elif key in ("motions", "limit_ik", "mend_seams", "future_frames", "velocity_history"):
                 kwargs[key] = tuple(value)
             else:
                 kwargs[key] = value

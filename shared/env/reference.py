@@ -18,32 +18,37 @@ from shared.motion import quat
 from shared.motion.cache import cached_reference
 from shared.motion.clip import load_clip
 from shared.motion.retarget import Reference, build_reference
+from shared.motion.seams import mend_seam
 
 if TYPE_CHECKING:
     from shared.env.config import EnvConfig
 
-_REFERENCES: dict[tuple[str, float, str | None, bool], Reference] = {}
+_REFERENCES: dict[tuple[str, float, str | None, bool, bool], Reference] = {}
 
 
-def reference_for(motion: str, dt: float, assets: str | None, limit_ik: bool = False) -> Reference:
+def reference_for(
+    motion: str, dt: float, assets: str | None, limit_ik: bool = False, mend: bool = False
+) -> Reference:
     """Return the reference trajectory of a motion (kept per process, and on disk between
-    processes); ``limit_ik``: its clamped frames solved by IK (`build_reference`)."""
-    key = (motion, dt, assets, limit_ik)
+    processes); ``limit_ik``: its clamped frames solved by IK (`build_reference`); ``mend``:
+    its clip's seam mended first (`mend_seam`)."""
+    key = (motion, dt, assets, limit_ik, mend)
     if key not in _REFERENCES:
-        _REFERENCES[key] = cached_reference(
-            motion,
-            dt,
-            assets,
-            limit_ik,
-            lambda: build_reference(load_clip(motion, assets), dt, limit_ik=limit_ik),
-        )
+
+        def build() -> Reference:
+            clip = load_clip(motion, assets)
+            return build_reference(mend_seam(clip)[0] if mend else clip, dt, limit_ik=limit_ik)
+
+        _REFERENCES[key] = cached_reference(motion, dt, assets, limit_ik, build, mend=mend)
     return _REFERENCES[key]
 
 
 def references_for(config: EnvConfig) -> list[Reference]:
     """Return the reference of each of a configuration's motions, in its order."""
     return [
-        reference_for(m, config.control_dt, config.assets, m in config.limit_ik)
+        reference_for(
+            m, config.control_dt, config.assets, m in config.limit_ik, m in config.mend_seams
+        )
         for m in config.motions
     ]
 

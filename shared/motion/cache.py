@@ -5,10 +5,11 @@ Building a reference (`build_reference`) imports pytorch-kinematics and retarget
 about 1 s of CPU in every process that steps an environment (each actor and the evaluator of
 `bobmimic up`). The file it would build is a function of its inputs alone, so it is stored
 under a key made of all of them: the clip's and the DeepMimic humanoid's files, Bob's MJCF, the
-control step, the limit-IK switch, the source of the modules that retarget (`shared/motion`,
-`shared/robot`, `shared/assets.py`) and the versions of the libraries that compute it. A change
-to any of them is a new key, so a stale file is never read; a file that cannot be read or does
-not hold what its key promises is built again and replaced, with a warning.
+control step, the limit-IK and seam switches, the source of the modules that retarget
+(`shared/motion`, `shared/robot`, `shared/assets.py`) and the versions of the libraries that
+compute it. A change to any of them is a new key, so a stale file is never read; a file that
+cannot be read or does not hold what its key promises is built again and replaced, with a
+warning.
 
 The directory is ``$BOBMIMIC_CACHE`` (``off`` or empty: no cache), else
 ``$XDG_CACHE_HOME/bobmimic/references``, else ``~/.cache/bobmimic/references``. Files are
@@ -58,7 +59,9 @@ def cache_dir() -> Path | None:
     return Path(base) / "bobmimic" / "references"
 
 
-def reference_key(motion: str, dt: float, assets: str | None, limit_ik: bool) -> str:
+def reference_key(
+    motion: str, dt: float, assets: str | None, limit_ik: bool, mend: bool = False
+) -> str:
     """Return the hex key of a reference: a hash of everything `build_reference` reads."""
     digest = hashlib.sha256()
 
@@ -70,6 +73,7 @@ def reference_key(motion: str, dt: float, assets: str | None, limit_ik: bool) ->
     add("motion", motion.encode())
     add("dt", float(dt).hex().encode())
     add("limit_ik", str(bool(limit_ik)).encode())
+    add("mend_seam", str(bool(mend)).encode())
     add("clip", motion_file(motion, assets).read_bytes())
     add("humanoid", asset_path(CHARACTER_ASSET).read_bytes())  # build_reference reads the default
     add("bob", MODEL_PATH.read_bytes())
@@ -86,12 +90,13 @@ def cached_reference(
     assets: str | None,
     limit_ik: bool,
     build: Callable[[], Reference],
+    mend: bool = False,
 ) -> Reference:
     """Return the reference from the cache, or ``build()`` it and store it there."""
     folder = cache_dir()
     if folder is None:
         return build()
-    key = reference_key(motion, dt, assets, limit_ik)
+    key = reference_key(motion, dt, assets, limit_ik, mend)
     path = folder / f"{motion}-{key[:32]}.npz"
     if path.exists():
         try:
