@@ -389,10 +389,10 @@ def rescue(
     save: Path | None = None,
 ) -> tuple[dict, list[dict]]:
     """Search every failed pushed episode of ``policy`` at ``seeds`` (``force`` 0: every failed
-    episode without a push, from its start); return the report and
-    the steps of each rescued episode (obs, actions, window: `search`). ``save``: a file that
-    holds the rescues so far after each seed (written whole and renamed, so a search stopped
-    or killed at any moment keeps every finished seed's)."""
+    episode without a push, from its start); return the report and the steps of each rescued
+    episode (obs, actions, window: `search`). ``save``: a file that holds the rescues so far
+    after each seed (written whole and renamed, so a search stopped or killed at any moment
+    keeps every finished seed's)."""
     if not force >= 0:  # NaN included
         raise ValueError(f"--push must be a force >= 0 N (0: no push), got {force}")
     torch.set_num_threads(1)
