@@ -3,6 +3,7 @@
 import contextlib
 import dataclasses
 import io
+import json
 
 import numpy as np
 import pytest
@@ -132,8 +133,22 @@ def test_the_student_learns_each_clip_as_its_teacher_did():
     assert student_env([walk]).mend_seams == ()
 
 
-def test_retarget_says_where_it_mended():
+def _retarget(*flags: str) -> str:
+    """Return what `bobmimic retarget --motion run` prints with ``flags``."""
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        assert main(["retarget", "--motion", "run", "--mend-seam"]) == 0
-    assert "seam mended between frames 11 and 12" in out.getvalue()
+        assert main(["retarget", "--motion", "run", *flags]) == 0
+    return out.getvalue()
+
+
+def test_retarget_says_where_it_mended_and_how_fast_the_pelvis_spins():
+    """The figures name the reference's fastest pelvis spin and its phase: the run's seam
+    (phase 0.46-0.5) as shipped, somewhere else once mended, and slower."""
+    assert "seam mended between frames 11 and 12" in _retarget("--mend-seam")
+    shipped, mended = (
+        json.loads(_retarget("--json")),
+        json.loads(_retarget("--json", "--mend-seam")),
+    )
+    assert 0.46 < shipped["root_spin_max_phase"] < 0.5 and shipped["root_spin_max_rad_s"] > 5.0
+    assert mended["root_spin_max_rad_s"] < 0.6 * shipped["root_spin_max_rad_s"]
+    assert not 0.46 < mended["root_spin_max_phase"] < 0.5

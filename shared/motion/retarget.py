@@ -309,6 +309,7 @@ def build_reference(
             humanoid_model(), dm_poses, dt, airborne
         ),
         "fk_agreement_m": fk.agreement(qpos[table], body_pos[table], data),
+        **_fastest_spin(qvel[table], dt, clip.duration),
     }
     return Reference(
         motion=clip.name,
@@ -322,6 +323,14 @@ def build_reference(
         joint_names=joint_table().names,
         stats=stats,
     )
+
+
+def _fastest_spin(qvel: np.ndarray, dt: float, duration: float) -> dict[str, float]:
+    """Return the pelvis' largest angular speed over the table (rad/s) and the clip phase it
+    comes at: what a start there hands Bob (a stitched clip's seam spins it; `mend_seam`)."""
+    speed = np.linalg.norm(qvel[:, 3:6], axis=1)
+    row = int(np.argmax(speed))
+    return {"root_spin_max_rad_s": float(speed[row]), "root_spin_max_phase": row * dt / duration}
 
 
 def _sign_continuous(q: np.ndarray) -> np.ndarray:
