@@ -85,7 +85,7 @@ def mend_seam(clip: Clip, span_s: float = SPAN_S) -> tuple[Clip, int]:
     """
     if clip.frames < 4:
         raise ValueError(f"clip {clip.name!r} has {clip.frames} frames: a seam needs 4")
-    seam = int(np.argmax(excess_steps(clip)))
+    seam = 1 + int(np.argmax(excess_steps(clip)[1:-1]))  # an interior step: both neighbours
     span = max(1, int(round(span_s / float(np.median(clip.durations[:-1])))))
     share = _ramp(clip.frames, seam, span)
 
