@@ -2,10 +2,10 @@
 
 DeepMimic's run clip is a half cycle followed by its mirror image, and where the two meet
 (frames 11 -> 12) the pose jumps: the pelvis turns 0.19 rad in one frame, three times the clip's
-median step, and a hip 0.42 rad. Followed as a target the jump costs a step of reward; as a
-start (random state initialisation puts Bob at every phase) it hands Bob the reference's
-velocity across it, the pelvis rolling at about 4.7 rad/s, which no action arrests before the
-0.5 m rule (`bobmimic rescue --push 0`): starts there fail whatever the policy does.
+median step, and the joints jump with it. Followed as a target the jump costs a step of reward;
+as a start (random state initialisation puts Bob at every phase) it hands Bob the reference's
+velocity across it, the pelvis spinning at 5.6 rad/s, which no action arrests before the 0.5 m
+rule (`bobmimic rescue --push 0`): starts there fail whatever the policy does.
 
 `mend_seam` finds the frame step that departs most from the steps on either side of it and
 spreads that excess over ``span_s`` on each side, half backward and half forward, as
