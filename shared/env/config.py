@@ -221,7 +221,7 @@ class EnvConfig:
     """Motions whose clip is mended where its two halves were stitched together before it is
     retargeted (shared/motion/seams.py): the frame step that departs most from its neighbours
     is spread over 0.2 s on each side. The run's mirrored halves meet with the pelvis turning
-    0.19 rad in one frame, so a start there has Bob's pelvis rolling at 4.7 rad/s, and no
+    0.19 rad in one frame, so a start there has Bob's pelvis spinning at 5.6 rad/s, and no
     action saves it. Empty: every clip as DeepMimic ships it."""
     held_stiffness: float = HOLD_STIFFNESS
     """Stiffness (N m/rad) of the springs that hold the 18 unmapped hinges at their default
