@@ -106,9 +106,14 @@ RECIPES: Mapping[str, Recipe] = MappingProxyType(
             eval_push=300.0,  # the walk row's push (skills issue): 300 N for 0.2 s
         ),
         "run": Recipe(
-            "dynamic, plus held joints at 3000 N m/rad and the centre-of-mass term at 0.2 "
-            "(policies/run-stiff)",
-            env={**_DYNAMIC_ENV, "held_stiffness": _STIFF, "reward": {"com_weight": 0.2}},
+            "dynamic, plus held joints at 3000 N m/rad, the centre-of-mass term at 0.2 and the "
+            "clip's seam mended (policies/run)",
+            env={
+                **_DYNAMIC_ENV,
+                "held_stiffness": _STIFF,
+                "reward": {"com_weight": 0.2},
+                "mend_seams": ("run",),
+            },
             ppo=_STRONG_PPO,
             curriculum=False,
             motions=("run",),
