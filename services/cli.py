@@ -36,13 +36,9 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     """Retarget a clip onto Bob; render it beside the humanoid, save it, print its figures."""
     from shared.motion.clip import load_clip
     from shared.motion.retarget import build_reference
-    from shared.motion.seams import mend_seam
 
     clip = load_clip(args.motion, args.assets)
-    seam = None
-    if args.mend_seam:
-        clip, seam = mend_seam(clip)
-    reference = build_reference(clip, limit_ik=args.limit_ik)
+    reference = build_reference(clip, limit_ik=args.limit_ik, mend=args.mend_seam)
     if args.save:
         reference.save(args.save)
     if args.out:
@@ -62,7 +58,14 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(reference.stats, indent=2))
     else:
-        stats = reference.stats
+        stats, seam = reference.stats, reference.stats["seam"]
+        mended = (
+            f"; seam mended between frames {seam['frame']} and {seam['frame'] + 1} (the pelvis' "
+            f"step {seam['root_step_rad']:.2f} -> {seam['mended_root_step_rad']:.2f} rad, median "
+            f"{seam['median_root_step_rad']:.2f})"
+            if seam
+            else ""
+        )
         print(
             f"{stats['motion']}: {stats['frames']} frames, {stats['duration_s']:.2f} s, "
             f"loop={stats['loop']}; 3-hinge error {stats['max_rotation_error_rad']:.1e} rad, "
@@ -71,7 +74,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
             f"feet: penetration {1000 * stats['foot_penetration_m']:.1f} mm, "
             f"float {1000 * stats['foot_float_m']:.1f} mm; FK vs MuJoCo "
             f"{stats['fk_agreement_m']:.1e} m"
-            + (f"; seam mended between frames {seam} and {seam + 1}" if seam is not None else "")
+            + mended
             + (f"; wrote {args.out}" if args.out else "")
         )
     return 0

@@ -74,16 +74,20 @@ def student_env(teachers: list[tuple[ActorCritic, EnvConfig]]) -> EnvConfig:
     motions = tuple(env.motions[0] for _model, env in teachers)
     if len(set(motions)) != len(motions):
         raise DistillError(f"one teacher per motion, got {motions}")
-    # each motion's reference as its teacher learnt it: solved by IK, its seam mended, where
-    # the teacher's was
-    limit_ik = tuple(env.motions[0] for _model, env in teachers if env.motions[0] in env.limit_ik)
-    mended = tuple(env.motions[0] for _model, env in teachers if env.motions[0] in env.mend_seams)
+
+    def as_taught(field: str) -> tuple[str, ...]:
+        """The motions whose teacher named its own in ``field`` (limit_ik, mend_seams): each
+        reference as its teacher learnt it, solved by IK or its seam mended where that one's was."""
+        return tuple(
+            env.motions[0] for _model, env in teachers if env.motions[0] in getattr(env, field)
+        )
+
     # no pushes or noise: the teachers label the states of their own, unperturbed clips
     return dataclasses.replace(
         first,
         motions=motions,
-        limit_ik=limit_ik,
-        mend_seams=mended,
+        limit_ik=as_taught("limit_ik"),
+        mend_seams=as_taught("mend_seams"),
         balance_motions=True,
         perturbations=PerturbationConfig(),
     )

@@ -406,7 +406,7 @@ def rescue(
     rows, rescued = [], []
     for seed in seeds:
         figures, plans = failed_episodes(model, config, motion, push, seed, episodes)
-        at, start_phases = figures["failed_at"], [p.start_phase for p in plans]
+        at, pushed = figures["failed_at"], figures.get("pushes")
         after_window = at["after_start_s"] if push is None else at["after_push_s"]
         chosen = [
             (e, after)
@@ -425,8 +425,8 @@ def rescue(
                     "seed": seed,
                     "episode": e,
                     # without a push: no direction, and the phase the episode started at
-                    "toward_deg": None if push is None else figures["pushes"]["toward_deg"][e],
-                    "phase": start_phases[e] if push is None else figures["pushes"]["phase"][e],
+                    "toward_deg": None if push is None else pushed["toward_deg"][e],
+                    "phase": plans[e].start_phase if push is None else pushed["phase"][e],
                     "failed_after_s": after,
                     **found,
                 }

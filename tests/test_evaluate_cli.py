@@ -1,6 +1,7 @@
 """`bobmimic evaluate`: offline figures of a committed policy, with and without pushes."""
 
 import json
+import math
 import re
 import shutil
 from pathlib import Path
@@ -258,11 +259,26 @@ def test_several_seeds_give_each_seeds_figures_and_the_successes_over_all(capsys
     ],
 )
 def test_the_success_interval_is_wilsons(successes, episodes, low, high):
-    """Wilson's 95 % score interval, against values worked by hand from its formula: it holds
-    the rate and is not zero-wide at none or all."""
+    """Wilson's 95 % score interval: the textbook values at 10 episodes, and at every case the
+    two rates p whose score (rate - p) / sqrt(p (1 - p) / n) is +-1.96 (the definition, solved
+    here by bisection instead of the closed form), 0 or 1 where the rate is."""
     interval = success_interval(successes, episodes)
     assert interval == pytest.approx([low, high], abs=1e-4)
-    assert interval[0] <= successes / episodes <= interval[1]
+    rate = successes / episodes
+
+    def score(p: float) -> float:
+        return (rate - p) / math.sqrt(p * (1 - p) / episodes)
+
+    def root(lo: float, hi: float, target: float) -> float:  # score falls as p rises
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if score(mid) > target else (lo, mid)
+        return 0.5 * (lo + hi)
+
+    eps = 1e-12
+    below = root(eps, rate, 1.96) if rate > 0 else 0.0
+    above = root(rate, 1 - eps, -1.96) if rate < 1 else 1.0
+    assert interval == pytest.approx([below, above], abs=1e-9)
 
 
 def test_a_seed_range_in_two_processes_gives_the_figures_of_the_seeds_one_by_one(capsys):

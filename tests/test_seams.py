@@ -143,11 +143,22 @@ def _retarget(*flags: str) -> str:
 
 def test_retarget_says_where_it_mended_and_how_fast_the_pelvis_spins():
     """The figures name the reference's fastest pelvis spin and its phase: the run's seam
-    (phase 0.46-0.5) as shipped, somewhere else once mended, and slower."""
+    (phase 0.46-0.5) as shipped, somewhere else once mended, and slower; with the mend, what
+    it did at the pelvis, as the clip's own steps give it (`_steps`)."""
     assert "seam mended between frames 11 and 12" in _retarget("--mend-seam")
     shipped, mended = (
         json.loads(_retarget("--json")),
         json.loads(_retarget("--json", "--mend-seam")),
+    )
+    steps = _steps(load_clip("run").root_quat)
+    assert shipped["seam"] is None
+    assert mended["seam"] == pytest.approx(
+        {
+            "frame": 11,
+            "root_step_rad": steps[11],
+            "median_root_step_rad": np.median(steps),
+            "mended_root_step_rad": _steps(mend_seam(load_clip("run"))[0].root_quat)[11],
+        }
     )
     assert 0.46 < shipped["root_spin_max_phase"] < 0.5 and shipped["root_spin_max_rad_s"] > 5.0
     assert mended["root_spin_max_rad_s"] < 0.6 * shipped["root_spin_max_rad_s"]

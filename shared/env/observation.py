@@ -90,9 +90,8 @@ def foot_spheres(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
     """Return the foot block's collision spheres, [FOOT_DIM, K] geom ids (a body with fewer
     than K repeats its first) and their radii, for `foot_heights`."""
     spheres = foot_sphere_geoms(model)
-    parts = [
-        [g for g in spheres if model.geom_bodyid[g] == model.body(name).id] for name in FOOT_PARTS
-    ]
+    bodies = [model.body(name).id for name in FOOT_PARTS]
+    parts = [[g for g in spheres if model.geom_bodyid[g] == body] for body in bodies]
     width = max(len(part) for part in parts)
     geoms = np.array([part + part[:1] * (width - len(part)) for part in parts])
     return geoms, model.geom_size[geoms, 0]

@@ -18,7 +18,6 @@ from shared.motion import quat
 from shared.motion.cache import cached_reference
 from shared.motion.clip import load_clip
 from shared.motion.retarget import Reference, build_reference
-from shared.motion.seams import mend_seam
 
 if TYPE_CHECKING:
     from shared.env.config import EnvConfig
@@ -31,15 +30,17 @@ def reference_for(
 ) -> Reference:
     """Return the reference trajectory of a motion (kept per process, and on disk between
     processes); ``limit_ik``: its clamped frames solved by IK (`build_reference`); ``mend``:
-    its clip's seam mended first (`mend_seam`)."""
+    its clip's seam mended first (`build_reference`)."""
     key = (motion, dt, assets, limit_ik, mend)
     if key not in _REFERENCES:
-
-        def build() -> Reference:
-            clip = load_clip(motion, assets)
-            return build_reference(mend_seam(clip)[0] if mend else clip, dt, limit_ik=limit_ik)
-
-        _REFERENCES[key] = cached_reference(motion, dt, assets, limit_ik, build, mend=mend)
+        _REFERENCES[key] = cached_reference(
+            motion,
+            dt,
+            assets,
+            limit_ik,
+            lambda: build_reference(load_clip(motion, assets), dt, limit_ik=limit_ik, mend=mend),
+            mend=mend,
+        )
     return _REFERENCES[key]
 
 

@@ -31,6 +31,7 @@ from shared.motion.humanoid import (
     rest_hip_to_sole,
 )
 from shared.motion.limit_ik import solve_clamped_frames
+from shared.motion.seams import mend_seam, seam_figures
 from shared.motion.takeoff import flights, takeoff_gaps
 from shared.robot.constants import (
     CONTROL_DT,
@@ -242,13 +243,22 @@ def _sample_times(clip: Clip, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_reference(
-    clip: Clip, dt: float = CONTROL_DT, model: mujoco.MjModel | None = None, limit_ik: bool = False
+    clip: Clip,
+    dt: float = CONTROL_DT,
+    model: mujoco.MjModel | None = None,
+    limit_ik: bool = False,
+    mend: bool = False,
 ) -> Reference:
     """Retarget ``clip`` onto Bob and precompute its reference trajectory every ``dt``.
 
     ``limit_ik``: solve the frames that hit Bob's joint limits by whole-body IK instead of
-    leaving them clamped (`shared.motion.limit_ik`), after the height rule.
+    leaving them clamped (`shared.motion.limit_ik`), after the height rule. ``mend``: mend the
+    clip's seam first (`shared.motion.seams`); the figures' ``seam`` says what it did.
     """
+    seam = None
+    if mend:
+        shipped, (clip, frame) = clip, mend_seam(clip)
+        seam = seam_figures(shipped, clip, frame)
     model = model or load_model()
     data = mujoco.MjData(model)
     scale = leg_scale()
@@ -300,6 +310,7 @@ def build_reference(
         "root_scale": scale,
         "height_offset_m": height,
         "limit_ik": limit_ik,
+        "seam": seam,
         "foot_penetration_m": float(max(0.0, -bob_low.min())),
         "foot_float_m": float(np.mean(np.maximum(bob_low[contact], 0.0))) if contact.any() else 0.0,
         "feet_off_clip_m": _feet_off(model, data, qpos, unclamped),

@@ -103,3 +103,15 @@ def mend_seam(clip: Clip, span_s: float = SPAN_S) -> tuple[Clip, int]:
         revolute={joint: angles(a) for joint, a in clip.revolute.items()},
     )
     return mended, seam
+
+
+def seam_figures(clip: Clip, mended: Clip, seam: int) -> dict[str, float | int]:
+    """Return what mending did at the pelvis: the seam's step (between frames ``seam`` and
+    ``seam + 1``) before and after, and the clip's median step, in radians."""
+    before, after = (quat.angle(_rotation_steps(c.root_quat)) for c in (clip, mended))
+    return {
+        "frame": seam,
+        "root_step_rad": float(before[seam]),
+        "median_root_step_rad": float(np.median(before)),
+        "mended_root_step_rad": float(after[seam]),
+    }
