@@ -257,8 +257,9 @@ def build_reference(
     """
     seam = None
     if mend:
-        shipped, (clip, frame) = clip, mend_seam(clip)
-        seam = seam_figures(shipped, clip, frame)
+        mended, frame = mend_seam(clip)
+        seam = seam_figures(clip, mended, frame)
+        clip = mended
     model = model or load_model()
     data = mujoco.MjData(model)
     scale = leg_scale()
