@@ -96,7 +96,7 @@ def test_every_recipe_builds_and_a_misspelt_field_is_refused():
 SKILL_RECIPES = {  # recipe: (policy folder, the flags of its last stage besides the recipe)
     "walk-push": ("walk-push", ("--lr", "1e-4")),
     "run": ("run", ("--lr", "1e-4")),  # the recipe names its clip: no --motion
-    "jump": ("jump", ("--lr", "3e-5")),
+    "jump": ("jump", ("--lr", "1e-5")),
     "punch": ("punch", ("--lr", "1e-4")),
     "commands": ("commands", ("--lr", "1e-4")),
 }
