@@ -18,6 +18,7 @@ import torch
 from services.common import ENVS_PER_ACTOR, free_port
 from shared.env.config import EnvConfig
 from shared.rl.config import PPOConfig
+from shared.rl.linear import backend, matmul_backend
 from shared.rl.model import ActorCritic
 from shared.rl.ppo import PPO
 from shared.rl.storage import RolloutStorage
@@ -161,9 +162,12 @@ def bench_ingest(
 
 
 def bench_all(seconds: float = 8.0) -> dict[str, float]:
-    """Bench the learner at 1 thread and at all cores (5 epochs), at 1 thread with 1 epoch and
-    with minibatches of 4,096, its ingest, then the policy (about 3.8 x seconds)."""
+    """Bench the learner at 1 thread and at all cores (5 epochs), at 1 thread on ATen's matrix
+    products instead of oneDNN's (`shared.rl.linear`), with 1 epoch and with minibatches of
+    4,096, its ingest, then the policy (about 4.3 x seconds)."""
     one, every = bench_learner(1, seconds), bench_learner(None, seconds)
+    with matmul_backend("aten"):  # the products every update ran on until session 38
+        aten = bench_learner(1, seconds / 2)
     # an update the KL guard stops after its first epoch (at 0.02 and std 0.1 it stopped nearly
     # all of them; the strong and dynamic recipes' 0.05 leaves about two)
     first_epoch = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", epochs=1))
@@ -173,6 +177,9 @@ def bench_all(seconds: float = 8.0) -> dict[str, float]:
         **{f"learner_1_thread_{k}": v for k, v in one.items()},
         **{f"learner_all_threads_{k}": v for k, v in every.items()},
         "learner_thread_speedup": every["samples_per_s"] / one["samples_per_s"],
+        "learner_matmul_backend": backend(),
+        "learner_1_thread_aten_samples_per_s": aten["samples_per_s"],
+        "learner_to_aten_ratio": one["samples_per_s"] / aten["samples_per_s"],
         "learner_1_thread_1_epoch_samples_per_s": first_epoch["samples_per_s"],
         "learner_1_thread_minibatch_4096_samples_per_s": large["samples_per_s"],
         **{f"ingest_{k}": v for k, v in bench_ingest(seconds=seconds / 2).items()},

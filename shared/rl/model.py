@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from shared.rl.config import PPOConfig
+from shared.rl.linear import Linear
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -126,8 +127,8 @@ def mlp(
     sizes = (in_dim, *hidden)
     layers: list[nn.Module] = []
     for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-        layers += [_orthogonal(nn.Linear(a, b), math.sqrt(2.0)), _ACTIVATIONS[activation]()]
-    layers.append(_orthogonal(nn.Linear(sizes[-1], out_dim), out_gain))
+        layers += [_orthogonal(Linear(a, b), math.sqrt(2.0)), _ACTIVATIONS[activation]()]
+    layers.append(_orthogonal(Linear(sizes[-1], out_dim), out_gain))
     return nn.Sequential(*layers)
 
 
@@ -194,7 +195,7 @@ class ActorCritic(nn.Module):
         self.actor = mlp(self.policy_dim, self.hidden_sizes, act_dim, activation, out_gain=0.01)
         self.critic = mlp(obs_dim, self.critic_hidden_sizes, 1, activation, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
-        self.std_head = _zeroed(nn.Linear(self.hidden_sizes[-1], act_dim)) if state_std else None
+        self.std_head = _zeroed(Linear(self.hidden_sizes[-1], act_dim)) if state_std else None
         self.value_scale = ValueScale() if value_scale else None
 
     @classmethod

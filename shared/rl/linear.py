@@ -1,0 +1,119 @@
+"""Linear layers whose float32 products on the CPU run on oneDNN's kernels.
+
+ATen multiplies float32 matrices on the CPU with MKL, which takes its AVX2 path on a CPU that
+is not Intel's: on this project's machines (AMD EPYC, AVX-512) 73-78 GFLOP/s on one core at
+the learner's shapes, against 167-179 for oneDNN's AVX-512 kernels, which the same PyTorch
+wheel ships (`torch.ops.mkldnn._linear_pointwise`, the op PyTorch's own compiler emits for a
+linear layer on the CPU). `Linear` is `nn.Linear` (the same parameters, initialisation and
+state dict) whose forward and backward products go through that op: the same products in the
+same precision, summed in another order, so results agree with ATen's to float32 rounding.
+A PPO update of the learner's networks runs 1.5 x as many samples a second on one core
+(`bobmimic bench learner` prints both paths and their ratio).
+
+The fast path takes float32 CPU inputs of two or more dimensions (the leading ones as rows),
+with gradients or without; anything else (float64, CUDA, a single vector, an empty batch, an
+ONNX export or a trace) takes `torch.nn.functional.linear`, as does everything when the op is
+missing, or when ``BOBMIMIC_MATMUL=aten`` asks for ATen's products.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import torch
+from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
+from torch.nn import functional
+
+BACKENDS = ("onednn", "aten")
+_backend = os.environ.get("BOBMIMIC_MATMUL", "onednn")
+if _backend not in BACKENDS:
+    raise ValueError(f"BOBMIMIC_MATMUL must be one of {BACKENDS}, got {_backend!r}")
+
+
+def _product(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+    """Return x weight^T + bias [B, out] for x [B, in] and weight [out, in] (any strides)."""
+    return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "none", [], "")
+
+
+@functools.cache
+def onednn_available() -> bool:
+    """Return whether oneDNN's linear op exists here and agrees with ATen's on a small case."""
+    if not torch.backends.mkldnn.is_available():
+        return False
+    generator = torch.Generator().manual_seed(0)
+    x, weight, bias = (torch.randn(*shape, generator=generator) for shape in ((5, 7), (3, 7), (3,)))
+    try:
+        with torch.no_grad():
+            found = _product(x, weight, bias)
+    except (AttributeError, RuntimeError):
+        return False
+    return bool(torch.allclose(found, functional.linear(x, weight, bias), rtol=1e-5, atol=1e-6))
+
+
+def backend() -> str:
+    """Return the backend the linear layers use now: ``onednn`` or ``aten``."""
+    return "onednn" if _backend == "onednn" and onednn_available() else "aten"
+
+
+@contextmanager
+def matmul_backend(name: str) -> Iterator[None]:
+    """Run the block with the linear layers on backend ``name`` (``onednn`` or ``aten``)."""
+    global _backend
+    if name not in BACKENDS:
+        raise ValueError(f"the backend must be one of {BACKENDS}, got {name!r}")
+    before, _backend = _backend, name
+    try:
+        yield
+    finally:
+        _backend = before
+
+
+class _OneDNNLinear(torch.autograd.Function):
+    """y = x W^T + b with oneDNN's products forward and backward."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+        ctx.save_for_backward(x, weight)
+        return _product(x, weight, bias)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
+        x, weight = ctx.saved_tensors
+        need_x, need_weight, need_bias = ctx.needs_input_grad
+        grad_x = _product(grad, weight.t(), None) if need_x else None  # grad W
+        grad_weight = _product(grad.t(), x.t(), None) if need_weight else None  # grad^T x
+        grad_bias = grad.sum(0) if need_bias else None
+        return grad_x, grad_weight, grad_bias
+
+
+class Linear(nn.Linear):
+    """`nn.Linear` whose float32 CPU products run on oneDNN (see the module's note)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if not _fast(x, self.weight):
+            return functional.linear(x, self.weight, self.bias)
+        if x.dim() == 2:
+            return _OneDNNLinear.apply(x, self.weight, self.bias)
+        rows = _OneDNNLinear.apply(x.reshape(-1, x.shape[-1]), self.weight, self.bias)
+        return rows.reshape(*x.shape[:-1], self.out_features)  # [..., in] as rows of in
+
+
+def _fast(x: Tensor, weight: Tensor) -> bool:
+    """Return whether this product can take oneDNN's path."""
+    return (
+        _backend == "onednn"
+        and x.dim() >= 2
+        and x.numel() > 0
+        and x.dtype == weight.dtype == torch.float32
+        and x.device.type == weight.device.type == "cpu"
+        and not torch.jit.is_tracing()
+        and not torch.jit.is_scripting()
+        and not torch.onnx.is_in_onnx_export()
+        and not torch.compiler.is_compiling()
+        and onednn_available()
+    )

@@ -1,0 +1,99 @@
+"""The learner's linear layers on oneDNN: the same products as ATen's, and really taken."""
+
+import numpy as np
+import pytest
+import torch
+from torch.nn import functional
+from torch.profiler import ProfilerActivity, profile
+
+from shared.rl.config import PPOConfig
+from shared.rl.linear import BACKENDS, Linear, backend, matmul_backend, onednn_available
+from shared.rl.model import ActorCritic
+from shared.rl.ppo import PPO
+from shared.rl.storage import RolloutStorage
+from shared.rl.synthetic import synthetic_chunk
+
+pytestmark = pytest.mark.skipif(not onednn_available(), reason="no oneDNN linear op here")
+
+ONEDNN_OP = "mkldnn::_linear_pointwise"
+
+
+def _ops(fn) -> set[str]:
+    """Return the names of the operators ``fn()`` ran."""
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    return {event.key for event in prof.key_averages()}
+
+
+def _layer(bias: bool = True) -> Linear:
+    torch.manual_seed(0)
+    return Linear(37, 19, bias=bias)
+
+
+@pytest.mark.parametrize("bias", [True, False])
+@pytest.mark.parametrize("rows", [1, 64])
+def test_forward_and_gradients_agree_with_aten(rows, bias):
+    layer = _layer(bias)
+    wide = torch.randn(rows, 50, requires_grad=True)
+    x = wide[:, 3:40]  # a column slice, not contiguous: as the policy reads its inputs
+    out = layer(x)
+    expected = functional.linear(x, layer.weight, layer.bias)
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-6)
+    upstream = torch.randn_like(out)
+    found = torch.autograd.grad(out, [wide, *layer.parameters()], upstream)
+    wanted = torch.autograd.grad(expected, [wide, *layer.parameters()], upstream)
+    for a, b in zip(found, wanted, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_the_op_runs_on_onednn_and_not_on_aten():
+    layer, x = _layer(), torch.randn(8, 37)
+    assert backend() == "onednn"
+    assert ONEDNN_OP in _ops(lambda: layer(x).sum().backward())
+    with matmul_backend("aten"):
+        assert backend() == "aten"
+        assert ONEDNN_OP not in _ops(lambda: layer(x).sum().backward())
+    assert ONEDNN_OP not in _ops(lambda: layer(x[0]).sum())  # one vector: ATen's
+
+
+def test_leading_dimensions_are_rows():
+    layer, x = _layer(), torch.randn(3, 5, 37)
+    assert ONEDNN_OP in _ops(lambda: layer(x))
+    torch.testing.assert_close(layer(x), functional.linear(x, layer.weight, layer.bias))
+
+
+def test_what_the_fast_path_does_not_take_goes_to_aten_exactly():
+    layer = _layer().double()
+    x = torch.randn(4, 37, dtype=torch.float64)
+    assert torch.equal(layer(x), functional.linear(x, layer.weight, layer.bias))
+    assert layer(x[:0]).shape == (0, 19)
+
+
+def test_an_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="onednn"), matmul_backend("mkl"):
+        pass
+
+
+def test_a_ppo_update_on_either_backend_ends_at_the_same_weights():
+    """Same seed, same data: the two paths part only by float32 rounding."""
+    config = PPOConfig(device="cpu", minibatch_size=256, epochs=2, target_kl=None)
+    chunks = [synthetic_chunk(np.random.default_rng(i), 16, 16, 20, 4) for i in range(4)]
+    start, trained = {}, {}
+    for name in BACKENDS:
+        torch.manual_seed(0)
+        model = ActorCritic.from_config(20, 4, config)
+        start[name] = _flat(model)
+        storage = RolloutStorage(sum(c.num_transitions for c in chunks), 20, 4)
+        with matmul_backend(name):
+            for chunk in chunks:
+                storage.add_chunk(chunk)
+            PPO(model, config, seed=1).learn(storage)
+        trained[name] = _flat(model)
+    assert torch.equal(start["onednn"], start["aten"])
+    moved = (trained["aten"] - start["aten"]).abs().max()
+    assert moved > 1e-3  # the update did something for the two to agree on
+    torch.testing.assert_close(trained["onednn"], trained["aten"], rtol=1e-4, atol=1e-5)
+
+
+def _flat(model: ActorCritic) -> torch.Tensor:
+    return torch.cat([p.detach().ravel() for p in model.parameters()])
