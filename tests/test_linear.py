@@ -6,8 +6,8 @@ import torch
 from torch.nn import functional
 from torch.profiler import ProfilerActivity, profile
 
-from shared.rl.config import PPOConfig
-from shared.rl.linear import BACKENDS, Linear, backend, matmul_backend, onednn_available
+from shared.rl.config import MATMUL_BACKENDS, PPOConfig
+from shared.rl.linear import Linear, backend_of, onednn_available, set_backend
 from shared.rl.model import ActorCritic
 from shared.rl.ppo import PPO
 from shared.rl.storage import RolloutStorage
@@ -48,11 +48,12 @@ def test_forward_and_gradients_agree_with_aten(rows, bias):
 
 def test_the_op_runs_on_onednn_and_not_on_aten():
     layer, x = _layer(), torch.randn(8, 37)
-    assert backend() == "onednn"
+    assert backend_of(layer) == "onednn"
     assert ONEDNN_OP in _ops(lambda: layer(x).sum().backward())
-    with matmul_backend("aten"):
-        assert backend() == "aten"
-        assert ONEDNN_OP not in _ops(lambda: layer(x).sum().backward())
+    set_backend(layer, "aten")
+    assert backend_of(layer) == "aten"
+    assert ONEDNN_OP not in _ops(lambda: layer(x).sum().backward())
+    set_backend(layer, "onednn")
     assert ONEDNN_OP not in _ops(lambda: layer(x[0]).sum())  # one vector: ATen's
 
 
@@ -70,24 +71,27 @@ def test_what_the_fast_path_does_not_take_goes_to_aten_exactly():
 
 
 def test_an_unknown_backend_is_refused():
-    with pytest.raises(ValueError, match="onednn"), matmul_backend("mkl"):
-        pass
+    with pytest.raises(ValueError, match="onednn"):
+        set_backend(_layer(), "mkl")
+    with pytest.raises(ValueError, match="matmul must be one of"):
+        PPOConfig(matmul="mkl")
 
 
 def test_a_ppo_update_on_either_backend_ends_at_the_same_weights():
     """Same seed, same data: the two paths part only by float32 rounding."""
-    config = PPOConfig(device="cpu", minibatch_size=256, epochs=2, target_kl=None)
     chunks = [synthetic_chunk(np.random.default_rng(i), 16, 16, 20, 4) for i in range(4)]
     start, trained = {}, {}
-    for name in BACKENDS:
+    for name in MATMUL_BACKENDS:
+        config = PPOConfig(device="cpu", minibatch_size=256, epochs=2, target_kl=None, matmul=name)
         torch.manual_seed(0)
         model = ActorCritic.from_config(20, 4, config)
         start[name] = _flat(model)
         storage = RolloutStorage(sum(c.num_transitions for c in chunks), 20, 4)
-        with matmul_backend(name):
-            for chunk in chunks:
-                storage.add_chunk(chunk)
-            PPO(model, config, seed=1).learn(storage)
+        for chunk in chunks:
+            storage.add_chunk(chunk)
+        ppo = PPO(model, config, seed=1)
+        assert backend_of(model) == name
+        ppo.learn(storage)
         trained[name] = _flat(model)
     assert torch.equal(start["onednn"], start["aten"])
     moved = (trained["aten"] - start["aten"]).abs().max()

@@ -18,7 +18,7 @@ import torch
 from services.common import ENVS_PER_ACTOR, free_port
 from shared.env.config import EnvConfig
 from shared.rl.config import PPOConfig
-from shared.rl.linear import backend, matmul_backend
+from shared.rl.linear import backend_of
 from shared.rl.model import ActorCritic
 from shared.rl.ppo import PPO
 from shared.rl.storage import RolloutStorage
@@ -37,8 +37,9 @@ def bench_learner(
     seconds: float = 8.0,
     batch_size: int = 16384,
     config: PPOConfig | None = None,
-) -> dict[str, float]:
-    """Measure samples/s that PPO.learn consumes (normaliser, critic, GAE, all epochs).
+) -> dict[str, float | str]:
+    """Measure samples/s that PPO.learn consumes (normaliser, critic, GAE, all epochs), and
+    name whose kernels multiplied its matrices (``matmul``: shared/rl/linear.py).
 
     threads=None uses every core. The KL guard is off so that every update runs all epochs.
     """
@@ -69,6 +70,7 @@ def bench_learner(
         "batch_size": float(samples),
         "epochs": float(config.epochs),
         "minibatch_size": float(config.minibatch_size),
+        "matmul": backend_of(ppo.model),
     }
 
 
@@ -166,8 +168,8 @@ def bench_all(seconds: float = 8.0) -> dict[str, float]:
     products instead of oneDNN's (`shared.rl.linear`), with 1 epoch and with minibatches of
     4,096, its ingest, then the policy (about 4.3 x seconds)."""
     one, every = bench_learner(1, seconds), bench_learner(None, seconds)
-    with matmul_backend("aten"):  # the products every update ran on until session 38
-        aten = bench_learner(1, seconds / 2)
+    # the products every update ran on until session 38
+    aten = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", matmul="aten"))
     # an update the KL guard stops after its first epoch (at 0.02 and std 0.1 it stopped nearly
     # all of them; the strong and dynamic recipes' 0.05 leaves about two)
     first_epoch = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", epochs=1))
@@ -177,7 +179,6 @@ def bench_all(seconds: float = 8.0) -> dict[str, float]:
         **{f"learner_1_thread_{k}": v for k, v in one.items()},
         **{f"learner_all_threads_{k}": v for k, v in every.items()},
         "learner_thread_speedup": every["samples_per_s"] / one["samples_per_s"],
-        "learner_matmul_backend": backend(),
         "learner_1_thread_aten_samples_per_s": aten["samples_per_s"],
         "learner_to_aten_ratio": one["samples_per_s"] / aten["samples_per_s"],
         "learner_1_thread_1_epoch_samples_per_s": first_epoch["samples_per_s"],

@@ -69,7 +69,7 @@ from shared.rl import (
     weights_to_bytes,
 )
 from shared.rl.checkpoint import list_checkpoints, remove_stale_temporaries
-from shared.rl.config import ACTIVATIONS
+from shared.rl.config import ACTIVATIONS, MATMUL_BACKENDS
 from shared.rl.imitate import load_rescues
 from shared.rl.warmstart import warm_start
 from shared.robot.actuation import MODES
@@ -635,6 +635,7 @@ FLAGS = {
     "ppo.init_log_std": Flag(("--init-log-std",)),
     "ppo.activation": Flag(choices=ACTIVATIONS),
     "ppo.device": Flag(("--device",), choices=("auto", "cpu", "cuda")),
+    "ppo.matmul": Flag(("--matmul",), choices=MATMUL_BACKENDS),
 }
 
 

@@ -8,6 +8,7 @@ from typing import Literal
 KLMode = Literal["early_stop", "adaptive_lr"]
 Surrogate = Literal["behaviour", "decoupled"]
 ACTIVATIONS = ("relu", "tanh", "elu")
+MATMUL_BACKENDS = ("onednn", "aten")
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,11 @@ class PPOConfig:
     """Upper bound of the adaptive learning rate."""
     device: str = "auto"
     """Torch device for learning: "auto" (cuda when available), "cpu" or "cuda[:N]"."""
+    matmul: str = "onednn"
+    """Whose kernels multiply the linear layers' float32 matrices on the CPU: "onednn" (the
+    learner's 1.5-2 x on this project's AMD machines, where ATen's MKL takes its AVX2 path;
+    ATen's wherever oneDNN's op is missing) or "aten" (torch's default; shared/rl/linear.py).
+    The same products either way, summed in another order."""
     noise_correlation: float = 0.0
     """Correlation rho in [0, 1) of the actors' exploration noise from one control step to the
     next (an AR(1) process per environment, restarted with each episode; served to the actors
@@ -123,6 +129,8 @@ class PPOConfig:
             )
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        if self.matmul not in MATMUL_BACKENDS:
+            raise ValueError(f"matmul must be one of {MATMUL_BACKENDS}, got {self.matmul!r}")
         if self.surrogate not in ("behaviour", "decoupled"):
             raise ValueError(f"surrogate must be behaviour or decoupled, got {self.surrogate!r}")
         if self.kl_mode not in ("early_stop", "adaptive_lr"):

@@ -13,25 +13,19 @@ A PPO update of the learner's networks runs 1.5 x as many samples a second on on
 The fast path takes float32 CPU inputs of two or more dimensions (the leading ones as rows),
 with gradients or without; anything else (float64, CUDA, a single vector, an empty batch, an
 ONNX export or a trace) takes `torch.nn.functional.linear`, as does everything when the op is
-missing, or when ``BOBMIMIC_MATMUL=aten`` asks for ATen's products.
+missing or the layer is set to ``aten`` (`set_backend`; the learner's ``ppo.matmul``).
 """
 
 from __future__ import annotations
 
 import functools
-import os
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import torch
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 from torch.nn import functional
 
-BACKENDS = ("onednn", "aten")
-_backend = os.environ.get("BOBMIMIC_MATMUL", "onednn")
-if _backend not in BACKENDS:
-    raise ValueError(f"BOBMIMIC_MATMUL must be one of {BACKENDS}, got {_backend!r}")
+from shared.rl.config import MATMUL_BACKENDS
 
 
 def _product(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
@@ -54,22 +48,21 @@ def onednn_available() -> bool:
     return bool(torch.allclose(found, functional.linear(x, weight, bias), rtol=1e-5, atol=1e-6))
 
 
-def backend() -> str:
-    """Return the backend the linear layers use now: ``onednn`` or ``aten``."""
-    return "onednn" if _backend == "onednn" and onednn_available() else "aten"
+def set_backend(module: nn.Module, name: str) -> None:
+    """Put every `Linear` in ``module`` on backend ``name`` (``onednn`` or ``aten``)."""
+    if name not in MATMUL_BACKENDS:
+        raise ValueError(f"the backend must be one of {MATMUL_BACKENDS}, got {name!r}")
+    for layer in module.modules():
+        if isinstance(layer, Linear):
+            layer.backend = name
 
 
-@contextmanager
-def matmul_backend(name: str) -> Iterator[None]:
-    """Run the block with the linear layers on backend ``name`` (``onednn`` or ``aten``)."""
-    global _backend
-    if name not in BACKENDS:
-        raise ValueError(f"the backend must be one of {BACKENDS}, got {name!r}")
-    before, _backend = _backend, name
-    try:
-        yield
-    finally:
-        _backend = before
+def backend_of(module: nn.Module) -> str:
+    """Return the backend ``module``'s linear layers multiply on: ``onednn`` where every one is
+    set to it and the op is here, else ``aten``."""
+    layers = [layer for layer in module.modules() if isinstance(layer, Linear)]
+    on_onednn = layers and all(layer.backend == "onednn" for layer in layers)
+    return "onednn" if on_onednn and onednn_available() else "aten"
 
 
 class _OneDNNLinear(torch.autograd.Function):
@@ -94,8 +87,11 @@ class _OneDNNLinear(torch.autograd.Function):
 class Linear(nn.Linear):
     """`nn.Linear` whose float32 CPU products run on oneDNN (see the module's note)."""
 
+    backend = "onednn"
+    """``onednn`` or ``aten`` (`set_backend`)."""
+
     def forward(self, x: Tensor) -> Tensor:
-        if not _fast(x, self.weight):
+        if self.backend != "onednn" or not _fast(x, self.weight):
             return functional.linear(x, self.weight, self.bias)
         if x.dim() == 2:
             return _OneDNNLinear.apply(x, self.weight, self.bias)
@@ -106,8 +102,7 @@ class Linear(nn.Linear):
 def _fast(x: Tensor, weight: Tensor) -> bool:
     """Return whether this product can take oneDNN's path."""
     return (
-        _backend == "onednn"
-        and x.dim() >= 2
+        x.dim() >= 2
         and x.numel() > 0
         and x.dtype == weight.dtype == torch.float32
         and x.device.type == weight.device.type == "cpu"

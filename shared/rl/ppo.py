@@ -10,6 +10,7 @@ from torch import Tensor, nn
 
 from shared.rl.config import PPOConfig
 from shared.rl.device import resolve_device
+from shared.rl.linear import set_backend
 from shared.rl.model import ActorCritic
 from shared.rl.storage import Batch, RolloutStorage, iterate_minibatches
 
@@ -43,6 +44,7 @@ class PPO:
         self.config = config
         self.device = resolve_device(config.device)
         self.model = model.to(self.device)
+        set_backend(model, config.matmul)
         self._networks = _split(model)
         self.optimizer = torch.optim.Adam(
             _parameter_groups(model, *self._networks, config),
