@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import shared.env  # noqa: F401  (registers BobMimic-v0)
-from shared.env import events
+from shared.env import events, reference
 from shared.env import rewards as R
 from shared.env.config import CommandConfig, EnvConfig, PerturbationConfig, TerminationConfig
 from shared.env.observation import STATE_DIM
@@ -497,6 +497,30 @@ def test_rewards_from_the_look_ahead_blocks_equal_sampling_the_reference_now():
         rows = env.state.steps > 0  # the rows reset at this step hold their new state
         for name, value in terms.items():
             assert np.allclose(value[rows], info[name][rows]), (step, name)
+
+
+def test_an_episode_start_samples_its_start_and_look_ahead_in_one_call():
+    calls = []
+
+    def sample(times, rows):  # the reference of a clock: qpos[0] holds the time itself
+        calls.append(len(times))
+        qpos = np.zeros((len(times), 3))
+        qpos[:, 0] = times
+        return ReferenceSample(qpos, rows[:, None] * 1.0, qpos[:, None], qpos[:, None, None])
+
+    dt = 1 / 60
+    blocks = reference.ReferenceBlocks(sample, num_envs=3, dt=dt, length=4)
+    start, steps, motion = np.array([0.5, 1.0, 2.0]), np.zeros(3, int), np.zeros(3, int)
+    blocks.next(start, steps, motion)  # every row sampled for slots 0-3
+    steps += 1
+    start[1], steps[1] = 7.0, 0  # row 1 begins a new episode before slot 1
+    first = blocks.start(np.array([1]), start, motion)
+    assert calls == [12, 4] and first.qpos[0, 0] == 7.0  # its start and slots 1-3: 4 samples
+    for _ in range(3):  # slots 1-3: no row is sampled again, row 1 reads its new clock
+        ref = blocks.next(start, steps, motion)
+        assert ref.qpos[1, 0] == start[1] + (steps[1] + 1) * dt
+        steps += 1
+    assert calls == [12, 4]
 
 
 def test_balanced_motions_give_each_motion_an_equal_share_of_the_samples():

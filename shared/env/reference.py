@@ -142,15 +142,36 @@ class ReferenceBlocks:
         self.slot = (j + 1) % self.length
         return ReferenceSample(*(a[:, j] for a in self.arrays))
 
+    def start(
+        self, rows: np.ndarray, start_time: np.ndarray, motion: np.ndarray
+    ) -> ReferenceSample:
+        """Begin episodes ``rows``: return their reference at ``start_time`` and keep the steps
+        after it in the slots `next` reads from the next step on, sampled in the same call
+        (a new episode's start and its look-ahead are one call instead of two)."""
+        j = self.slot
+        ahead = np.arange(self.length - j + 1)  # the start, then what `next` will ask for
+        times = start_time[rows, None] + ahead * self.dt
+        sampled = self._sample(rows, times)
+        self._store(rows, j, [values[:, 1:] for values in sampled], times[:, 1:], motion)
+        return ReferenceSample(*(np.ascontiguousarray(values[:, 0]) for values in sampled))
+
     def _fill(self, rows, j, start_time, steps, motion) -> None:
         """Sample slots j.. of ``rows``, the same expression per slot as `next` will compute."""
         ahead = steps[rows, None] + np.arange(self.length - j)
         times = start_time[rows, None] + ahead * self.dt
-        sampled = self.sample(times.ravel(), np.repeat(rows, self.length - j))
+        self._store(rows, j, self._sample(rows, times), times, motion)
+
+    def _sample(self, rows: np.ndarray, times: np.ndarray) -> list[np.ndarray]:
+        """Sample ``rows`` at ``times`` [len(rows), K]; return each field as [len(rows), K, ...]."""
+        sampled = self.sample(times.ravel(), np.repeat(rows, times.shape[1]))
+        return [values.reshape(times.shape + values.shape[1:]) for values in sampled]
+
+    def _store(self, rows, j, sampled, times, motion) -> None:
+        """Keep ``sampled`` [len(rows), length - j, ...] of ``rows`` in slots j.. ."""
         if self.arrays is None:
             n = len(self.times)
-            self.arrays = tuple(np.zeros((n, self.length) + a.shape[1:]) for a in sampled)
+            self.arrays = tuple(np.zeros((n, self.length) + a.shape[2:]) for a in sampled)
         for block, values in zip(self.arrays, sampled, strict=True):
-            block[rows, j:] = values.reshape((len(rows), -1) + values.shape[1:])
+            block[rows, j:] = values
         self.times[rows, j:] = times
         self.motion[rows] = motion[rows]

@@ -260,7 +260,7 @@ class BobVecEnv:
                 st.speed_ratio[i] = st.speed[i] / clip_speed if clip_speed > 1e-6 else 1.0
             else:
                 st.heading[i], st.speed[i], st.speed_ratio[i] = 0.0, clip_speed, 1.0
-        qpos, qvel, _ = self._reference(st.start_time[rows], rows=rows)
+        qpos, qvel, _, _ = self._blocks.start(rows, st.start_time, st.motion)
         self._start(rows, qpos, qvel)
         return qpos
 
