@@ -7,8 +7,9 @@ wheel ships (`torch.ops.mkldnn._linear_pointwise`, the op PyTorch's own compiler
 linear layer on the CPU). `Linear` is `nn.Linear` (the same parameters, initialisation and
 state dict) whose forward and backward products go through that op: the same products in the
 same precision, summed in another order, so results agree with ATen's to float32 rounding.
-A PPO update of the learner's networks runs 1.5 x as many samples a second on one core
-(`bobmimic bench learner` prints both paths and their ratio).
+A PPO update of the learner's networks trains twice the samples a second on one core
+(1.99 x in session 38's idle bench, 1.3-1.6 x beside other work; `bobmimic bench learner`
+prints both paths and their ratio).
 
 The fast path takes float32 CPU inputs of two or more dimensions (the leading ones as rows),
 with gradients or without; anything else (float64, CUDA, a single vector, an empty batch, an
