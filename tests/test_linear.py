@@ -67,7 +67,8 @@ def test_what_the_fast_path_does_not_take_goes_to_aten_exactly():
     layer = _layer().double()
     x = torch.randn(4, 37, dtype=torch.float64)
     assert torch.equal(layer(x), functional.linear(x, layer.weight, layer.bias))
-    assert layer(x[:0]).shape == (0, 19)
+    empty = torch.zeros(0, 37)  # float32, but no rows for oneDNN
+    assert ONEDNN_OP not in _ops(lambda: _layer()(empty)) and _layer()(empty).shape == (0, 19)
 
 
 def test_an_unknown_backend_is_refused():

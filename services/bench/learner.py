@@ -163,7 +163,7 @@ def bench_ingest(
     }
 
 
-def bench_all(seconds: float = 8.0) -> dict[str, float]:
+def bench_all(seconds: float = 8.0) -> dict[str, float | str]:
     """Bench the learner at 1 thread and at all cores (5 epochs), at 1 thread on ATen's matrix
     products instead of oneDNN's (`shared.rl.linear`), with 1 epoch and with minibatches of
     4,096, its ingest, then the policy (about 4.3 x seconds)."""
