@@ -53,6 +53,14 @@ def test_the_actor_part_measures_a_fresh_policy_and_the_committed_walk():
     assert figures["walking_episodes_per_s"] < figures["episodes_per_s"] / 3
 
 
+def test_the_product_figure_times_one_layer_on_each_backend():
+    from services.bench.learner import bench_products
+
+    figures = bench_products(rows=64, width=32, seconds=0.05)
+    assert set(figures) == {"product_gflops_onednn", "product_gflops_aten"}
+    assert all(math.isfinite(v) and v > 0.0 for v in figures.values())
+
+
 def test_unknown_part_is_a_clear_error():
     with pytest.raises(SystemExit, match="unknown part"):
         run_benchmarks(["warp-drive"])

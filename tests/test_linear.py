@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 from torch.nn import functional
+from torch.nn.utils import parameters_to_vector
 from torch.profiler import ProfilerActivity, profile
 
 from shared.rl.config import MATMUL_BACKENDS, PPOConfig
@@ -86,19 +87,15 @@ def test_a_ppo_update_on_either_backend_ends_at_the_same_weights():
         config = PPOConfig(device="cpu", minibatch_size=256, epochs=2, target_kl=None, matmul=name)
         torch.manual_seed(0)
         model = ActorCritic.from_config(20, 4, config)
-        start[name] = _flat(model)
+        start[name] = parameters_to_vector(model.parameters()).detach()
         storage = RolloutStorage(sum(c.num_transitions for c in chunks), 20, 4)
         for chunk in chunks:
             storage.add_chunk(chunk)
         ppo = PPO(model, config, seed=1)
         assert backend_of(model) == name
         ppo.learn(storage)
-        trained[name] = _flat(model)
+        trained[name] = parameters_to_vector(model.parameters()).detach()
     assert torch.equal(start["onednn"], start["aten"])
     moved = (trained["aten"] - start["aten"]).abs().max()
     assert moved > 1e-3  # the update did something for the two to agree on
     torch.testing.assert_close(trained["onednn"], trained["aten"], rtol=1e-4, atol=1e-5)
-
-
-def _flat(model: ActorCritic) -> torch.Tensor:
-    return torch.cat([p.detach().ravel() for p in model.parameters()])

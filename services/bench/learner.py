@@ -17,8 +17,8 @@ import torch
 
 from services.common import ENVS_PER_ACTOR, free_port
 from shared.env.config import EnvConfig
-from shared.rl.config import PPOConfig
-from shared.rl.linear import backend_of
+from shared.rl.config import MATMUL_BACKENDS, PPOConfig
+from shared.rl.linear import Linear, backend_of, set_backend
 from shared.rl.model import ActorCritic
 from shared.rl.ppo import PPO
 from shared.rl.storage import RolloutStorage
@@ -103,6 +103,21 @@ def bench_update_sizes(
     return results
 
 
+def bench_products(rows: int = 1024, width: int = 256, seconds: float = 1.0) -> dict[str, float]:
+    """Measure GFLOP/s of one hidden layer's product on one core, a minibatch's ``rows`` by
+    ``width`` x ``width`` (the learner's shape), on each backend of `shared.rl.linear`."""
+    torch.manual_seed(0)
+    layer, x = Linear(width, width), torch.randn(rows, width)
+    flops = 2.0 * rows * width * width
+    results = {}
+    with _torch_threads(1), torch.no_grad():
+        for name in MATMUL_BACKENDS:
+            set_backend(layer, name)
+            calls, elapsed = _repeat(lambda: layer(x), seconds)
+            results[f"product_gflops_{name}"] = calls * flops / elapsed / 1e9
+    return results
+
+
 def bench_policy_forward(
     batch_sizes: tuple[int, ...] = (1, 8, 64), seconds: float = 1.0, threads: int = 1
 ) -> dict[str, float]:
@@ -165,8 +180,8 @@ def bench_ingest(
 
 def bench_all(seconds: float = 8.0) -> dict[str, float | str]:
     """Bench the learner at 1 thread and at all cores (5 epochs), at 1 thread on ATen's matrix
-    products instead of oneDNN's (`shared.rl.linear`), with 1 epoch and with minibatches of
-    4,096, its ingest, then the policy (about 4.3 x seconds)."""
+    products instead of oneDNN's (`shared.rl.linear`), one layer's product on each, with 1 epoch
+    and with minibatches of 4,096, its ingest, then the policy (about 4.5 x seconds)."""
     one, every = bench_learner(1, seconds), bench_learner(None, seconds)
     # the products every update ran on until session 38
     aten = bench_learner(1, seconds / 2, config=PPOConfig(device="cpu", matmul="aten"))
@@ -181,6 +196,7 @@ def bench_all(seconds: float = 8.0) -> dict[str, float | str]:
         "learner_thread_speedup": every["samples_per_s"] / one["samples_per_s"],
         "learner_1_thread_aten_samples_per_s": aten["samples_per_s"],
         "learner_to_aten_ratio": one["samples_per_s"] / aten["samples_per_s"],
+        **{f"learner_{k}": v for k, v in bench_products(seconds=seconds / 8).items()},
         "learner_1_thread_1_epoch_samples_per_s": first_epoch["samples_per_s"],
         "learner_1_thread_minibatch_4096_samples_per_s": large["samples_per_s"],
         **{f"ingest_{k}": v for k, v in bench_ingest(seconds=seconds / 2).items()},

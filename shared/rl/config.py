@@ -86,9 +86,9 @@ class PPOConfig:
     """Torch device for learning: "auto" (cuda when available), "cpu" or "cuda[:N]"."""
     matmul: str = "onednn"
     """Whose kernels multiply the linear layers' float32 matrices on the CPU: "onednn" (the
-    learner's 1.5-2 x on this project's AMD machines, where ATen's MKL takes its AVX2 path;
-    ATen's wherever oneDNN's op is missing) or "aten" (torch's default; shared/rl/linear.py).
-    The same products either way, summed in another order."""
+    learner's samples a second about doubled on this project's AMD machines, where ATen's MKL
+    takes its AVX2 path; ATen's wherever oneDNN's op is missing) or "aten" (torch's default;
+    shared/rl/linear.py). The same products either way, summed in another order."""
     noise_correlation: float = 0.0
     """Correlation rho in [0, 1) of the actors' exploration noise from one control step to the
     next (an AR(1) process per environment, restarted with each episode; served to the actors

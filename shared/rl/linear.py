@@ -1,15 +1,15 @@
 """Linear layers whose float32 products on the CPU run on oneDNN's kernels.
 
 ATen multiplies float32 matrices on the CPU with MKL, which takes its AVX2 path on a CPU that
-is not Intel's: on this project's machines (AMD EPYC, AVX-512) 73-78 GFLOP/s on one core at
-the learner's shapes, against 167-179 for oneDNN's AVX-512 kernels, which the same PyTorch
-wheel ships (`torch.ops.mkldnn._linear_pointwise`, the op PyTorch's own compiler emits for a
-linear layer on the CPU). `Linear` is `nn.Linear` (the same parameters, initialisation and
-state dict) whose forward and backward products go through that op: the same products in the
-same precision, summed in another order, so results agree with ATen's to float32 rounding.
-A PPO update of the learner's networks trains twice the samples a second on one core
-(1.99 x in session 38's idle bench, 1.3-1.6 x beside other work; `bobmimic bench learner`
-prints both paths and their ratio).
+is not Intel's: on this project's machines (AMD EPYC, AVX-512) less than half as fast, at the
+learner's shapes, as oneDNN's AVX-512 kernels (`bobmimic bench learner`, the figures
+``learner_product_gflops_*``), which the same PyTorch wheel ships
+(`torch.ops.mkldnn._linear_pointwise`, the op PyTorch's own compiler emits for a linear layer
+on the CPU). `Linear` is `nn.Linear` (the same parameters, initialisation and state dict)
+whose forward and backward products go through that op: the same products in the same
+precision, summed in another order, so results agree with ATen's to float32 rounding. A PPO
+update of the learner's networks trains twice the samples a second on one core
+(``learner_to_aten_ratio``: 1.6-2.0 in session 38's two idle runs).
 
 The fast path takes float32 CPU inputs of two or more dimensions (the leading ones as rows),
 with gradients or without; anything else (float64, CUDA, a single vector, an empty batch, an
@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 from torch.nn import functional
 
-from shared.rl.config import MATMUL_BACKENDS
+from shared.rl.config import MATMUL_BACKENDS, PPOConfig
 
 
 def _product(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
@@ -88,8 +88,8 @@ class _OneDNNLinear(torch.autograd.Function):
 class Linear(nn.Linear):
     """`nn.Linear` whose float32 CPU products run on oneDNN (see the module's note)."""
 
-    backend = "onednn"
-    """``onednn`` or ``aten`` (`set_backend`)."""
+    backend = PPOConfig.matmul
+    """``onednn`` or ``aten`` (`set_backend`); the learner's default until a PPO sets it."""
 
     def forward(self, x: Tensor) -> Tensor:
         if self.backend != "onednn" or not _fast(x, self.weight):
